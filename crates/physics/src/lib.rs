@@ -1,0 +1,271 @@
+//! The MuJoCo boundary of quadnav.
+//!
+//! Everything that touches MuJoCo goes through this crate: loading a model (MJCF or URDF) with a
+//! one-line error instead of MuJoCo's multi-line report, stepping with divergence detection, and
+//! the few state accessors the robots, the environment and the navigation stack need. MuJoCo is
+//! reached through `mujoco-rs`, whose safe API covers all of this; there is no `unsafe` here.
+
+use std::path::Path;
+use std::sync::{Arc, Once};
+
+pub use mujoco_rs::prelude::{MjModel, MjtGeom, MjtJoint, MjtObjBase};
+use mujoco_rs::prelude::*;
+
+pub mod math;
+
+/// Simulation time step used throughout quadnav (DESIGN §1: physics at 200 Hz).
+pub const TIMESTEP: f64 = 0.005;
+
+/// A joint speed (rad/s or m/s) beyond which a state is treated as diverged. MuJoCo's own check
+/// only fires at 1e10; exploding robots reach 1e5 rad/s long before (DESIGN §2).
+pub const MAX_SPEED: f64 = 1.0e3;
+
+#[derive(Debug, thiserror::Error)]
+pub enum PhysicsError {
+    #[error("cannot read {path}: {reason}")]
+    Io { path: String, reason: String },
+    #[error("MuJoCo rejected the model: {0}")]
+    Load(String),
+    #[error("the simulation diverged at t = {time:.3} s ({reason})")]
+    Diverged { time: f64, reason: String },
+}
+
+static LOG_HOOK: Once = Once::new();
+
+/// Routes MuJoCo's console messages (warnings about unstable states, mostly) to the `log` crate,
+/// so that a diverging environment does not flood the terminal; divergence is reported through
+/// [`PhysicsError::Diverged`] instead.
+fn quiet_mujoco() {
+    LOG_HOOK.call_once(|| {
+        // SAFETY: mujoco-rs requires that no other thread uses MuJoCo during this call. Every
+        // model in quadnav is created through `Model`, whose constructors all pass through this
+        // `Once`; a thread that arrives while it runs blocks here until it has finished.
+        unsafe { install_logging_hook() };
+    });
+}
+
+/// Joins MuJoCo's multi-line error report into one line.
+fn one_line(message: &str) -> String {
+    message
+        .replace("model load failed: ", "")
+        .replace("Error: ", "")
+        .lines()
+        .map(str::trim)
+        .filter(|line| !line.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+/// A compiled MuJoCo model, shareable between threads.
+#[derive(Clone, Debug)]
+pub struct Model {
+    raw: Arc<MjModel>,
+}
+
+impl Model {
+    /// Compiles MJCF text.
+    pub fn from_mjcf(xml: &str) -> Result<Self, PhysicsError> {
+        quiet_mujoco();
+        let raw = MjModel::from_xml_string(xml).map_err(|e| PhysicsError::Load(one_line(&e.to_string())))?;
+        Ok(Self { raw: Arc::new(raw) })
+    }
+
+    /// Compiles an MJCF or URDF file (MuJoCo reads both); relative asset paths resolve against
+    /// the file's folder.
+    pub fn from_file(path: &Path) -> Result<Self, PhysicsError> {
+        quiet_mujoco();
+        if let Err(e) = std::fs::metadata(path) {
+            return Err(PhysicsError::Io { path: path.display().to_string(), reason: e.to_string() });
+        }
+        let raw = MjModel::from_xml(path).map_err(|e| PhysicsError::Load(one_line(&e.to_string())))?;
+        Ok(Self { raw: Arc::new(raw) })
+    }
+
+    /// Turns off every actuator the file declares: quadnav drives joints with its own PD
+    /// through applied generalized forces (DESIGN §3), whatever actuators a loaded file has.
+    pub fn without_actuation(self) -> Self {
+        let mut raw = Arc::unwrap_or_clone(self.raw);
+        raw.opt_mut().disableflags |= MjtDisableBit::mjDSBL_ACTUATION as i32;
+        Self { raw: Arc::new(raw) }
+    }
+
+    /// The underlying mujoco-rs model, for read-only inspection.
+    pub fn raw(&self) -> &MjModel {
+        &self.raw
+    }
+
+    pub fn timestep(&self) -> f64 {
+        self.raw.opt().timestep
+    }
+
+    pub fn id(&self, kind: MjtObjBase, name: &str) -> Option<usize> {
+        self.raw.name_to_id(kind, name)
+    }
+
+    pub fn name(&self, kind: MjtObjBase, id: usize) -> Option<&str> {
+        self.raw.id_to_name(kind, id).filter(|n| !n.is_empty())
+    }
+
+    pub fn body_id(&self, name: &str) -> Option<usize> {
+        self.id(MjtObjBase::mjOBJ_BODY, name)
+    }
+}
+
+/// One model with its own state. Each environment owns one, so a diverged robot is reset alone
+/// (DESIGN §2).
+pub struct Sim {
+    model: Model,
+    data: MjData<Arc<MjModel>>,
+}
+
+impl Sim {
+    pub fn new(model: &Model) -> Self {
+        let data = MjData::new(model.raw.clone());
+        Self { model: model.clone(), data }
+    }
+
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    pub fn time(&self) -> f64 {
+        self.data.time()
+    }
+
+    /// Resets to the model's reference configuration (`qpos0`), zero velocity and time.
+    pub fn reset(&mut self) {
+        self.data.reset();
+    }
+
+    /// Advances one time step. A state that MuJoCo found unstable (and reset), or one with a
+    /// non-finite or absurd velocity, is reported as [`PhysicsError::Diverged`]; the caller
+    /// decides how to restart.
+    pub fn step(&mut self) -> Result<(), PhysicsError> {
+        let warnings_before = self.instability_warnings();
+        self.data.step();
+        if self.instability_warnings() != warnings_before {
+            return Err(self.diverged("MuJoCo found a non-finite or huge position, velocity or acceleration"));
+        }
+        if let Some(v) = self.data.qvel().iter().find(|v| !v.is_finite() || v.abs() > MAX_SPEED) {
+            return Err(self.diverged(&format!("a velocity of {v:.3e}")));
+        }
+        Ok(())
+    }
+
+    fn diverged(&self, reason: &str) -> PhysicsError {
+        PhysicsError::Diverged { time: self.data.time(), reason: reason.to_string() }
+    }
+
+    fn instability_warnings(&self) -> i32 {
+        let w = self.data.warning();
+        [MjtWarning::mjWARN_BADQPOS, MjtWarning::mjWARN_BADQVEL, MjtWarning::mjWARN_BADQACC]
+            .iter()
+            .map(|&kind| w[kind as usize].number)
+            .sum()
+    }
+
+    /// Recomputes positions, velocities and contacts after the state was written by hand.
+    pub fn forward(&mut self) {
+        self.data.forward();
+    }
+
+    pub fn qpos(&self) -> &[f64] {
+        self.data.qpos()
+    }
+
+    pub fn qpos_mut(&mut self) -> &mut [f64] {
+        self.data.qpos_mut()
+    }
+
+    pub fn qvel(&self) -> &[f64] {
+        self.data.qvel()
+    }
+
+    pub fn qvel_mut(&mut self) -> &mut [f64] {
+        self.data.qvel_mut()
+    }
+
+    /// Generalized forces applied on top of everything else; quadnav's PD torques go here.
+    pub fn qfrc_applied_mut(&mut self) -> &mut [f64] {
+        self.data.qfrc_applied_mut()
+    }
+
+    pub fn qacc(&self) -> &[f64] {
+        self.data.qacc()
+    }
+
+    /// World position of a body's frame.
+    pub fn body_pos(&self, body: usize) -> [f64; 3] {
+        self.data.xpos()[body]
+    }
+
+    /// World orientation of a body's frame, as a (w, x, y, z) quaternion.
+    pub fn body_quat(&self, body: usize) -> [f64; 4] {
+        self.data.xquat()[body]
+    }
+
+    /// World position of a joint's anchor.
+    pub fn joint_anchor(&self, joint: usize) -> [f64; 3] {
+        self.data.xanchor()[joint]
+    }
+
+    pub fn geom_pos(&self, geom: usize) -> [f64; 3] {
+        self.data.geom_xpos()[geom]
+    }
+
+    /// Geom pairs in contact now.
+    pub fn contacts(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        self.data.contact().iter().map(|c| (c.geom[0] as usize, c.geom[1] as usize))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const BALL: &str = "<mujoco><worldbody><geom type='plane' size='5 5 1'/>\
+        <body pos='0 0 1'><freejoint/><geom size='0.1'/></body></worldbody></mujoco>";
+
+    #[test]
+    fn a_dropped_ball_comes_to_rest_on_the_floor() {
+        let model = Model::from_mjcf(BALL).unwrap();
+        let mut sim = Sim::new(&model);
+        for _ in 0..1000 {
+            sim.step().unwrap();
+        }
+        let z = sim.qpos()[2];
+        assert!((z - 0.1).abs() < 0.01, "ball rests at z = {z}");
+        assert!(sim.contacts().count() >= 1);
+    }
+
+    #[test]
+    fn load_errors_are_one_line() {
+        let err = Model::from_mjcf("<mujoco><worldbody><body><geom size='-1'/></body></worldbody></mujoco>")
+            .unwrap_err()
+            .to_string();
+        assert!(!err.contains('\n'), "{err}");
+        assert!(err.contains("size"), "{err}");
+        let err = Model::from_file(Path::new("/nonexistent/robot.xml")).unwrap_err().to_string();
+        assert!(err.starts_with("cannot read /nonexistent/robot.xml"), "{err}");
+    }
+
+    #[test]
+    fn absurd_velocities_are_reported_as_divergence() {
+        let model = Model::from_mjcf(BALL).unwrap();
+        let mut sim = Sim::new(&model);
+        sim.qvel_mut()[3] = 1.0e6;
+        assert!(matches!(sim.step(), Err(PhysicsError::Diverged { .. })));
+        sim.reset();
+        sim.qvel_mut()[0] = f64::NAN;
+        assert!(matches!(sim.step(), Err(PhysicsError::Diverged { .. })));
+    }
+
+    #[test]
+    fn actuation_can_be_switched_off() {
+        let xml = "<mujoco><worldbody><body><joint name='j' type='hinge'/><geom size='0.1' pos='0.2 0 0'/>\
+            </body></worldbody><actuator><motor joint='j'/></actuator></mujoco>";
+        let model = Model::from_mjcf(xml).unwrap().without_actuation();
+        let flags = model.raw().opt().disableflags;
+        assert_ne!(flags & MjtDisableBit::mjDSBL_ACTUATION as i32, 0);
+    }
+}

@@ -1,0 +1,165 @@
+//! A robot in a world, driven by quadnav's own joint PD (DESIGN §3):
+//! `tau = Kp (q_target - q) - Kd qdot`, clipped to the motor's limit, applied as generalized
+//! forces whatever actuators the file declared.
+
+use mujoco_rs::prelude::MjtJoint;
+use quadnav_physics::math::{Quat, Vec3, rotate_inverse};
+use quadnav_physics::{Model, PhysicsError, Sim};
+
+use crate::robot::{Robot, RobotError};
+
+pub struct RobotSim {
+    sim: Sim,
+    base_body: usize,
+    base_qpos: usize,
+    base_dof: usize,
+    qpos_adr: [usize; 12],
+    dof_adr: [usize; 12],
+    foot_geoms: [usize; 4],
+    default_pose: [f64; 12],
+    standing_height: f64,
+    /// Gains and limits in use; the environment randomizes them per episode.
+    pub kp: [f64; 12],
+    pub kd: [f64; 12],
+    pub torque_limit: [f64; 12],
+    torques: [f64; 12],
+}
+
+impl RobotSim {
+    /// Binds `robot` to a compiled scene that contains it (see [`Robot::compile`]).
+    pub fn new(robot: &Robot, model: &Model) -> Result<Self, RobotError> {
+        let raw = model.raw();
+        let missing = |what: &str, name: &str| RobotError::NotAQuadruped(format!("the scene has no {what} '{name}'"));
+        let joint = |name: &str| model.id(quadnav_physics::MjtObjBase::mjOBJ_JOINT, name).ok_or_else(|| missing("joint", name));
+        let base_body = model.body_id(&robot.base_body).ok_or_else(|| missing("body", &robot.base_body))?;
+        let free = (0..raw.ffi().njnt as usize)
+            .find(|&j| raw.jnt_type()[j] == MjtJoint::mjJNT_FREE && raw.jnt_bodyid()[j] as usize == base_body)
+            .ok_or_else(|| missing("free joint on", &robot.base_body))?;
+        let mut qpos_adr = [0; 12];
+        let mut dof_adr = [0; 12];
+        for (i, name) in robot.joints.iter().enumerate() {
+            let j = joint(name)?;
+            qpos_adr[i] = raw.jnt_qposadr()[j] as usize;
+            dof_adr[i] = raw.jnt_dofadr()[j] as usize;
+        }
+        let geom_body = raw.geom_bodyid();
+        let mut foot_geoms = [0; 4];
+        for (i, foot) in robot.feet.iter().enumerate() {
+            let body = model.body_id(&foot.body).ok_or_else(|| missing("body", &foot.body))?;
+            foot_geoms[i] = (0..geom_body.len())
+                .filter(|&g| geom_body[g] as usize == body)
+                .nth(foot.geom_in_body)
+                .ok_or_else(|| missing("foot geom in", &foot.body))?;
+        }
+        let mut robot_sim = Self {
+            sim: Sim::new(model),
+            base_body,
+            base_qpos: raw.jnt_qposadr()[free] as usize,
+            base_dof: raw.jnt_dofadr()[free] as usize,
+            qpos_adr,
+            dof_adr,
+            foot_geoms,
+            default_pose: robot.default_pose,
+            standing_height: robot.standing_height,
+            kp: robot.kp,
+            kd: robot.kd,
+            torque_limit: robot.torque_limit,
+            torques: [0.0; 12],
+        };
+        robot_sim.reset_standing([0.0, 0.0], 0.0, 0.0);
+        Ok(robot_sim)
+    }
+
+    /// Puts the robot in its default pose at rest, heading `yaw`, feet `clearance` metres
+    /// above z = 0 at (x, y).
+    pub fn reset_standing(&mut self, xy: [f64; 2], yaw: f64, clearance: f64) {
+        self.sim.reset();
+        let (s, c) = (0.5 * yaw).sin_cos();
+        let base = [xy[0], xy[1], self.standing_height + clearance, c, 0.0, 0.0, s];
+        let adr = self.base_qpos;
+        let q = self.sim.qpos_mut();
+        q[adr..adr + 7].copy_from_slice(&base);
+        for i in 0..12 {
+            q[self.qpos_adr[i]] = self.default_pose[i];
+        }
+        self.torques = [0.0; 12];
+        self.sim.forward();
+    }
+
+    /// One physics step with the PD tracking `targets` (absolute joint angles, canonical order).
+    pub fn step(&mut self, targets: &[f64; 12]) -> Result<(), PhysicsError> {
+        let q = self.joint_pos();
+        let qd = self.joint_vel();
+        for i in 0..12 {
+            let tau = self.kp[i] * (targets[i] - q[i]) - self.kd[i] * qd[i];
+            self.torques[i] = tau.clamp(-self.torque_limit[i], self.torque_limit[i]);
+        }
+        let (dofs, torques) = (self.dof_adr, self.torques);
+        let applied = self.sim.qfrc_applied_mut();
+        for i in 0..12 {
+            applied[dofs[i]] = torques[i];
+        }
+        self.sim.step()
+    }
+
+    pub fn default_pose(&self) -> &[f64; 12] {
+        &self.default_pose
+    }
+
+    pub fn standing_height(&self) -> f64 {
+        self.standing_height
+    }
+
+    /// Joint angles in canonical order.
+    pub fn joint_pos(&self) -> [f64; 12] {
+        let q = self.sim.qpos();
+        self.qpos_adr.map(|a| q[a])
+    }
+
+    pub fn joint_vel(&self) -> [f64; 12] {
+        let v = self.sim.qvel();
+        self.dof_adr.map(|a| v[a])
+    }
+
+    pub fn joint_acc(&self) -> [f64; 12] {
+        let a = self.sim.qacc();
+        self.dof_adr.map(|d| a[d])
+    }
+
+    /// The torques the PD applied in the last step.
+    pub fn torques(&self) -> &[f64; 12] {
+        &self.torques
+    }
+
+    pub fn base_pos(&self) -> Vec3 {
+        self.sim.body_pos(self.base_body)
+    }
+
+    pub fn base_quat(&self) -> Quat {
+        self.sim.body_quat(self.base_body)
+    }
+
+    /// Base linear velocity in the base frame (a free joint's qvel holds it in the world frame).
+    pub fn base_lin_vel(&self) -> Vec3 {
+        let v = &self.sim.qvel()[self.base_dof..self.base_dof + 3];
+        rotate_inverse(self.base_quat(), [v[0], v[1], v[2]])
+    }
+
+    /// Base angular velocity in the base frame (a free joint's qvel holds it that way already).
+    pub fn base_ang_vel(&self) -> Vec3 {
+        let w = &self.sim.qvel()[self.base_dof + 3..self.base_dof + 6];
+        [w[0], w[1], w[2]]
+    }
+
+    pub fn foot_geoms(&self) -> &[usize; 4] {
+        &self.foot_geoms
+    }
+
+    pub fn sim(&self) -> &Sim {
+        &self.sim
+    }
+
+    pub fn sim_mut(&mut self) -> &mut Sim {
+        &mut self.sim
+    }
+}
