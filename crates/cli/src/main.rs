@@ -1,1 +1,60 @@
-fn main() {}
+//! `quadnav`: the command-line entry point of the navigation stack.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod bench;
+mod demo;
+mod robot;
+
+#[derive(Parser)]
+#[command(
+    name = "quadnav",
+    version,
+    about = "Visual navigation for quadrupeds of any shape: one locomotion policy for many bodies, \
+             a NoMaD planner, and the loop that joins them (MuJoCo, Rust).",
+    long_about = None,
+    after_help = "Start with `quadnav demo`. Robots are named `go2`, `a1`, `seed:N` (a body drawn from the \
+                  paper's morphology ranges) or a path to an MJCF or URDF file."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the main end-to-end job on embedded defaults and write a report to OUT/demo/.
+    Demo {
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+    },
+    /// Build, inspect and check quadrupeds.
+    Robot {
+        #[command(subcommand)]
+        command: robot::RobotCommand,
+    },
+    /// Measure speed; prints JSON.
+    Bench {
+        #[command(subcommand)]
+        command: bench::BenchCommand,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Demo { out } => demo::run(&out),
+        Command::Robot { command } => robot::run(command),
+        Command::Bench { command } => bench::run(command),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

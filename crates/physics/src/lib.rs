@@ -8,8 +8,8 @@
 use std::path::Path;
 use std::sync::{Arc, Once};
 
-pub use mujoco_rs::prelude::{MjModel, MjtGeom, MjtJoint, MjtObjBase};
 use mujoco_rs::prelude::*;
+pub use mujoco_rs::prelude::{MjModel, MjtGeom, MjtJoint, MjtObjBase};
 
 pub mod math;
 
@@ -75,7 +75,10 @@ impl Model {
     pub fn from_file(path: &Path) -> Result<Self, PhysicsError> {
         quiet_mujoco();
         if let Err(e) = std::fs::metadata(path) {
-            return Err(PhysicsError::Io { path: path.display().to_string(), reason: e.to_string() });
+            return Err(PhysicsError::Io {
+                path: path.display().to_string(),
+                reason: e.to_string(),
+            });
         }
         let raw = MjModel::from_xml(path).map_err(|e| PhysicsError::Load(one_line(&e.to_string())))?;
         Ok(Self { raw: Arc::new(raw) })
@@ -121,7 +124,10 @@ pub struct Sim {
 impl Sim {
     pub fn new(model: &Model) -> Self {
         let data = MjData::new(model.raw.clone());
-        Self { model: model.clone(), data }
+        Self {
+            model: model.clone(),
+            data,
+        }
     }
 
     pub fn model(&self) -> &Model {
@@ -153,15 +159,22 @@ impl Sim {
     }
 
     fn diverged(&self, reason: &str) -> PhysicsError {
-        PhysicsError::Diverged { time: self.data.time(), reason: reason.to_string() }
+        PhysicsError::Diverged {
+            time: self.data.time(),
+            reason: reason.to_string(),
+        }
     }
 
     fn instability_warnings(&self) -> i32 {
         let w = self.data.warning();
-        [MjtWarning::mjWARN_BADQPOS, MjtWarning::mjWARN_BADQVEL, MjtWarning::mjWARN_BADQACC]
-            .iter()
-            .map(|&kind| w[kind as usize].number)
-            .sum()
+        [
+            MjtWarning::mjWARN_BADQPOS,
+            MjtWarning::mjWARN_BADQVEL,
+            MjtWarning::mjWARN_BADQACC,
+        ]
+        .iter()
+        .map(|&kind| w[kind as usize].number)
+        .sum()
     }
 
     /// Recomputes positions, velocities and contacts after the state was written by hand.
@@ -215,7 +228,10 @@ impl Sim {
 
     /// Geom pairs in contact now.
     pub fn contacts(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
-        self.data.contact().iter().map(|c| (c.geom[0] as usize, c.geom[1] as usize))
+        self.data
+            .contact()
+            .iter()
+            .map(|c| (c.geom[0] as usize, c.geom[1] as usize))
     }
 }
 
@@ -245,7 +261,9 @@ mod tests {
             .to_string();
         assert!(!err.contains('\n'), "{err}");
         assert!(err.contains("size"), "{err}");
-        let err = Model::from_file(Path::new("/nonexistent/robot.xml")).unwrap_err().to_string();
+        let err = Model::from_file(Path::new("/nonexistent/robot.xml"))
+            .unwrap_err()
+            .to_string();
         assert!(err.starts_with("cannot read /nonexistent/robot.xml"), "{err}");
     }
 

@@ -16,42 +16,72 @@ const XML_BUFFER: usize = 1 << 22;
 
 /// Loads a robot from an MJCF or URDF file.
 pub fn load(path: &Path) -> Result<Robot, RobotError> {
-    let load_error = |reason: String| RobotError::Physics(quadnav_physics::PhysicsError::Load(reason));
     std::fs::metadata(path).map_err(|e| {
-        RobotError::Physics(quadnav_physics::PhysicsError::Io { path: path.display().to_string(), reason: e.to_string() })
+        RobotError::Physics(quadnav_physics::PhysicsError::Io {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })
     })?;
-    let mut spec = MjSpec::from_xml(path).map_err(|e| load_error(one_line(&e.to_string())))?;
-    let is_urdf = std::fs::read_to_string(path).map(|t| t.contains("<robot")).unwrap_or(false) && !has_free_joint(&spec);
-    if is_urdf {
-        let root = spec
-            .world_body_mut()
-            .body_iter_mut()
-            .next()
-            .ok_or_else(|| RobotError::NotAQuadruped("the file has no links".into()))?;
+    let spec = MjSpec::from_xml(path).map_err(load_error)?;
+    let name = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_else(|| "robot".into());
+    from_spec(spec, &name, Origin::File(path.display().to_string()))
+}
+
+/// Loads a robot from MJCF or URDF text, for models embedded in the binary.
+pub fn load_text(name: &str, text: &str) -> Result<Robot, RobotError> {
+    let spec = MjSpec::from_xml_string(text).map_err(load_error)?;
+    from_spec(spec, name, Origin::File(format!("{name} (embedded)")))
+}
+
+fn from_spec(mut spec: MjSpec, name: &str, origin: Origin) -> Result<Robot, RobotError> {
+    // MuJoCo fixes a URDF's root link to the world; a robot needs a floating base.
+    if !has_free_joint(&spec)
+        && let Some(root) = spec.world_body_mut().body_iter_mut().next()
+        && root.joint_iter(false).next().is_none()
+    {
         root.add_free_joint();
     }
-    spec.compile().map_err(|e| load_error(one_line(&e.to_string())))?;
-    let mjcf = spec.save_xml_string(XML_BUFFER).map_err(|e| load_error(one_line(&e.to_string())))?;
-    let name = path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "robot".into());
-    Robot::describe(&name, Origin::File(path.display().to_string()), None, mjcf, (1.0, 1.0))
+    spec.compile().map_err(load_error)?;
+    let mjcf = spec.save_xml_string(XML_BUFFER).map_err(load_error)?;
+    Robot::describe(name, origin, None, mjcf, (1.0, 1.0))
+}
+
+fn load_error(e: impl std::fmt::Display) -> RobotError {
+    RobotError::Physics(quadnav_physics::PhysicsError::Load(one_line(&e.to_string())))
 }
 
 fn has_free_joint(spec: &MjSpec) -> bool {
-    spec.joint_iter().any(|j| j.type_() == mujoco_rs::prelude::MjtJoint::mjJNT_FREE)
+    spec.joint_iter()
+        .any(|j| j.type_() == mujoco_rs::prelude::MjtJoint::mjJNT_FREE)
 }
 
 fn one_line(message: &str) -> String {
-    message.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join("; ")
+    message
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
 }
 
 /// A generated robot from its morphology, validated against the paper's ranges.
 pub fn generated(name: &str, origin: Origin, morphology: Morphology) -> Result<Robot, RobotError> {
     morphology.validate()?;
     let mjcf = builder::mjcf(name, &morphology);
-    Robot::describe(name, origin, Some(morphology), mjcf, (morphology.motor_p_gain, morphology.motor_d_gain))
+    Robot::describe(
+        name,
+        origin,
+        Some(morphology),
+        mjcf,
+        (morphology.motor_p_gain, morphology.motor_d_gain),
+    )
 }
 
-/// Resolves what a user typed: `go2`, `a1`, `seed:N` (a sampled body) or a path to a file.
+/// Resolves what a user typed: `go2`, `a1`, `seed:N` (a sampled body), a morphology as a JSON
+/// file (the fields of [`Morphology`]), or a path to an MJCF or URDF file.
 pub fn resolve(what: &str) -> Result<Robot, RobotError> {
     if let Some(m) = presets::by_name(what) {
         return generated(what, Origin::Preset(what.to_string()), m);
@@ -61,6 +91,21 @@ pub fn resolve(what: &str) -> Result<Robot, RobotError> {
         return sampled(seed);
     }
     let path = Path::new(what);
+    if path.extension().is_some_and(|e| e == "json") {
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            RobotError::Physics(quadnav_physics::PhysicsError::Io {
+                path: what.to_string(),
+                reason: e.to_string(),
+            })
+        })?;
+        let morphology: Morphology =
+            serde_json::from_str(&text).map_err(|e| RobotError::BadMorphologyFile(format!("{what}: {e}")))?;
+        let name = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
+        return generated(&name, Origin::Morphology, morphology);
+    }
     if path.extension().is_some() || path.exists() {
         return load(path);
     }
@@ -69,5 +114,9 @@ pub fn resolve(what: &str) -> Result<Robot, RobotError> {
 
 /// The body the sampler draws for `seed`.
 pub fn sampled(seed: u64) -> Result<Robot, RobotError> {
-    generated(&format!("sampled_{seed}"), Origin::Sampled { seed }, Morphology::sample(seed))
+    generated(
+        &format!("sampled_{seed}"),
+        Origin::Sampled { seed },
+        Morphology::sample(seed),
+    )
 }

@@ -17,4 +17,4 @@ pub mod sim;
 
 pub use morphology::{Morphology, MorphologyError, RANGES};
 pub use robot::{FLAT_GROUND, Foot, Origin, Robot, RobotError, canonical_joint};
-pub use sim::RobotSim;
+pub use sim::{RobotSim, StandReport, stand_test};

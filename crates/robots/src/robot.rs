@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 
 use mujoco_rs::prelude::{MjtGeomBase, MjtJoint};
 use quadnav_physics::math::{norm, sub};
-use quadnav_physics::{Model, MjtObjBase, Sim};
+use quadnav_physics::{MjtObjBase, Model, Sim};
 use serde::{Deserialize, Serialize};
 
 use crate::Morphology;
@@ -82,7 +82,10 @@ pub fn standing_pose(thigh_length: f64, calf_length: f64, foot_x: f64) -> (f64, 
     let knee_interior = ((a * a + b * b - d * d) / (2.0 * a * b)).clamp(-1.0, 1.0).acos();
     let thigh_from_foot_line = ((a * a + d * d - b * b) / (2.0 * a * d)).clamp(-1.0, 1.0).acos();
     let foot_line = (-foot_x).atan2(h);
-    (foot_line + thigh_from_foot_line, -(std::f64::consts::PI - knee_interior))
+    (
+        foot_line + thigh_from_foot_line,
+        -(std::f64::consts::PI - knee_interior),
+    )
 }
 
 /// Where a robot came from.
@@ -137,7 +140,9 @@ pub enum RobotError {
     Morphology(#[from] crate::MorphologyError),
     #[error("not a 12-joint quadruped: {0}")]
     NotAQuadruped(String),
-    #[error("unknown robot '{0}': expected go2, a1, a path to an MJCF or URDF file, or a seed")]
+    #[error("not a morphology: {0}")]
+    BadMorphologyFile(String),
+    #[error("unknown robot '{0}': expected go2, a1, seed:N, a morphology .json, or an MJCF or URDF file")]
     Unknown(String),
 }
 
@@ -148,7 +153,10 @@ fn not_quadruped(msg: impl Into<String>) -> RobotError {
 /// The leg a joint name points to, from tokens like `FL`, `LF`, `front_left`, `lh` (left hind).
 fn leg_from_name(name: &str) -> Option<usize> {
     let lower = name.to_ascii_lowercase();
-    let tokens: Vec<&str> = lower.split(|c: char| !c.is_ascii_alphanumeric()).filter(|t| !t.is_empty()).collect();
+    let tokens: Vec<&str> = lower
+        .split(|c: char| !c.is_ascii_alphanumeric())
+        .filter(|t| !t.is_empty())
+        .collect();
     let code = |t: &str| match t {
         "fl" | "lf" => Some(0),
         "fr" | "rf" => Some(1),
@@ -190,9 +198,16 @@ impl Robot {
         let jnt_type = raw.jnt_type();
         let jnt_body = raw.jnt_bodyid();
         let parent = raw.body_parentid();
-        let joint_name = |j: usize| model.name(MjtObjBase::mjOBJ_JOINT, j).map(str::to_string).unwrap_or(format!("joint {j}"));
+        let joint_name = |j: usize| {
+            model
+                .name(MjtObjBase::mjOBJ_JOINT, j)
+                .map(str::to_string)
+                .unwrap_or(format!("joint {j}"))
+        };
 
-        let free: Vec<usize> = (0..jnt_type.len()).filter(|&j| jnt_type[j] == MjtJoint::mjJNT_FREE).collect();
+        let free: Vec<usize> = (0..jnt_type.len())
+            .filter(|&j| jnt_type[j] == MjtJoint::mjJNT_FREE)
+            .collect();
         let base = match free.as_slice() {
             [j] => jnt_body[*j] as usize,
             [] => return Err(not_quadruped("no free joint: the base must be a floating body")),
@@ -203,11 +218,19 @@ impl Robot {
             .map(joint_name)
             .collect();
         if !others.is_empty() {
-            return Err(not_quadruped(format!("ball or slide joints ({}) where only hinges are expected", others.join(", "))));
+            return Err(not_quadruped(format!(
+                "ball or slide joints ({}) where only hinges are expected",
+                others.join(", ")
+            )));
         }
-        let hinges: Vec<usize> = (0..jnt_type.len()).filter(|&j| jnt_type[j] == MjtJoint::mjJNT_HINGE).collect();
+        let hinges: Vec<usize> = (0..jnt_type.len())
+            .filter(|&j| jnt_type[j] == MjtJoint::mjJNT_HINGE)
+            .collect();
         if hinges.len() != 12 {
-            return Err(not_quadruped(format!("{} hinge joints; a quadruped has 12, three per leg", hinges.len())));
+            return Err(not_quadruped(format!(
+                "{} hinge joints; a quadruped has 12, three per leg",
+                hinges.len()
+            )));
         }
         let is_ancestor = |a: usize, mut b: usize| {
             while b != 0 {
@@ -219,11 +242,19 @@ impl Robot {
             false
         };
         // Each leg is a chain of three hinges: hip (abduction), thigh, knee, root to tip.
-        let depth = |j: usize| hinges.iter().filter(|&&k| k != j && is_ancestor(jnt_body[k] as usize, jnt_body[j] as usize)).count();
+        let depth = |j: usize| {
+            hinges
+                .iter()
+                .filter(|&&k| k != j && is_ancestor(jnt_body[k] as usize, jnt_body[j] as usize))
+                .count()
+        };
         let mut chains: Vec<Vec<usize>> = Vec::new();
         for &root in hinges.iter().filter(|&&j| depth(j) == 0) {
-            let mut chain: Vec<usize> =
-                hinges.iter().copied().filter(|&k| k == root || is_ancestor(jnt_body[root] as usize, jnt_body[k] as usize)).collect();
+            let mut chain: Vec<usize> = hinges
+                .iter()
+                .copied()
+                .filter(|&k| k == root || is_ancestor(jnt_body[root] as usize, jnt_body[k] as usize))
+                .collect();
             chain.sort_by_key(|&k| depth(k));
             chains.push(chain);
         }
@@ -261,7 +292,10 @@ impl Robot {
             let leg = match named.iter().flatten().next() {
                 Some(&leg) => {
                     if named.iter().flatten().any(|&l| l != leg) {
-                        return Err(not_quadruped(format!("the joint names of one leg disagree: {}", chain_names(chain, &joint_name))));
+                        return Err(not_quadruped(format!(
+                            "the joint names of one leg disagree: {}",
+                            chain_names(chain, &joint_name)
+                        )));
                     }
                     if leg != by_position {
                         return Err(not_quadruped(format!(
@@ -295,7 +329,11 @@ impl Robot {
                 b == knee_body || is_ancestor(knee_body, b)
             };
             let candidates: Vec<usize> = (0..geom_body.len()).filter(|&g| below_knee(g)).collect();
-            let spheres: Vec<usize> = candidates.iter().copied().filter(|&g| geom_type[g] == MjtGeomBase::mjGEOM_SPHERE).collect();
+            let spheres: Vec<usize> = candidates
+                .iter()
+                .copied()
+                .filter(|&g| geom_type[g] == MjtGeomBase::mjGEOM_SPHERE)
+                .collect();
             let pool = if spheres.is_empty() { &candidates } else { &spheres };
             let bottom = |g: usize| in_base(sim.geom_pos(g))[2] - rbound[g];
             let foot = pool
@@ -305,10 +343,21 @@ impl Robot {
                 .ok_or_else(|| not_quadruped(format!("no geom below the knee {} to stand on", joint_name(chain[2]))))?;
             let body = geom_body[foot] as usize;
             let geom_in_body = (0..foot).filter(|&g| geom_body[g] as usize == body).count();
-            let radius = if geom_type[foot] == MjtGeomBase::mjGEOM_SPHERE { geom_size[foot][0] } else { rbound[foot] };
-            feet.push(Foot { body: model.name(MjtObjBase::mjOBJ_BODY, body).unwrap_or_default().to_string(), geom_in_body, radius });
+            let radius = if geom_type[foot] == MjtGeomBase::mjGEOM_SPHERE {
+                geom_size[foot][0]
+            } else {
+                rbound[foot]
+            };
+            feet.push(Foot {
+                body: model.name(MjtObjBase::mjOBJ_BODY, body).unwrap_or_default().to_string(),
+                geom_in_body,
+                radius,
+            });
             if feet.last().unwrap().body.is_empty() {
-                return Err(not_quadruped(format!("the body holding the foot of {} has no name", LEGS[feet.len() - 1])));
+                return Err(not_quadruped(format!(
+                    "the body holding the foot of {} has no name",
+                    LEGS[feet.len() - 1]
+                )));
             }
             thigh_lengths.push(norm(sub(sim.joint_anchor(chain[2]), sim.joint_anchor(chain[1]))));
             calf_lengths.push(norm(sub(sim.geom_pos(foot), sim.joint_anchor(chain[2]))));
@@ -354,8 +403,12 @@ impl Robot {
             .sum();
         let rule = motor_rule(total_mass, thigh_length + calf_length, hip_spacing);
         let actuator_limits = actuator_torque_limits(raw);
-        let torque_limit: [f64; 12] =
-            std::array::from_fn(|i| actuator_limits.get(&canonical[i]).copied().unwrap_or(rule.torque_limit[i % 3]));
+        let torque_limit: [f64; 12] = std::array::from_fn(|i| {
+            actuator_limits
+                .get(&canonical[i])
+                .copied()
+                .unwrap_or(rule.torque_limit[i % 3])
+        });
 
         // Standing height: base at the origin, default pose, lowest foot bottom below it.
         {
@@ -372,13 +425,18 @@ impl Robot {
             .zip(&feet)
             .map(|(_, foot)| {
                 let body = model.body_id(&foot.body).expect("foot body exists");
-                let g = (0..geom_body.len()).filter(|&g| geom_body[g] as usize == body).nth(foot.geom_in_body).unwrap();
+                let g = (0..geom_body.len())
+                    .filter(|&g| geom_body[g] as usize == body)
+                    .nth(foot.geom_in_body)
+                    .unwrap();
                 sim.geom_pos(g)[2] - foot.radius
             })
             .fold(f64::INFINITY, f64::min);
         let standing_height = sim.body_pos(base)[2] - lowest;
 
-        let camera_site = model.id(MjtObjBase::mjOBJ_SITE, "front_camera").map(|_| "front_camera".to_string());
+        let camera_site = model
+            .id(MjtObjBase::mjOBJ_SITE, "front_camera")
+            .map(|_| "front_camera".to_string());
         Ok(Self {
             name: name.to_string(),
             origin,
@@ -410,7 +468,10 @@ impl Robot {
     /// The robot together with `world` (MJCF sections such as `<worldbody>` and `<asset>`
     /// holding ground, terrain or a building) as one MJCF document.
     pub fn scene_mjcf(&self, world: &str) -> String {
-        let end = self.mjcf.rfind("</mujoco>").expect("an MJCF document ends with </mujoco>");
+        let end = self
+            .mjcf
+            .rfind("</mujoco>")
+            .expect("an MJCF document ends with </mujoco>");
         format!("{}{}\n</mujoco>\n", &self.mjcf[..end], world)
     }
 
@@ -431,11 +492,17 @@ fn chain_names(chain: &[usize], joint_name: &impl Fn(usize) -> String) -> String
     chain.iter().map(|&j| joint_name(j)).collect::<Vec<_>>().join(", ")
 }
 
-/// Torque limits that a file's actuators declare, by joint id: the force range where one is
-/// set, else the control range times the gear for plain motors.
+/// Torque limits that a file declares, by joint id: a joint's actuator force range (URDF
+/// `effort` becomes one), else its actuator's force range, else the control range times the
+/// gear for plain motors.
 fn actuator_torque_limits(raw: &quadnav_physics::MjModel) -> BTreeMap<usize, f64> {
     use mujoco_rs::prelude::{MjtBias, MjtTrn};
     let mut limits = BTreeMap::new();
+    for (j, range) in raw.jnt_actfrcrange().iter().enumerate() {
+        if raw.jnt_actfrclimited()[j] && range[1] > range[0] {
+            limits.insert(j, range[0].abs().max(range[1].abs()));
+        }
+    }
     for a in 0..raw.ffi().nu as usize {
         if raw.actuator_trntype()[a] != MjtTrn::mjTRN_JOINT {
             continue;
@@ -446,12 +513,15 @@ fn actuator_torque_limits(raw: &quadnav_physics::MjModel) -> BTreeMap<usize, f64
         let gear = raw.actuator_gear()[a][0].abs();
         let limit = if raw.actuator_forcelimited()[a] && force[1] > force[0] {
             force[0].abs().max(force[1].abs())
-        } else if raw.actuator_ctrllimited()[a] && raw.actuator_biastype()[a] == MjtBias::mjBIAS_NONE && ctrl[1] > ctrl[0] {
+        } else if raw.actuator_ctrllimited()[a]
+            && raw.actuator_biastype()[a] == MjtBias::mjBIAS_NONE
+            && ctrl[1] > ctrl[0]
+        {
             gear * ctrl[0].abs().max(ctrl[1].abs())
         } else {
             continue;
         };
-        limits.insert(joint, limit);
+        limits.entry(joint).or_insert(limit);
     }
     limits
 }

@@ -30,8 +30,14 @@ impl RobotSim {
     pub fn new(robot: &Robot, model: &Model) -> Result<Self, RobotError> {
         let raw = model.raw();
         let missing = |what: &str, name: &str| RobotError::NotAQuadruped(format!("the scene has no {what} '{name}'"));
-        let joint = |name: &str| model.id(quadnav_physics::MjtObjBase::mjOBJ_JOINT, name).ok_or_else(|| missing("joint", name));
-        let base_body = model.body_id(&robot.base_body).ok_or_else(|| missing("body", &robot.base_body))?;
+        let joint = |name: &str| {
+            model
+                .id(quadnav_physics::MjtObjBase::mjOBJ_JOINT, name)
+                .ok_or_else(|| missing("joint", name))
+        };
+        let base_body = model
+            .body_id(&robot.base_body)
+            .ok_or_else(|| missing("body", &robot.base_body))?;
         let free = (0..raw.ffi().njnt as usize)
             .find(|&j| raw.jnt_type()[j] == MjtJoint::mjJNT_FREE && raw.jnt_bodyid()[j] as usize == base_body)
             .ok_or_else(|| missing("free joint on", &robot.base_body))?;
@@ -162,4 +168,45 @@ impl RobotSim {
     pub fn sim_mut(&mut self) -> &mut Sim {
         &mut self.sim
     }
+}
+
+/// The outcome of [`stand_test`].
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct StandReport {
+    pub seconds: f64,
+    /// Base height over the nominal standing height: the worst after the first 0.5 s, and at the end.
+    pub worst_height_ratio: f64,
+    pub final_height_ratio: f64,
+    /// Largest tilt of the base from upright over the whole run, degrees.
+    pub max_tilt_deg: f64,
+    pub stands: bool,
+}
+
+/// Drops `robot` from 2 cm onto flat ground in its default pose and lets the nominal PD hold
+/// that pose for `seconds`. It stands when the base stays within 15 % of its nominal height
+/// (after 0.5 s to land) and tilts less than 10°.
+pub fn stand_test(robot: &Robot, seconds: f64) -> Result<StandReport, RobotError> {
+    let model = robot.compile(crate::FLAT_GROUND)?;
+    let mut sim = RobotSim::new(robot, &model)?;
+    sim.reset_standing([0.0, 0.0], 0.3, 0.02);
+    let targets = *sim.default_pose();
+    let steps = (seconds / model.timestep()).round() as usize;
+    let settle = (0.5 / model.timestep()).round() as usize;
+    let (mut worst_ratio, mut max_tilt) = (1.0f64, 0.0f64);
+    for step in 0..steps {
+        sim.step(&targets)?;
+        max_tilt = max_tilt.max(quadnav_physics::math::tilt(sim.base_quat()).to_degrees());
+        let ratio = sim.base_pos()[2] / robot.standing_height;
+        if step >= settle && (ratio - 1.0).abs() > (worst_ratio - 1.0).abs() {
+            worst_ratio = ratio;
+        }
+    }
+    let final_height_ratio = sim.base_pos()[2] / robot.standing_height;
+    Ok(StandReport {
+        seconds,
+        worst_height_ratio: worst_ratio,
+        final_height_ratio,
+        max_tilt_deg: max_tilt,
+        stands: (worst_ratio - 1.0).abs() < 0.15 && max_tilt < 10.0,
+    })
 }

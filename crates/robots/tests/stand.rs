@@ -1,45 +1,21 @@
 //! Every robot quadnav can build or load must stand: dropped in its default pose with the
-//! nominal PD holding the default targets, it stays up on flat ground for 3 s.
+//! nominal PD holding the default targets, it stays up on flat ground for 3 s (base height
+//! within 15 % of nominal, tilt under 10°).
 
 use std::path::PathBuf;
 
-use quadnav_physics::math::tilt;
 use quadnav_robots::external::{load, resolve, sampled};
-use quadnav_robots::{FLAT_GROUND, Robot, RobotSim};
+use quadnav_robots::{Robot, stand_test};
 
 fn menagerie(file: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets/robots/menagerie").join(file)
-}
-
-/// Drops the robot from 2 cm and returns the worst height ratio and tilt (degrees) seen after
-/// the first 0.5 s, or a reason it failed.
-fn stand(robot: &Robot) -> Result<(f64, f64), String> {
-    let model = robot.compile(FLAT_GROUND).map_err(|e| e.to_string())?;
-    let mut sim = RobotSim::new(robot, &model).map_err(|e| e.to_string())?;
-    sim.reset_standing([0.0, 0.0], 0.3, 0.02);
-    let targets = *sim.default_pose();
-    let (mut worst_ratio, mut worst_tilt) = (1.0f64, 0.0f64);
-    for step in 0..600 {
-        sim.step(&targets).map_err(|e| e.to_string())?;
-        let tilt_deg = tilt(sim.base_quat()).to_degrees();
-        worst_tilt = worst_tilt.max(tilt_deg);
-        if step >= 100 {
-            let ratio = sim.base_pos()[2] / robot.standing_height;
-            if (ratio - 1.0).abs() > (worst_ratio - 1.0).abs() {
-                worst_ratio = ratio;
-            }
-        }
-    }
-    Ok((worst_ratio, worst_tilt))
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../assets/robots/menagerie")
+        .join(file)
 }
 
 fn assert_stands(robot: &Robot) {
-    let (ratio, tilt_deg) = stand(robot).unwrap_or_else(|e| panic!("{}: {e}", robot.name));
-    assert!(
-        (ratio - 1.0).abs() < 0.15 && tilt_deg < 10.0,
-        "{} fell: height ratio {ratio:.3}, tilt {tilt_deg:.1}°",
-        robot.name
-    );
+    let report = stand_test(robot, 3.0).unwrap_or_else(|e| panic!("{}: {e}", robot.name));
+    assert!(report.stands, "{} fell: {report:?}", robot.name);
 }
 
 #[test]
@@ -58,13 +34,16 @@ fn menagerie_go2_and_a1_stand() {
 
 #[test]
 fn a_hundred_sampled_morphologies_stand() {
-    let mut failures = Vec::new();
-    for seed in 0..100 {
-        let robot = sampled(seed).unwrap();
-        match stand(&robot) {
-            Ok((ratio, tilt_deg)) if (ratio - 1.0).abs() < 0.15 && tilt_deg < 10.0 => {}
-            outcome => failures.push(format!("seed {seed}: {outcome:?}")),
-        }
-    }
-    assert!(failures.is_empty(), "{} of 100 fell:\n{}", failures.len(), failures.join("\n"));
+    let failures: Vec<String> = (0..100)
+        .filter_map(|seed| {
+            let report = stand_test(&sampled(seed).unwrap(), 3.0).unwrap();
+            (!report.stands).then(|| format!("seed {seed}: {report:?}"))
+        })
+        .collect();
+    assert!(
+        failures.is_empty(),
+        "{} of 100 fell:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
 }
