@@ -3,7 +3,8 @@
 //! Everything that touches MuJoCo goes through this crate: loading a model (MJCF or URDF) with a
 //! one-line error instead of MuJoCo's multi-line report, stepping with divergence detection, and
 //! the few state accessors the robots, the environment and the navigation stack need. MuJoCo is
-//! reached through `mujoco-rs`, whose safe API covers all of this; there is no `unsafe` here.
+//! reached through `mujoco-rs`, whose safe API covers nearly all of this; the only `unsafe` blocks
+//! edit values of a simulation's own model copy (terrain heights, friction, mass), each with its reason.
 
 use std::path::Path;
 use std::sync::{Arc, Once};
@@ -115,23 +116,50 @@ impl Model {
 }
 
 /// One model with its own state. Each environment owns one, so a diverged robot is reset alone
-/// (DESIGN §2).
+/// (DESIGN §2), and its copy of the model can be edited in place (terrain heights, friction,
+/// payload) without recompiling.
 pub struct Sim {
-    model: Model,
-    data: MjData<Arc<MjModel>>,
+    data: MjData<Box<MjModel>>,
 }
 
 impl Sim {
     pub fn new(model: &Model) -> Self {
-        let data = MjData::new(model.raw.clone());
-        Self {
-            model: model.clone(),
-            data,
-        }
+        let data = MjData::new(Box::new(MjModel::clone(&model.raw)));
+        Self { data }
     }
 
-    pub fn model(&self) -> &Model {
-        &self.model
+    /// This simulation's own copy of the model.
+    pub fn model(&self) -> &MjModel {
+        self.data.model()
+    }
+
+    pub fn timestep(&self) -> f64 {
+        self.data.model_opt().timestep
+    }
+
+    /// Overwrites a heightfield's elevations (normalized to [0, 1], row-major from -y, as in
+    /// MJCF). Collisions read them directly; nothing needs recompiling.
+    pub fn set_hfield(&mut self, hfield: usize, elevations: &[f32]) {
+        let model = self.data.model();
+        let adr = model.hfield_adr()[hfield] as usize;
+        let n = (model.hfield_nrow()[hfield] * model.hfield_ncol()[hfield]) as usize;
+        assert_eq!(elevations.len(), n, "heightfield {hfield} holds {n} elevations");
+        // SAFETY: only the values of the elevation array change, not its size or any address
+        // or count, which is what `model_mut` requires.
+        let model = unsafe { self.data.model_mut() };
+        model.hfield_data_mut()[adr..adr + n].copy_from_slice(elevations);
+    }
+
+    pub fn set_geom_friction(&mut self, geom: usize, sliding: f64) {
+        // SAFETY: only a value changes, no counts or addresses.
+        let model = unsafe { self.data.model_mut() };
+        model.geom_friction_mut()[geom][0] = sliding;
+    }
+
+    pub fn set_body_mass(&mut self, body: usize, mass: f64) {
+        // SAFETY: only a value changes, no counts or addresses.
+        let model = unsafe { self.data.model_mut() };
+        model.body_mass_mut()[body] = mass;
     }
 
     pub fn time(&self) -> f64 {
@@ -232,6 +260,28 @@ impl Sim {
             .contact()
             .iter()
             .map(|c| (c.geom[0] as usize, c.geom[1] as usize))
+    }
+
+    /// Geom pairs in contact with the force between them (contact frame: normal first).
+    pub fn contact_forces(&self) -> impl Iterator<Item = (usize, usize, [f64; 3])> + '_ {
+        self.data.contact().iter().enumerate().map(|(i, c)| {
+            let f = self.data.contact_force(i);
+            (c.geom[0] as usize, c.geom[1] as usize, [f[0], f[1], f[2]])
+        })
+    }
+
+    /// A geom's linear velocity in the world frame.
+    pub fn geom_lin_vel(&self, geom: usize) -> [f64; 3] {
+        let v = self.data.object_velocity(MjtObjBase::mjOBJ_GEOM, geom, false);
+        [v[3], v[4], v[5]]
+    }
+
+    /// Adds `dv` to the linear velocity of a free joint whose velocity starts at `dof` (a push).
+    pub fn add_velocity(&mut self, dof: usize, dv: [f64; 3]) {
+        let v = self.data.qvel_mut();
+        for k in 0..3 {
+            v[dof + k] += dv[k];
+        }
     }
 }
 

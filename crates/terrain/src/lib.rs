@@ -1,0 +1,246 @@
+//! Terrains for quadnav: tiles ([`tile`]), the MJCF that holds one ([`mjcf`]) and the
+//! game-inspired curriculum over 10 difficulty levels × 20 columns (paper §4.2.2, DESIGN §4).
+
+pub mod mjcf;
+pub mod tile;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+pub use tile::{TerrainKind, Tile};
+
+/// Walking farther than this in an episode promotes a robot one level (half a tile: it reached
+/// the tile's edge from the centre).
+pub const PROMOTION_DISTANCE: f64 = 4.0;
+
+/// Which terrain a robot stands on: a kind at a difficulty. Parsed from names such as `flat`,
+/// `stairs_up`, `boxes:0.5`, or the evaluation variants `stairs_eval` and `boxes_eval`, harder
+/// than the curriculum's top level (the paper evaluates on higher steps and boxes).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TerrainSpec {
+    pub kind: TerrainKind,
+    pub difficulty: f64,
+}
+
+/// Difficulty of the evaluation stairs: 0.26 m steps (the top training level has 0.23 m).
+pub const STAIRS_EVAL_DIFFICULTY: f64 = (0.26 - 0.05) / 0.18;
+/// Difficulty of the evaluation boxes: 0.30 m obstacles (the top training level has 0.25 m).
+pub const BOXES_EVAL_DIFFICULTY: f64 = (0.30 - 0.05) / 0.2;
+
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "unknown terrain '{0}': expected flat, slope_up, slope_down, rough, stairs_up, stairs_down, boxes \
+     (optionally :DIFFICULTY in [0, 1]), stairs_eval or boxes_eval"
+)]
+pub struct UnknownTerrain(pub String);
+
+impl std::str::FromStr for TerrainSpec {
+    type Err = UnknownTerrain;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let unknown = || UnknownTerrain(s.to_string());
+        match s {
+            "stairs_eval" => {
+                return Ok(Self {
+                    kind: TerrainKind::StairsUp,
+                    difficulty: STAIRS_EVAL_DIFFICULTY,
+                });
+            }
+            "stairs_down_eval" => {
+                return Ok(Self {
+                    kind: TerrainKind::StairsDown,
+                    difficulty: STAIRS_EVAL_DIFFICULTY,
+                });
+            }
+            "boxes_eval" => {
+                return Ok(Self {
+                    kind: TerrainKind::Boxes,
+                    difficulty: BOXES_EVAL_DIFFICULTY,
+                });
+            }
+            _ => {}
+        }
+        let (name, difficulty) = match s.split_once(':') {
+            Some((name, d)) => (
+                name,
+                d.parse::<f64>()
+                    .ok()
+                    .filter(|d| (0.0..=1.0).contains(d))
+                    .ok_or_else(unknown)?,
+            ),
+            None => (s, 1.0),
+        };
+        let kind = TerrainKind::ALL
+            .into_iter()
+            .find(|k| k.name() == name)
+            .ok_or_else(unknown)?;
+        Ok(Self { kind, difficulty })
+    }
+}
+
+/// How the curriculum's columns are shared among the four terrain types (paper Fig. 2).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CurriculumConfig {
+    pub levels: usize,
+    pub columns: usize,
+    /// Relative shares of stairs (up and down alternate), boxes, rough and slopes (up and down
+    /// alternate).
+    pub stairs: f64,
+    pub boxes: f64,
+    pub rough: f64,
+    pub slopes: f64,
+    /// New robots start on a level drawn from 0..=max_initial_level.
+    pub max_initial_level: usize,
+}
+
+impl Default for CurriculumConfig {
+    fn default() -> Self {
+        Self {
+            levels: 10,
+            columns: 20,
+            stairs: 1.0,
+            boxes: 1.0,
+            rough: 1.0,
+            slopes: 1.0,
+            max_initial_level: 0,
+        }
+    }
+}
+
+/// The grid of tiles: level `l` (difficulty l / (levels - 1)) by column (terrain type).
+pub struct Curriculum {
+    pub config: CurriculumConfig,
+    column_kinds: Vec<TerrainKind>,
+    tiles: Vec<Tile>,
+}
+
+impl Curriculum {
+    pub fn new(config: CurriculumConfig, seed: u64) -> Self {
+        let column_kinds = column_kinds(&config);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut tiles = Vec::with_capacity(config.levels * config.columns);
+        for level in 0..config.levels {
+            let d = level as f64 / (config.levels.max(2) - 1) as f64;
+            for &kind in &column_kinds {
+                tiles.push(Tile::generate(kind, d, &mut rng));
+            }
+        }
+        Self {
+            config,
+            column_kinds,
+            tiles,
+        }
+    }
+
+    pub fn tile(&self, level: usize, column: usize) -> &Tile {
+        &self.tiles[level * self.config.columns + column]
+    }
+
+    pub fn column_kind(&self, column: usize) -> TerrainKind {
+        self.column_kinds[column]
+    }
+
+    pub fn initial_level(&self, rng: &mut impl Rng) -> usize {
+        rng.random_range(0..=self.config.max_initial_level.min(self.config.levels - 1))
+    }
+
+    /// The level after an episode: up one when the robot walked more than
+    /// [`PROMOTION_DISTANCE`] (past the top: a random level, so robots keep visiting all of
+    /// them), down one when it walked less than half of what its commands asked for.
+    pub fn next_level(&self, level: usize, walked: f64, commanded: f64, rng: &mut impl Rng) -> usize {
+        if walked > PROMOTION_DISTANCE {
+            if level + 1 >= self.config.levels {
+                rng.random_range(0..self.config.levels)
+            } else {
+                level + 1
+            }
+        } else if walked < 0.5 * commanded {
+            level.saturating_sub(1)
+        } else {
+            level
+        }
+    }
+}
+
+/// Columns per type in proportion to the shares (largest remainders), then interleaved so that
+/// neighbouring columns differ.
+fn column_kinds(config: &CurriculumConfig) -> Vec<TerrainKind> {
+    let shares = [config.stairs, config.boxes, config.rough, config.slopes];
+    let total: f64 = shares.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+    let exact: Vec<f64> = shares.iter().map(|s| s / total * config.columns as f64).collect();
+    let mut counts: Vec<usize> = exact.iter().map(|e| e.floor() as usize).collect();
+    let mut order: Vec<usize> = (0..4).collect();
+    order.sort_by(|&a, &b| (exact[b] - exact[b].floor()).total_cmp(&(exact[a] - exact[a].floor())));
+    for &i in order.iter().cycle().take(config.columns - counts.iter().sum::<usize>()) {
+        counts[i] += 1;
+    }
+    let mut kinds = Vec::with_capacity(config.columns);
+    let mut used = [0usize; 4];
+    while kinds.len() < config.columns {
+        for t in 0..4 {
+            if used[t] < counts[t] {
+                let alternate = used[t] % 2 == 1;
+                kinds.push(match (t, alternate) {
+                    (0, false) => TerrainKind::StairsUp,
+                    (0, true) => TerrainKind::StairsDown,
+                    (1, _) => TerrainKind::Boxes,
+                    (2, _) => TerrainKind::Rough,
+                    (_, false) => TerrainKind::SlopeUp,
+                    (_, true) => TerrainKind::SlopeDown,
+                });
+                used[t] += 1;
+            }
+        }
+    }
+    kinds
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_hundred_tiles_with_the_four_types_sharing_the_columns() {
+        let c = Curriculum::new(CurriculumConfig::default(), 1);
+        assert_eq!(c.tiles.len(), 200);
+        let count = |k: TerrainKind| (0..20).filter(|&col| c.column_kind(col) == k).count();
+        assert_eq!(count(TerrainKind::StairsUp) + count(TerrainKind::StairsDown), 5);
+        assert_eq!(count(TerrainKind::Boxes), 5);
+        assert_eq!(count(TerrainKind::Rough), 5);
+        assert_eq!(count(TerrainKind::SlopeUp) + count(TerrainKind::SlopeDown), 5);
+        assert_eq!(c.tile(0, 0).difficulty, 0.0);
+        assert_eq!(c.tile(9, 0).difficulty, 1.0);
+    }
+
+    #[test]
+    fn promotion_and_demotion() {
+        let c = Curriculum::new(CurriculumConfig::default(), 1);
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        assert_eq!(c.next_level(3, 4.5, 10.0, &mut rng), 4, "walked past the tile edge");
+        assert_eq!(
+            c.next_level(3, 3.0, 10.0, &mut rng),
+            2,
+            "less than half of the commanded 10 m"
+        );
+        assert_eq!(c.next_level(0, 1.0, 10.0, &mut rng), 0, "level 0 is the floor");
+        assert_eq!(
+            c.next_level(3, 3.9, 6.0, &mut rng),
+            3,
+            "between half the command and the promotion distance"
+        );
+        let past_top: Vec<usize> = (0..50).map(|_| c.next_level(9, 5.0, 10.0, &mut rng)).collect();
+        assert!(past_top.iter().all(|&l| l < 10) && past_top.iter().any(|&l| l < 9));
+    }
+
+    #[test]
+    fn terrain_names_parse_and_evaluation_variants_are_harder_than_training() {
+        let s: TerrainSpec = "stairs_eval".parse().unwrap();
+        assert!(tile::step_height(s.difficulty) > tile::step_height(1.0));
+        let b: TerrainSpec = "boxes_eval".parse().unwrap();
+        assert!(tile::obstacle_height(b.difficulty) > tile::obstacle_height(1.0));
+        assert_eq!("rough:0.5".parse::<TerrainSpec>().unwrap().difficulty, 0.5);
+        assert!("lava".parse::<TerrainSpec>().is_err());
+        assert!("rough:7".parse::<TerrainSpec>().is_err());
+    }
+}
