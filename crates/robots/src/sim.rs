@@ -157,6 +157,15 @@ impl RobotSim {
         [w[0], w[1], w[2]]
     }
 
+    pub fn base_body(&self) -> usize {
+        self.base_body
+    }
+
+    /// Adds `dv` (world frame) to the base's linear velocity: a push.
+    pub fn push(&mut self, dv: [f64; 3]) {
+        self.sim.add_velocity(self.base_dof, dv);
+    }
+
     pub fn foot_geoms(&self) -> &[usize; 4] {
         &self.foot_geoms
     }

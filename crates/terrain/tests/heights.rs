@@ -2,7 +2,7 @@
 
 use quadnav_physics::{MjtObjBase, Model, Sim};
 use quadnav_terrain::mjcf::{TERRAIN, elevations, world};
-use quadnav_terrain::tile::{self, PLATFORM_HALF_WIDTH, STEP_DEPTH, TerrainKind, Tile};
+use quadnav_terrain::tile::{self, PLATFORM_HALF_WIDTH, TerrainKind, Tile};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 

@@ -1,0 +1,628 @@
+//! One locomotion environment: a robot with its own MuJoCo model on one terrain tile.
+
+use std::f64::consts::PI;
+use std::sync::Arc;
+
+use quadnav_physics::math::{norm, projected_gravity, rotate, tilt};
+use quadnav_physics::{MjtObjBase, Model};
+use quadnav_robots::external::generated;
+use quadnav_robots::{Morphology, Origin, RANGES, Robot, RobotError, RobotSim};
+use quadnav_terrain::mjcf::{TERRAIN, elevations};
+use quadnav_terrain::{Curriculum, TerrainSpec, Tile};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use crate::config::EnvConfig;
+use crate::obs::{CRITIC, FRAME, FrameInput, NoiseKind, write_frame};
+use crate::rewards::{self, NUM_TERMS, RewardState};
+
+/// Tilt beyond which the robot has fallen (paper Table 2).
+pub const FALL_TILT: f64 = 60.0 * PI / 180.0;
+
+/// Where the bodies come from.
+#[derive(Clone)]
+pub enum RobotSource {
+    /// A new body from paper Table 1a every episode (`resample`), or one per environment.
+    Sampled { resample: bool },
+    /// The same robot everywhere.
+    Fixed(Arc<Robot>),
+}
+
+/// Where the terrain comes from.
+pub enum TerrainSource {
+    Curriculum(Curriculum),
+    /// Every episode gets a fresh tile of this kind and difficulty.
+    Fixed(TerrainSpec),
+}
+
+/// How an episode ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ending {
+    /// Tilted past 60° or the trunk touched the ground.
+    Fell,
+    TimedOut,
+    /// The simulation became unstable and was restarted.
+    Diverged,
+}
+
+/// What an environment reports when one of its episodes ends.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct EpisodeInfo {
+    pub env: usize,
+    pub ending: Ending,
+    pub steps: usize,
+    pub return_: f64,
+    /// Weighted sums of each reward term over the episode, in [`rewards::TERM_NAMES`] order.
+    pub terms: [f64; NUM_TERMS],
+    /// Mean |command - actual| of vx, vy (base frame, m/s) and wz (rad/s).
+    pub tracking_error: [f64; 3],
+    pub walked_m: f64,
+    pub commanded_m: f64,
+    pub level: usize,
+    pub next_level: usize,
+    pub terrain: &'static str,
+    pub robot: String,
+}
+
+/// The shared, read-only part of a batch.
+pub struct Shared {
+    pub config: EnvConfig,
+    pub robots: RobotSource,
+    pub terrain: TerrainSource,
+    pub world_mjcf: String,
+}
+
+/// Geom ids a step needs, resolved once per compiled model.
+struct Geoms {
+    hfield: usize,
+    /// Terrain and frame (world body) geoms.
+    world: Vec<bool>,
+    /// Geoms of the base body: touching the ground ends the episode.
+    base: Vec<bool>,
+    feet: [usize; 4],
+}
+
+pub struct LocoEnv {
+    pub index: usize,
+    rng: ChaCha8Rng,
+    robot: Arc<Robot>,
+    sim: RobotSim,
+    geoms: Geoms,
+    tile: Tile,
+    level: usize,
+    column: usize,
+    base_mass: f64,
+    // Episode state.
+    step: usize,
+    max_steps: usize,
+    command: [f64; 3],
+    command_scale: f64,
+    phase: f64,
+    gait_frequency: f64,
+    actions: [[f64; 12]; 3],
+    prev_joint_vel: [f64; 12],
+    history: Vec<[f32; FRAME]>,
+    friction: f64,
+    payload: f64,
+    gain_factors: (f64, f64),
+    next_push: usize,
+    next_command: usize,
+    start_xy: [f64; 2],
+    commanded_m: f64,
+    air_time: [f64; 4],
+    terms: [f64; NUM_TERMS],
+    return_: f64,
+    tracking_error: [f64; 3],
+    last: RewardState,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    #[error("{0}")]
+    Invalid(String),
+}
+
+fn compile(robot: &Robot, world: &str) -> Result<(RobotSim, Geoms), EnvError> {
+    let model: Model = robot.compile(world)?;
+    let sim = RobotSim::new(robot, &model)?;
+    let raw = model.raw();
+    let ngeom = raw.ffi().ngeom as usize;
+    let body = raw.geom_bodyid();
+    let hfield = model
+        .id(MjtObjBase::mjOBJ_HFIELD, TERRAIN)
+        .ok_or_else(|| EnvError::Invalid("the terrain world has no heightfield".into()))?;
+    let geoms = Geoms {
+        hfield,
+        world: (0..ngeom).map(|g| body[g] == 0).collect(),
+        base: (0..ngeom).map(|g| body[g] as usize == sim.base_body()).collect(),
+        feet: *sim.foot_geoms(),
+    };
+    Ok((sim, geoms))
+}
+
+/// Policy steps in `seconds`, at least one.
+fn policy_steps(seconds: f64, c: &EnvConfig) -> usize {
+    (seconds / (c.decimation as f64 * quadnav_physics::TIMESTEP))
+        .round()
+        .max(1.0) as usize
+}
+
+fn uniform(rng: &mut ChaCha8Rng, range: [f64; 2]) -> f64 {
+    if range[1] > range[0] {
+        rng.random_range(range[0]..range[1])
+    } else {
+        range[0]
+    }
+}
+
+impl LocoEnv {
+    pub fn new(index: usize, shared: &Shared) -> Result<Self, EnvError> {
+        let c = &shared.config;
+        let mut rng = ChaCha8Rng::seed_from_u64(c.seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let robot = match &shared.robots {
+            RobotSource::Sampled { .. } => Arc::new(sampled_robot(&mut rng)?),
+            RobotSource::Fixed(robot) => robot.clone(),
+        };
+        let (sim, geoms) = compile(&robot, &shared.world_mjcf)?;
+        let (level, column, tile) = match &shared.terrain {
+            TerrainSource::Curriculum(cur) => {
+                let column = index % cur.config.columns;
+                let level = cur.initial_level(&mut rng);
+                (level, column, cur.tile(level, column).clone())
+            }
+            TerrainSource::Fixed(spec) => (0, 0, Tile::generate(spec.kind, spec.difficulty, &mut rng)),
+        };
+        let base_mass = sim.sim().model().body_mass()[sim.base_body()];
+        let max_steps = (c.episode_seconds / (c.decimation as f64 * quadnav_physics::TIMESTEP)).round() as usize;
+        let mut env = Self {
+            index,
+            rng,
+            robot,
+            sim,
+            geoms,
+            tile,
+            level,
+            column,
+            base_mass,
+            step: 0,
+            max_steps,
+            command: [0.0; 3],
+            command_scale: 1.0,
+            phase: 0.0,
+            gait_frequency: 0.0,
+            actions: [[0.0; 12]; 3],
+            prev_joint_vel: [0.0; 12],
+            history: vec![[0.0; FRAME]; c.history + 1],
+            friction: 1.0,
+            payload: 0.0,
+            gain_factors: (1.0, 1.0),
+            next_push: 0,
+            next_command: 0,
+            start_xy: [0.0; 2],
+            commanded_m: 0.0,
+            air_time: [0.0; 4],
+            terms: [0.0; NUM_TERMS],
+            return_: 0.0,
+            tracking_error: [0.0; 3],
+            last: RewardState::default(),
+        };
+        env.write_tile();
+        env.reset(shared)?;
+        if c.randomize_start {
+            env.step = env.rng.random_range(0..env.max_steps);
+        }
+        Ok(env)
+    }
+
+    pub fn robot(&self) -> &Robot {
+        &self.robot
+    }
+
+    pub fn level(&self) -> usize {
+        self.level
+    }
+
+    pub fn robot_sim(&self) -> &RobotSim {
+        &self.sim
+    }
+
+    pub fn robot_sim_mut(&mut self) -> &mut RobotSim {
+        &mut self.sim
+    }
+
+    pub fn command(&self) -> [f64; 3] {
+        self.command
+    }
+
+    /// Replaces the command (the navigation stack drives the robot this way); it then holds
+    /// until the next resample, which callers can push back with a long `resample_seconds`.
+    pub fn set_command(&mut self, command: [f64; 3]) {
+        self.command = command;
+    }
+
+    fn write_tile(&mut self) {
+        let data = elevations(&self.tile);
+        self.sim.sim_mut().set_hfield(self.geoms.hfield, &data);
+    }
+
+    /// Starts a new episode: a new body if bodies are resampled, the tile of the current level,
+    /// randomized friction, payload and gains, the robot standing at the tile's centre.
+    pub fn reset(&mut self, shared: &Shared) -> Result<(), EnvError> {
+        let c = &shared.config;
+        if let RobotSource::Sampled { resample: true } = shared.robots {
+            self.robot = Arc::new(sampled_robot(&mut self.rng)?);
+            let (sim, geoms) = compile(&self.robot, &shared.world_mjcf)?;
+            self.sim = sim;
+            self.geoms = geoms;
+            self.base_mass = self.sim.sim().model().body_mass()[self.sim.base_body()];
+            self.write_tile();
+        }
+        match &shared.terrain {
+            TerrainSource::Curriculum(cur) => {
+                let tile = cur.tile(self.level, self.column);
+                if *tile != self.tile {
+                    self.tile = tile.clone();
+                    self.write_tile();
+                }
+            }
+            TerrainSource::Fixed(spec) => {
+                self.tile = Tile::generate(spec.kind, spec.difficulty, &mut self.rng);
+                self.write_tile();
+            }
+        }
+        let d = &c.domain;
+        self.friction = uniform(&mut self.rng, d.friction);
+        self.payload = uniform(&mut self.rng, d.payload);
+        self.gain_factors = (
+            uniform(&mut self.rng, d.gain_factor),
+            uniform(&mut self.rng, d.gain_factor),
+        );
+        let ngeom = self.geoms.world.len();
+        for g in 0..ngeom {
+            self.sim.sim_mut().set_geom_friction(g, self.friction);
+        }
+        let base = self.sim.base_body();
+        self.sim
+            .sim_mut()
+            .set_body_mass(base, (self.base_mass + self.payload).max(0.1 * self.base_mass));
+        for i in 0..12 {
+            self.sim.kp[i] = self.robot.kp[i] * self.gain_factors.0;
+            self.sim.kd[i] = self.robot.kd[i] * self.gain_factors.1;
+        }
+
+        let xy = [self.rng.random_range(-0.3..0.3), self.rng.random_range(-0.3..0.3)];
+        let yaw = self.rng.random_range(-PI..PI);
+        let ground = self.tile.height_at(xy[0], xy[1]);
+        self.sim.reset_standing(xy, yaw, ground + 0.02);
+        self.start_xy = xy;
+
+        let leg = self.robot.thigh_length + self.robot.calf_length;
+        self.command_scale = (leg / c.commands.reference_leg_m).sqrt();
+        self.gait_frequency = c.rewards.gait_frequency / self.command_scale;
+        self.phase = self.rng.random_range(0.0..1.0);
+        self.resample_command(c);
+        self.step = 0;
+        self.next_command = policy_steps(c.commands.resample_seconds, c);
+        self.next_push = policy_steps(uniform(&mut self.rng, d.push_interval), c);
+        self.actions = [[0.0; 12]; 3];
+        self.prev_joint_vel = [0.0; 12];
+        self.commanded_m = 0.0;
+        self.air_time = [0.0; 4];
+        self.terms = [0.0; NUM_TERMS];
+        self.return_ = 0.0;
+        self.tracking_error = [0.0; 3];
+        self.last = self.reward_state(c);
+        let frame = self.frame(c, true);
+        for h in &mut self.history {
+            *h = frame;
+        }
+        Ok(())
+    }
+
+    fn resample_command(&mut self, c: &EnvConfig) {
+        let cc = &c.commands;
+        let s = self.command_scale;
+        if self.rng.random_bool(cc.zero_probability.clamp(0.0, 1.0)) {
+            self.command = [0.0; 3];
+            return;
+        }
+        let vx = self.rng.random_range(cc.vx_min_fraction.min(1.0)..=1.0) * cc.vx_max * s;
+        let sign = if self.rng.random_bool(0.5) { 1.0 } else { -1.0 };
+        self.command = [
+            sign * vx,
+            self.rng.random_range(-1.0..=1.0) * cc.vy_max * s,
+            self.rng.random_range(-1.0..=1.0) * cc.wz_max * s,
+        ];
+    }
+
+    /// One policy step. Writes the new observations and returns the reward and, when the
+    /// episode ended, how (the environment has then already started the next one).
+    pub fn step(
+        &mut self,
+        shared: &Shared,
+        action: &[f32],
+        actor_obs: &mut [f32],
+        critic_obs: &mut [f32],
+    ) -> Result<(f64, Option<EpisodeInfo>), EnvError> {
+        let c = &shared.config;
+        let noise = Normal::new(0.0, c.domain.action_noise.max(0.0)).expect("a valid standard deviation");
+        let mut a = [0.0; 12];
+        for i in 0..12 {
+            let v = f64::from(action[i]);
+            let v = if v.is_finite() {
+                v.clamp(-c.action_clip, c.action_clip)
+            } else {
+                0.0
+            };
+            a[i] = v + noise.sample(&mut self.rng);
+        }
+        self.actions = [a, self.actions[0], self.actions[1]];
+        let default = self.robot.default_pose;
+        let targets: [f64; 12] = std::array::from_fn(|i| default[i] + c.action_scale * a[i]);
+
+        let mut diverged = false;
+        for _ in 0..c.decimation {
+            if self.sim.step(&targets).is_err() {
+                diverged = true;
+                break;
+            }
+        }
+        let dt = c.decimation as f64 * quadnav_physics::TIMESTEP;
+        let (reward, ending) = if diverged {
+            (0.0, Some(Ending::Diverged))
+        } else {
+            self.phase = (self.phase + self.gait_frequency * dt).rem_euclid(1.0);
+            let state = self.reward_state(c);
+            let tilted = tilt(self.sim.base_quat()) > FALL_TILT;
+            let fell = tilted || self.base_touches_ground();
+            let mut state = state;
+            state.fell = fell;
+            let terms = rewards::terms(&state, &c.rewards);
+            let weights = rewards::weights(&c.rewards);
+            let mut reward = 0.0;
+            for k in 0..NUM_TERMS {
+                let r = terms[k] * weights[k] * dt;
+                self.terms[k] += r;
+                reward += r;
+            }
+            if c.rewards.only_positive {
+                reward = reward.max(0.0);
+            }
+            for k in 0..3 {
+                let actual = if k < 2 { state.lin_vel[k] } else { state.ang_vel[2] };
+                self.tracking_error[k] += (self.command[k] - actual).abs();
+            }
+            self.commanded_m += self.command[0].hypot(self.command[1]) * dt;
+            self.last = state;
+            self.step += 1;
+            if self.step == self.next_push {
+                let v = c.domain.push_velocity;
+                let dv = [self.rng.random_range(-v..=v), self.rng.random_range(-v..=v), 0.0];
+                self.sim.push(dv);
+                self.next_push += policy_steps(uniform(&mut self.rng, c.domain.push_interval), c);
+            }
+            if self.step >= self.next_command {
+                self.resample_command(c);
+                self.next_command += policy_steps(c.commands.resample_seconds, c);
+            }
+            let ending = if fell {
+                Some(Ending::Fell)
+            } else if self.step >= self.max_steps {
+                Some(Ending::TimedOut)
+            } else {
+                None
+            };
+            (reward, ending)
+        };
+        self.return_ += reward;
+
+        let info = match ending {
+            Some(ending) => {
+                let info = self.finish(shared, ending);
+                self.reset(shared)?;
+                Some(info)
+            }
+            None => {
+                let frame = self.frame(c, true);
+                self.history.rotate_right(1);
+                self.history[0] = frame;
+                None
+            }
+        };
+        self.write_observations(c, actor_obs, critic_obs);
+        Ok((reward, info))
+    }
+
+    fn finish(&mut self, shared: &Shared, ending: Ending) -> EpisodeInfo {
+        let p = self.sim.base_pos();
+        let walked = (p[0] - self.start_xy[0]).hypot(p[1] - self.start_xy[1]);
+        let steps = self.step.max(1);
+        let next_level = match &shared.terrain {
+            TerrainSource::Curriculum(cur) if ending != Ending::Diverged => {
+                cur.next_level(self.level, walked, self.commanded_m, &mut self.rng)
+            }
+            _ => self.level,
+        };
+        let info = EpisodeInfo {
+            env: self.index,
+            ending,
+            steps: self.step,
+            return_: self.return_,
+            terms: self.terms,
+            tracking_error: self.tracking_error.map(|e| e / steps as f64),
+            walked_m: walked,
+            commanded_m: self.commanded_m,
+            level: self.level,
+            next_level,
+            terrain: self.tile.kind.name(),
+            robot: self.robot.name.clone(),
+        };
+        self.level = next_level;
+        info
+    }
+
+    fn base_touches_ground(&self) -> bool {
+        let g = &self.geoms;
+        self.sim
+            .sim()
+            .contacts()
+            .any(|(a, b)| (g.world[a] && g.base[b]) || (g.world[b] && g.base[a]))
+    }
+
+    /// Reads everything the rewards need from the simulation after a step.
+    fn reward_state(&mut self, c: &EnvConfig) -> RewardState {
+        let dt = c.decimation as f64 * quadnav_physics::TIMESTEP;
+        let g = &self.geoms;
+        let sim = self.sim.sim();
+        let mut foot_force = [0.0; 4];
+        let mut collision = false;
+        for (a, b, f) in sim.contact_forces() {
+            let (world, robot) = if g.world[a] { (a, b) } else { (b, a) };
+            if !g.world[world] || g.world[robot] {
+                continue;
+            }
+            match g.feet.iter().position(|&foot| foot == robot) {
+                Some(i) => foot_force[i] += norm(f),
+                None => collision |= !g.base[robot],
+            }
+        }
+        let foot_contact = foot_force.map(|f| f > 1e-3);
+        let foot_speed_xy = g.feet.map(|foot| {
+            let v = sim.geom_lin_vel(foot);
+            v[0].hypot(v[1])
+        });
+        let mut air_time_at_touchdown = [0.0; 4];
+        for i in 0..4 {
+            if foot_contact[i] {
+                air_time_at_touchdown[i] = if self.air_time[i] > 0.0 {
+                    self.air_time[i] + dt
+                } else {
+                    0.0
+                };
+                self.air_time[i] = 0.0;
+            } else {
+                self.air_time[i] += dt;
+            }
+        }
+        let joint_vel = self.sim.joint_vel();
+        let joint_acc: [f64; 12] = std::array::from_fn(|i| (joint_vel[i] - self.prev_joint_vel[i]) / dt);
+        self.prev_joint_vel = joint_vel;
+        let standing = self.command.iter().all(|v| v.abs() < 1e-9);
+        RewardState {
+            command: self.command,
+            lin_vel: self.sim.base_lin_vel(),
+            ang_vel: self.sim.base_ang_vel(),
+            projected_gravity: projected_gravity(self.sim.base_quat()),
+            joint_pos: self.sim.joint_pos(),
+            default_pose: self.robot.default_pose,
+            joint_acc,
+            torques: *self.sim.torques(),
+            actions: self.actions,
+            foot_force,
+            foot_speed_xy,
+            foot_contact,
+            desired_contact: if standing {
+                [1.0; 4]
+            } else {
+                rewards::trot_contact(self.phase)
+            },
+            air_time_at_touchdown,
+            collision,
+            fell: false,
+        }
+    }
+
+    fn frame(&mut self, c: &EnvConfig, noisy: bool) -> [f32; FRAME] {
+        let o = &c.observation;
+        let level = if noisy { o.level } else { 0.0 };
+        let rng = &mut self.rng;
+        let mut noise = |kind: NoiseKind| {
+            let scale = level
+                * match kind {
+                    NoiseKind::LinVel => o.lin_vel,
+                    NoiseKind::AngVel => o.ang_vel,
+                    NoiseKind::Gravity => o.gravity,
+                    NoiseKind::JointPos => o.joint_pos,
+                    NoiseKind::JointVel => o.joint_vel,
+                };
+            if scale > 0.0 {
+                rng.random_range(-1.0..=1.0) * scale
+            } else {
+                0.0
+            }
+        };
+        let s = &self.last;
+        let input = FrameInput {
+            lin_vel: s.lin_vel,
+            ang_vel: s.ang_vel,
+            gravity: s.projected_gravity,
+            joint_offset: std::array::from_fn(|i| s.joint_pos[i] - s.default_pose[i]),
+            joint_vel: self.prev_joint_vel,
+            command: self.command,
+            last_action: &self.actions[0],
+            phase: self.phase,
+        };
+        let mut out = [0f32; FRAME];
+        write_frame(&mut out, &input, &mut noise);
+        out
+    }
+
+    fn write_observations(&mut self, c: &EnvConfig, actor: &mut [f32], critic: &mut [f32]) {
+        for (h, frame) in self.history.iter().enumerate() {
+            actor[h * FRAME..(h + 1) * FRAME].copy_from_slice(frame);
+        }
+        let clean = self.frame(c, false);
+        critic[..FRAME].copy_from_slice(&clean);
+        let mut p = FRAME;
+        let mut put = |v: f64| {
+            critic[p] = v as f32;
+            p += 1;
+        };
+        let morphology = self.robot.morphology.map(|m| m.to_array()).unwrap_or([f64::NAN; 12]);
+        for (v, r) in morphology.iter().zip(RANGES) {
+            put(if v.is_finite() {
+                2.0 * (v - r.min) / (r.max - r.min) - 1.0
+            } else {
+                0.0
+            });
+        }
+        put(self.friction);
+        put(self.payload);
+        put(self.gain_factors.0);
+        put(self.gain_factors.1);
+        for contact in self.last.foot_contact {
+            put(f64::from(u8::from(contact)));
+        }
+        let sim = self.sim.sim();
+        let q = self.sim.base_quat();
+        for (i, &foot) in self.geoms.feet.iter().enumerate() {
+            let f = sim.geom_pos(foot);
+            let bottom = f[2] - self.robot.feet[i].radius;
+            for dx in [-0.1, 0.0, 0.1] {
+                for dy in [-0.1, 0.0, 0.1] {
+                    // Offsets in the base's heading frame, so "ahead of the foot" means ahead.
+                    let o = rotate(q, [dx, dy, 0.0]);
+                    put(bottom - self.tile.height_at(f[0] + o[0], f[1] + o[1]));
+                }
+            }
+        }
+        let b = self.sim.base_pos();
+        put(b[2] - self.tile.height_at(b[0], b[1]));
+        debug_assert_eq!(p, CRITIC);
+    }
+}
+
+fn sampled_robot(rng: &mut ChaCha8Rng) -> Result<Robot, RobotError> {
+    let seed: u64 = rng.random();
+    generated(
+        &format!("sampled_{seed}"),
+        Origin::Sampled { seed },
+        Morphology::sample(seed),
+    )
+}

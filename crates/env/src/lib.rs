@@ -1,0 +1,132 @@
+//! The vectorized locomotion environment (paper §4.2, DESIGN §3–4).
+//!
+//! A [`VecEnv`] is N independent [`LocoEnv`]s, each a robot with its own body and its own
+//! MuJoCo model and data on one terrain tile, stepped in parallel on all cores. Each has its
+//! own seeded generator and touches nothing shared but read-only data, so a seed gives
+//! bit-identical results whatever the number of threads.
+
+pub mod config;
+pub mod env;
+pub mod obs;
+pub mod rewards;
+
+use std::sync::Arc;
+
+pub use config::EnvConfig;
+pub use env::{Ending, EnvError, EpisodeInfo, LocoEnv, RobotSource, Shared, TerrainSource};
+pub use obs::ObservationLayout;
+use quadnav_terrain::Curriculum;
+use rayon::prelude::*;
+
+pub struct VecEnv {
+    shared: Shared,
+    envs: Vec<LocoEnv>,
+    pub layout: ObservationLayout,
+    /// N × actor size, N × critic size, N.
+    pub actor_obs: Vec<f32>,
+    pub critic_obs: Vec<f32>,
+    pub rewards: Vec<f32>,
+    /// Ended by a fall (no bootstrapping) or by time or divergence (bootstrap with the value).
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    /// Episodes that ended in the last step.
+    pub finished: Vec<EpisodeInfo>,
+    /// Simulations restarted after diverging, since the start.
+    pub divergences: usize,
+}
+
+impl VecEnv {
+    pub fn new(config: EnvConfig) -> Result<Self, EnvError> {
+        if config.num_envs == 0 {
+            return Err(EnvError::Invalid("num_envs must be at least 1".into()));
+        }
+        let robots = match config.robots.as_str() {
+            "sampled" => RobotSource::Sampled { resample: true },
+            "sampled_fixed" => RobotSource::Sampled { resample: false },
+            name => RobotSource::Fixed(Arc::new(quadnav_robots::external::resolve(name)?)),
+        };
+        let terrain = match config.terrain.as_str() {
+            "curriculum" => TerrainSource::Curriculum(Curriculum::new(config.curriculum.clone(), config.seed)),
+            name => TerrainSource::Fixed(
+                name.parse()
+                    .map_err(|e: quadnav_terrain::UnknownTerrain| EnvError::Invalid(e.to_string()))?,
+            ),
+        };
+        let shared = Shared {
+            world_mjcf: quadnav_terrain::mjcf::world(),
+            config,
+            robots,
+            terrain,
+        };
+        let envs: Vec<LocoEnv> = (0..shared.config.num_envs)
+            .into_par_iter()
+            .map(|i| LocoEnv::new(i, &shared))
+            .collect::<Result<_, _>>()?;
+        let layout = ObservationLayout::new(shared.config.history, shared.config.action_scale);
+        let n = envs.len();
+        let mut vec_env = Self {
+            actor_obs: vec![0.0; n * layout.actor_size],
+            critic_obs: vec![0.0; n * layout.critic_size],
+            rewards: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            finished: Vec::new(),
+            divergences: 0,
+            layout,
+            envs,
+            shared,
+        };
+        vec_env.step(&vec![0.0; n * 12])?;
+        vec_env.finished.clear();
+        Ok(vec_env)
+    }
+
+    pub fn num_envs(&self) -> usize {
+        self.envs.len()
+    }
+
+    pub fn config(&self) -> &EnvConfig {
+        &self.shared.config
+    }
+
+    pub fn envs(&self) -> &[LocoEnv] {
+        &self.envs
+    }
+
+    pub fn envs_mut(&mut self) -> &mut [LocoEnv] {
+        &mut self.envs
+    }
+
+    /// Steps every environment with its 12 actions (N × 12, canonical joint order).
+    pub fn step(&mut self, actions: &[f32]) -> Result<(), EnvError> {
+        let n = self.envs.len();
+        assert_eq!(actions.len(), n * 12, "one action of 12 per environment");
+        let (a, c) = (self.layout.actor_size, self.layout.critic_size);
+        let shared = &self.shared;
+        let results: Vec<Result<(f64, Option<EpisodeInfo>), EnvError>> = self
+            .envs
+            .par_iter_mut()
+            .zip(actions.par_chunks(12))
+            .zip(self.actor_obs.par_chunks_mut(a))
+            .zip(self.critic_obs.par_chunks_mut(c))
+            .map(|(((env, action), actor), critic)| env.step(shared, action, actor, critic))
+            .collect();
+        self.finished.clear();
+        for (i, result) in results.into_iter().enumerate() {
+            let (reward, info) = result?;
+            self.rewards[i] = reward as f32;
+            self.terminated[i] = matches!(&info, Some(e) if e.ending == Ending::Fell);
+            self.truncated[i] = matches!(&info, Some(e) if e.ending != Ending::Fell);
+            if let Some(info) = info {
+                self.divergences += usize::from(info.ending == Ending::Diverged);
+                self.finished.push(info);
+            }
+        }
+        Ok(())
+    }
+
+    /// Mean curriculum level over the environments.
+    pub fn mean_level(&self) -> f64 {
+        self.envs.iter().map(|e| e.level() as f64).sum::<f64>() / self.envs.len() as f64
+    }
+}
