@@ -4,12 +4,28 @@ use std::time::Instant;
 
 use anyhow::Result;
 use clap::Subcommand;
+use quadnav_env::{EnvConfig, VecEnv};
 use quadnav_robots::external::{load_text, resolve, sampled};
 use quadnav_robots::{FLAT_GROUND, Robot, RobotSim};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde_json::json;
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
+    /// Environment steps per second with random actions on the mixed curriculum (observations,
+    /// rewards and resets included), against the raw physics of the same models.
+    Env {
+        #[arg(long, default_value_t = 256)]
+        envs: usize,
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+        #[arg(long)]
+        json: bool,
+        /// Where bodies come from, as in the environment config (`sampled`: a new body each episode)
+        #[arg(long, default_value = "sampled")]
+        robots: String,
+    },
     /// MuJoCo steps of 5 ms per second on one core, PD control on flat ground, for the Go2 and
     /// A1 presets, 32 sampled bodies and Menagerie's Go2 and A1 files.
     Physics {
@@ -24,6 +40,49 @@ pub enum BenchCommand {
 
 pub fn run(command: BenchCommand) -> Result<()> {
     match command {
+        BenchCommand::Env {
+            envs,
+            steps,
+            json: _,
+            robots,
+        } => {
+            let config = EnvConfig {
+                num_envs: envs,
+                robots,
+                ..EnvConfig::default()
+            };
+            let mut env = VecEnv::new(config)?;
+            let warm = Instant::now();
+            env.warm_body_pool()?;
+            let warm_seconds = warm.elapsed().as_secs_f64();
+            let mut rng = ChaCha8Rng::seed_from_u64(0);
+            let mut actions = vec![0f32; envs * 12];
+            // Interleaved, so that both rates are measured on the same robots in the same states.
+            let (mut env_time, mut physics_time, mut resets) = (0.0, 0.0, 0);
+            for _ in 0..steps {
+                actions.iter_mut().for_each(|a| *a = rng.random_range(-1.0..1.0));
+                let start = Instant::now();
+                env.step(&actions)?;
+                env_time += start.elapsed().as_secs_f64();
+                resets += env.finished.len();
+                let start = Instant::now();
+                env.step_physics_only();
+                physics_time += start.elapsed().as_secs_f64();
+            }
+            let env_rate = (envs * steps) as f64 / env_time;
+            let physics_rate = (envs * steps) as f64 / physics_time;
+            let report = json!({
+                "env_steps_per_s": env_rate.round(),
+                "physics_ceiling_env_steps_per_s": physics_rate.round(),
+                "ratio": (env_rate / physics_rate * 1000.0).round() / 1000.0,
+                "envs": envs,
+                "episodes_ended": resets,
+                "body_pool_build_s": (warm_seconds * 100.0).round() / 100.0,
+                "steps": steps,
+                "threads": rayon::current_num_threads(),
+            });
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        }
         BenchCommand::Physics { json: _, steps } => {
             let go2 = steps_per_second(&resolve("go2")?, steps)?;
             let a1 = steps_per_second(&resolve("a1")?, steps)?;

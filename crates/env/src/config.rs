@@ -19,9 +19,12 @@ pub struct EnvConfig {
     pub action_scale: f64,
     /// Actions are clipped to ± this before scaling.
     pub action_clip: f64,
-    /// `sampled` (a new body from paper Table 1a every episode), `sampled_fixed` (one body per
-    /// environment for the whole run), or any robot name the CLI takes (`go2`, `a1`, a file).
+    /// `sampled` (a new body from paper Table 1a every episode, drawn from `body_pool` bodies),
+    /// `sampled_fixed` (one body per environment for the whole run), or any robot name the CLI
+    /// takes (`go2`, `a1`, a file).
     pub robots: String,
+    /// How many distinct sampled bodies training draws from (the paper trains 4096).
+    pub body_pool: usize,
     /// `curriculum`, or a terrain name (`flat`, `rough`, `stairs_eval`, …) for every environment.
     pub terrain: String,
     /// Environments start at random points of their first episode, so that resets spread out.
@@ -44,6 +47,7 @@ impl Default for EnvConfig {
             action_scale: 0.25,
             action_clip: 10.0,
             robots: "sampled".into(),
+            body_pool: 4096,
             terrain: "curriculum".into(),
             randomize_start: true,
             commands: CommandConfig::default(),

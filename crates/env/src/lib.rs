@@ -13,7 +13,7 @@ pub mod rewards;
 use std::sync::Arc;
 
 pub use config::EnvConfig;
-pub use env::{Ending, EnvError, EpisodeInfo, LocoEnv, RobotSource, Shared, TerrainSource};
+pub use env::{BodyPool, Ending, EnvError, EpisodeInfo, LocoEnv, RobotSource, Shared, TerrainSource};
 pub use obs::ObservationLayout;
 use quadnav_terrain::Curriculum;
 use rayon::prelude::*;
@@ -41,8 +41,14 @@ impl VecEnv {
             return Err(EnvError::Invalid("num_envs must be at least 1".into()));
         }
         let robots = match config.robots.as_str() {
-            "sampled" => RobotSource::Sampled { resample: true },
-            "sampled_fixed" => RobotSource::Sampled { resample: false },
+            "sampled" => RobotSource::Sampled {
+                pool: BodyPool::new(config.seed, config.body_pool),
+                resample: true,
+            },
+            "sampled_fixed" => RobotSource::Sampled {
+                pool: BodyPool::new(config.seed, config.num_envs),
+                resample: false,
+            },
             name => RobotSource::Fixed(Arc::new(quadnav_robots::external::resolve(name)?)),
         };
         let terrain = match config.terrain.as_str() {
@@ -121,6 +127,29 @@ impl VecEnv {
                 self.divergences += usize::from(info.ending == Ending::Diverged);
                 self.finished.push(info);
             }
+        }
+        Ok(())
+    }
+
+    /// Advances every simulation by one policy step's worth of raw MuJoCo steps (the torques of
+    /// the last step stay applied) and nothing else: the ceiling that `step` is measured against.
+    pub fn step_physics_only(&mut self) {
+        let decimation = self.shared.config.decimation;
+        self.envs.par_iter_mut().for_each(|env| {
+            for _ in 0..decimation {
+                // A diverged state only matters to the benchmark's timing; `step` handles it.
+                let _ = env.robot_sim_mut().sim_mut().step();
+            }
+        });
+    }
+
+    /// Builds every body of the pool now, in parallel, instead of on first draw: a long run
+    /// then never pauses to compile, and a benchmark measures the steady state.
+    pub fn warm_body_pool(&self) -> Result<(), EnvError> {
+        if let RobotSource::Sampled { pool, .. } = &self.shared.robots {
+            (0..pool.len())
+                .into_par_iter()
+                .try_for_each(|i| pool.get(i, &self.shared.world_mjcf).map(|_| ()))?;
         }
         Ok(())
     }

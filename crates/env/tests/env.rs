@@ -184,3 +184,26 @@ fn a_robot_knocked_over_is_terminated_with_the_fall_penalty() {
     let fall = info.terms[TERM_NAMES.iter().position(|n| *n == "fall").unwrap()];
     assert!((fall - (-300.0 * 0.02)).abs() < 1e-9, "{fall}");
 }
+
+#[test]
+fn the_curriculum_demotes_a_robot_that_does_not_walk() {
+    let mut c = small(2);
+    c.robots = "go2".into();
+    c.randomize_start = false;
+    c.episode_seconds = 2.0;
+    c.curriculum.max_initial_level = 5;
+    c.commands.zero_probability = 0.0;
+    let mut env = VecEnv::new(c).unwrap();
+    let before: Vec<usize> = env.envs().iter().map(|e| e.level()).collect();
+    let mut ended = Vec::new();
+    for _ in 0..110 {
+        env.step(&[0.0; 24]).unwrap();
+        ended.extend(env.finished.iter().cloned());
+    }
+    assert!(!ended.is_empty());
+    for info in ended.iter().filter(|i| i.ending == Ending::TimedOut) {
+        assert!(info.walked_m < 0.5 * info.commanded_m, "{info:?}");
+        assert_eq!(info.next_level, info.level.saturating_sub(1), "{info:?}");
+        assert_eq!(info.level, before[info.env]);
+    }
+}

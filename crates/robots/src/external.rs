@@ -69,15 +69,20 @@ fn one_line(message: &str) -> String {
 
 /// A generated robot from its morphology, validated against the paper's ranges.
 pub fn generated(name: &str, origin: Origin, morphology: Morphology) -> Result<Robot, RobotError> {
+    generated_in(name, origin, morphology, "").map(|(robot, _)| robot)
+}
+
+/// A generated robot and its scene with `world`, compiled once (see [`Robot::describe_in`]).
+pub fn generated_in(
+    name: &str,
+    origin: Origin,
+    morphology: Morphology,
+    world: &str,
+) -> Result<(Robot, quadnav_physics::Model), RobotError> {
     morphology.validate()?;
     let mjcf = builder::mjcf(name, &morphology);
-    Robot::describe(
-        name,
-        origin,
-        Some(morphology),
-        mjcf,
-        (morphology.motor_p_gain, morphology.motor_d_gain),
-    )
+    let gains = (morphology.motor_p_gain, morphology.motor_d_gain);
+    Robot::describe_in(name, origin, Some(morphology), mjcf, gains, world)
 }
 
 /// Resolves what a user typed: `go2`, `a1`, `seed:N` (a sampled body), a morphology as a JSON

@@ -193,7 +193,21 @@ impl Robot {
         mjcf: String,
         gain_factors: (f64, f64),
     ) -> Result<Self, RobotError> {
-        let model = Model::from_mjcf(&mjcf)?;
+        Self::describe_in(name, origin, morphology, mjcf, gain_factors, "").map(|(robot, _)| robot)
+    }
+
+    /// [`Robot::describe`] with `world` added to the document, in one MuJoCo compile (half the
+    /// cost of describing and then compiling the scene, which matters when every episode
+    /// brings a new body). Returns the compiled scene too, its actuators switched off.
+    pub fn describe_in(
+        name: &str,
+        origin: Origin,
+        morphology: Option<Morphology>,
+        mjcf: String,
+        gain_factors: (f64, f64),
+        world: &str,
+    ) -> Result<(Self, Model), RobotError> {
+        let model = Model::from_mjcf(&with_world(&mjcf, world))?;
         let raw = model.raw();
         let jnt_type = raw.jnt_type();
         let jnt_body = raw.jnt_bodyid();
@@ -437,11 +451,15 @@ impl Robot {
         let camera_site = model
             .id(MjtObjBase::mjOBJ_SITE, "front_camera")
             .map(|_| "front_camera".to_string());
-        Ok(Self {
+        let base_body = model.name(MjtObjBase::mjOBJ_BODY, base).unwrap_or("").to_string();
+        if base_body.is_empty() {
+            return Err(not_quadruped("the floating base body has no name"));
+        }
+        let robot = Self {
             name: name.to_string(),
             origin,
             morphology,
-            base_body: model.name(MjtObjBase::mjOBJ_BODY, base).unwrap_or("").to_string(),
+            base_body,
             joints: std::array::from_fn(|i| joint_name(canonical[i])),
             feet: feet.try_into().expect("four feet"),
             default_pose,
@@ -455,30 +473,25 @@ impl Robot {
             standing_height,
             camera_site,
             mjcf,
-        })
-        .and_then(|robot: Robot| {
-            if robot.base_body.is_empty() {
-                Err(not_quadruped("the floating base body has no name"))
-            } else {
-                Ok(robot)
-            }
-        })
+        };
+        Ok((robot, model.without_actuation()))
     }
 
     /// The robot together with `world` (MJCF sections such as `<worldbody>` and `<asset>`
     /// holding ground, terrain or a building) as one MJCF document.
     pub fn scene_mjcf(&self, world: &str) -> String {
-        let end = self
-            .mjcf
-            .rfind("</mujoco>")
-            .expect("an MJCF document ends with </mujoco>");
-        format!("{}{}\n</mujoco>\n", &self.mjcf[..end], world)
+        with_world(&self.mjcf, world)
     }
 
     /// Compiles the robot with `world`, its own actuators switched off (quadnav's PD drives it).
     pub fn compile(&self, world: &str) -> Result<Model, RobotError> {
         Ok(Model::from_mjcf(&self.scene_mjcf(world))?.without_actuation())
     }
+}
+
+fn with_world(mjcf: &str, world: &str) -> String {
+    let end = mjcf.rfind("</mujoco>").expect("an MJCF document ends with </mujoco>");
+    format!("{}{}\n</mujoco>\n", &mjcf[..end], world)
 }
 
 /// Flat ground with a light, for standing tests, benchmarks and the demo.
