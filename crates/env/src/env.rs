@@ -486,6 +486,11 @@ impl LocoEnv {
         Ok((reward, info))
     }
 
+    /// Writes the current observations (the actor's with its history, the critic's).
+    pub fn observe(&mut self, shared: &Shared, actor_obs: &mut [f32], critic_obs: &mut [f32]) {
+        self.write_observations(&shared.config, actor_obs, critic_obs);
+    }
+
     fn finish(&mut self, shared: &Shared, ending: Ending) -> EpisodeInfo {
         let p = self.sim.base_pos();
         let walked = (p[0] - self.start_xy[0]).hypot(p[1] - self.start_xy[1]);

@@ -82,9 +82,30 @@ impl VecEnv {
             envs,
             shared,
         };
-        vec_env.step(&vec![0.0; n * 12])?;
-        vec_env.finished.clear();
+        vec_env.observe();
         Ok(vec_env)
+    }
+
+    /// Starts a new episode in every environment and writes the first observations.
+    pub fn reset(&mut self) -> Result<(), EnvError> {
+        let shared = &self.shared;
+        self.envs.par_iter_mut().try_for_each(|env| env.reset(shared))?;
+        self.observe();
+        Ok(())
+    }
+
+    fn observe(&mut self) {
+        let (a, c) = (self.layout.actor_size, self.layout.critic_size);
+        let shared = &self.shared;
+        self.envs
+            .par_iter_mut()
+            .zip(self.actor_obs.par_chunks_mut(a))
+            .zip(self.critic_obs.par_chunks_mut(c))
+            .for_each(|((env, actor), critic)| env.observe(shared, actor, critic));
+        self.rewards.fill(0.0);
+        self.terminated.fill(false);
+        self.truncated.fill(false);
+        self.finished.clear();
     }
 
     pub fn num_envs(&self) -> usize {
