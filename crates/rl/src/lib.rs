@@ -1,0 +1,131 @@
+//! Reinforcement learning as plain as rsl_rl, on candle:
+//! [`networks`] (actor, critic, Gaussian head), [`storage`] (rollouts, GAE), [`ppo`] (the
+//! algorithm and its Adam), [`runner`] (the training loop, checkpoints, exact resume) and
+//! [`Policy`] (inference from a checkpoint).
+
+pub mod checkpoint;
+pub mod networks;
+pub mod normalizer;
+pub mod ppo;
+pub mod runner;
+pub mod storage;
+
+use candle_core::{Device, Tensor};
+pub use checkpoint::{Checkpoint, CheckpointError};
+pub use networks::{ActorCritic, NetworkConfig};
+pub use normalizer::Normalizer;
+pub use ppo::{Ppo, PpoConfig, UpdateStats};
+pub use runner::{IterationLog, Runner, TrainConfig};
+
+/// Written into every checkpoint; a file without it is not a quadnav policy.
+pub const FORMAT: &str = "quadnav-policy-1";
+
+#[derive(Debug, thiserror::Error)]
+pub enum RlError {
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("environment: {0}")]
+    Env(String),
+}
+
+/// What the runner needs from a batch of environments.
+pub trait Environment {
+    fn num_envs(&self) -> usize;
+    fn actor_size(&self) -> usize;
+    fn critic_size(&self) -> usize;
+    fn action_size(&self) -> usize;
+    /// Current observations, `num_envs` rows each.
+    fn actor_obs(&self) -> &[f32];
+    fn critic_obs(&self) -> &[f32];
+    /// Steps every environment; ended episodes restart by themselves.
+    fn step(&mut self, actions: &[f32]) -> Result<(), String>;
+    fn rewards(&self) -> &[f32];
+    /// Episodes that ended in a way the value must not bootstrap over (a fall).
+    fn terminated(&self) -> &[bool];
+    /// Episodes cut short (time limit): their value is bootstrapped.
+    fn truncated(&self) -> &[bool];
+    /// (name, value, weight) for each quantity to log from the last step's ended episodes.
+    fn take_episode_metrics(&mut self) -> Vec<(String, f64, f64)>;
+    /// Everything a checkpoint must agree with to drive this environment, as JSON.
+    fn layout(&self) -> serde_json::Value;
+    /// The environments' complete state, for exact resume.
+    fn snapshot(&self) -> Result<Vec<u8>, String>;
+    fn restore(&mut self, snapshot: &[u8]) -> Result<(), String>;
+}
+
+/// Refuses a checkpoint made for another observation or action layout.
+pub fn check_layout(checkpoint: &Checkpoint, layout: &serde_json::Value) -> Result<(), CheckpointError> {
+    if checkpoint.meta("format").ok() != Some(FORMAT) {
+        return Err(CheckpointError::Mismatch(format!("not a quadnav policy checkpoint (no '{FORMAT}' format tag)")));
+    }
+    let saved: serde_json::Value = serde_json::from_str(checkpoint.meta("layout")?)
+        .map_err(|e| CheckpointError::Mismatch(format!("unreadable layout in checkpoint: {e}")))?;
+    if &saved != layout {
+        let differs: Vec<String> = match (saved.as_object(), layout.as_object()) {
+            (Some(a), Some(b)) => a.keys().chain(b.keys()).filter(|k| a.get(*k) != b.get(*k)).cloned().collect(),
+            _ => vec!["everything".into()],
+        };
+        let mut differs = differs;
+        differs.dedup();
+        return Err(CheckpointError::Mismatch(format!(
+            "the checkpoint was trained for another observation layout ({} differ); refusing to run it",
+            differs.join(", ")
+        )));
+    }
+    Ok(())
+}
+
+fn load_policy_params(policy: &ActorCritic, checkpoint: &Checkpoint) -> Result<(), CheckpointError> {
+    for (name, var) in policy.named_vars() {
+        let data = checkpoint.f32(&format!("policy.{name}"))?;
+        if data.len() != var.elem_count() {
+            return Err(CheckpointError::Mismatch(format!("policy.{name} has {} values, the network {}", data.len(), var.elem_count())));
+        }
+        let tensor = Tensor::from_slice(data, var.shape(), &Device::Cpu).map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
+        var.set(&tensor).map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
+    }
+    Ok(())
+}
+
+/// A trained policy for inference: the actor and its observation normalizer, acting with the
+/// mean action (no sampling).
+pub struct Policy {
+    pub network: ActorCritic,
+    pub actor_norm: Normalizer,
+    pub layout: serde_json::Value,
+    pub metadata: std::collections::BTreeMap<String, String>,
+}
+
+impl Policy {
+    /// Loads a checkpoint; with `expected_layout`, refuses one trained for another layout.
+    pub fn load(path: &std::path::Path, expected_layout: Option<&serde_json::Value>) -> Result<Self, RlError> {
+        let checkpoint = Checkpoint::load(path)?;
+        if let Some(layout) = expected_layout {
+            check_layout(&checkpoint, layout)?;
+        } else if checkpoint.meta("format").ok() != Some(FORMAT) {
+            return Err(CheckpointError::Format(path.display().to_string(), "no quadnav policy format tag".into()).into());
+        }
+        let config: TrainConfig = serde_json::from_str(checkpoint.meta("config")?)
+            .map_err(|e| CheckpointError::Mismatch(format!("bad config in checkpoint: {e}")))?;
+        let layout: serde_json::Value = serde_json::from_str(checkpoint.meta("layout")?)
+            .map_err(|e| CheckpointError::Mismatch(format!("unreadable layout: {e}")))?;
+        let size = |key: &str| layout[key].as_u64().map(|v| v as usize).ok_or_else(|| CheckpointError::Mismatch(format!("layout has no {key}")));
+        let network = ActorCritic::new(&config.network, size("actor_size")?, size("critic_size")?, size("action_size")?, config.seed)?;
+        load_policy_params(&network, &checkpoint)?;
+        let mut actor_norm = Normalizer::new(network.actor_input);
+        actor_norm.mean = checkpoint.f64("actor_norm.mean")?.to_vec();
+        actor_norm.var = checkpoint.f64("actor_norm.var")?.to_vec();
+        Ok(Self { network, actor_norm, layout, metadata: checkpoint.metadata })
+    }
+
+    /// Mean actions for a batch of raw actor observations (rows of `actor_input`).
+    pub fn act(&self, actor_obs: &[f32]) -> Result<Vec<f32>, RlError> {
+        let mut obs = actor_obs.to_vec();
+        self.actor_norm.apply(&mut obs);
+        let rows = obs.len() / self.network.actor_input;
+        let x = Tensor::from_vec(obs, (rows, self.network.actor_input), &Device::Cpu)?;
+        Ok(self.network.action_mean(&x)?.flatten_all()?.to_vec1()?)
+    }
+}

@@ -1,0 +1,212 @@
+//! The training loop: collect a rollout, update, log, checkpoint; and resuming from a
+//! checkpoint exactly where the run stopped.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{Array, Checkpoint, CheckpointError};
+use crate::networks::{ActorCritic, NetworkConfig};
+use crate::normalizer::Normalizer;
+use crate::ppo::{Adam, Ppo, PpoConfig, UpdateStats};
+use crate::storage::Rollout;
+use crate::{Environment, RlError};
+
+/// Everything that defines a training run; saved in every checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub iterations: usize,
+    pub checkpoint_every: usize,
+    pub seed: u64,
+    pub ppo: PpoConfig,
+    pub network: NetworkConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self { iterations: 1000, checkpoint_every: 50, seed: 1, ppo: PpoConfig::default(), network: NetworkConfig::default() }
+    }
+}
+
+/// One iteration's numbers, for the progress bar and the metrics CSV.
+#[derive(Clone, Debug, Serialize)]
+pub struct IterationLog {
+    pub iteration: usize,
+    pub samples: usize,
+    pub samples_per_s: f64,
+    pub collect_s: f64,
+    pub update_s: f64,
+    pub mean_reward: f64,
+    pub update: UpdateStats,
+    /// The environment's means over episodes that ended in this iteration.
+    pub episodes: Vec<(String, f64)>,
+}
+
+pub struct Runner<E: Environment> {
+    pub env: E,
+    pub ppo: Ppo,
+    pub actor_norm: Normalizer,
+    pub critic_norm: Normalizer,
+    pub config: TrainConfig,
+    /// Iterations completed.
+    pub iteration: usize,
+    /// Extra metadata written into every checkpoint (the command, the git commit, …).
+    pub metadata: BTreeMap<String, String>,
+    rollout: Rollout,
+}
+
+/// A seeded generator for iteration `i`: resuming at `i` draws what the straight run drew.
+fn iteration_rng(seed: u64, i: usize) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed ^ (i as u64 + 1).wrapping_mul(0xA076_1D64_78BD_642F))
+}
+
+fn matrix(data: &[f32], rows: usize, cols: usize) -> candle_core::Result<Tensor> {
+    Tensor::from_slice(data, (rows, cols), &Device::Cpu)
+}
+
+impl<E: Environment> Runner<E> {
+    pub fn new(env: E, config: TrainConfig) -> Result<Self, RlError> {
+        let (a, c, k) = (env.actor_size(), env.critic_size(), env.action_size());
+        let policy = ActorCritic::new(&config.network, a, c, k, config.seed)?;
+        let rollout = Rollout::new(config.ppo.steps_per_env, env.num_envs(), a, c, k);
+        Ok(Self {
+            ppo: Ppo::new(config.ppo.clone(), policy),
+            actor_norm: Normalizer::new(a),
+            critic_norm: Normalizer::new(c),
+            config,
+            iteration: 0,
+            metadata: BTreeMap::new(),
+            rollout,
+            env,
+        })
+    }
+
+    /// Collects one rollout and runs one PPO update.
+    pub fn iterate(&mut self) -> Result<IterationLog, RlError> {
+        let started = Instant::now();
+        let mut rng = iteration_rng(self.config.seed, self.iteration);
+        let (n, k) = (self.env.num_envs(), self.env.action_size());
+        let gamma = self.config.ppo.gamma;
+        let std: Vec<f32> = self.ppo.policy.std()?.to_vec1()?;
+        let log_std_sum: f64 = std.iter().map(|s| f64::from(*s).ln()).sum();
+        let log_norm = 0.5 * k as f64 * (2.0 * std::f64::consts::PI).ln();
+        self.rollout.clear();
+        self.rollout.std.copy_from_slice(&std);
+        let mut reward_sum = 0.0;
+        let mut episodes: BTreeMap<String, (f64, f64)> = BTreeMap::new();
+        while !self.rollout.is_full() {
+            let mut actor = self.env.actor_obs().to_vec();
+            let mut critic = self.env.critic_obs().to_vec();
+            self.actor_norm.update(&actor);
+            self.critic_norm.update(&critic);
+            self.actor_norm.apply(&mut actor);
+            self.critic_norm.apply(&mut critic);
+            let mean: Vec<f32> = self.ppo.policy.action_mean(&matrix(&actor, n, self.env.actor_size())?)?.flatten_all()?.to_vec1()?;
+            let values: Vec<f32> = self.ppo.policy.value(&matrix(&critic, n, self.env.critic_size())?)?.to_vec1()?;
+            let mut actions = vec![0f32; n * k];
+            let mut log_probs = vec![0f32; n];
+            for i in 0..n {
+                let mut quad = 0.0;
+                for j in 0..k {
+                    let eps: f64 = StandardNormal.sample(&mut rng);
+                    actions[i * k + j] = mean[i * k + j] + std[j] * eps as f32;
+                    quad += eps * eps;
+                }
+                log_probs[i] = (-0.5 * quad - log_std_sum - log_norm) as f32;
+            }
+            self.rollout.push_policy(&actor, &critic, &actions, &mean, &log_probs, &values);
+            self.env.step(&actions).map_err(RlError::Env)?;
+            reward_sum += self.env.rewards().iter().map(|r| f64::from(*r)).sum::<f64>();
+            self.rollout.finish_step(self.env.rewards(), self.env.terminated(), self.env.truncated(), gamma);
+            for (name, value, weight) in self.env.take_episode_metrics() {
+                let e = episodes.entry(name).or_default();
+                e.0 += value * weight;
+                e.1 += weight;
+            }
+        }
+        let mut critic = self.env.critic_obs().to_vec();
+        self.critic_norm.apply(&mut critic);
+        let last_values: Vec<f32> = self.ppo.policy.value(&matrix(&critic, n, self.env.critic_size())?)?.to_vec1()?;
+        self.rollout.compute_returns(&last_values, gamma, self.config.ppo.lambda);
+        let collect_s = started.elapsed().as_secs_f64();
+
+        let update_started = Instant::now();
+        let update = self.ppo.update(&self.rollout, &mut rng)?;
+        let update_s = update_started.elapsed().as_secs_f64();
+        self.iteration += 1;
+        let samples = n * self.rollout.steps;
+        Ok(IterationLog {
+            iteration: self.iteration,
+            samples,
+            samples_per_s: samples as f64 / started.elapsed().as_secs_f64(),
+            collect_s,
+            update_s,
+            mean_reward: reward_sum / samples as f64,
+            update,
+            episodes: episodes.into_iter().map(|(k, (s, w))| (k, s / w.max(1e-12))).collect(),
+        })
+    }
+
+    /// The run's full state: parameters, optimizer moments, normalizers, the environment.
+    pub fn checkpoint(&self) -> Result<Checkpoint, RlError> {
+        let mut c = Checkpoint::default();
+        for (k, (name, var)) in self.ppo.policy.named_vars().iter().enumerate() {
+            let shape = var.shape().dims().to_vec();
+            c.arrays.insert(format!("policy.{name}"), Array::F32(shape.clone(), var.as_tensor().flatten_all()?.to_vec1()?));
+            if let (Some(m), Some(v)) = (self.ppo.adam.m.get(k), self.ppo.adam.v.get(k)) {
+                c.arrays.insert(format!("adam.m.{name}"), Array::F32(shape.clone(), m.clone()));
+                c.arrays.insert(format!("adam.v.{name}"), Array::F32(shape, v.clone()));
+            }
+        }
+        for (prefix, norm) in [("actor_norm", &self.actor_norm), ("critic_norm", &self.critic_norm)] {
+            c.arrays.insert(format!("{prefix}.mean"), Array::F64(vec![norm.size()], norm.mean.clone()));
+            c.arrays.insert(format!("{prefix}.var"), Array::F64(vec![norm.size()], norm.var.clone()));
+            c.metadata.insert(format!("{prefix}.count"), norm.count.to_string());
+        }
+        c.arrays.insert("env.snapshot".into(), Array::Bytes(self.env.snapshot().map_err(RlError::Env)?));
+        c.metadata.insert("format".into(), crate::FORMAT.into());
+        c.metadata.insert("config".into(), serde_json::to_string(&self.config).expect("the config serializes"));
+        c.metadata.insert("layout".into(), self.env.layout().to_string());
+        c.metadata.insert("iteration".into(), self.iteration.to_string());
+        c.metadata.insert("learning_rate".into(), format!("{:e}", self.ppo.learning_rate));
+        c.metadata.insert("adam_step".into(), self.ppo.adam.step.to_string());
+        for (k, v) in &self.metadata {
+            c.metadata.insert(k.clone(), v.clone());
+        }
+        Ok(c)
+    }
+
+    /// Continues the run saved in `checkpoint` on `env`, whose layout must match; the
+    /// environment's state is restored too, so the run goes on exactly as if never stopped.
+    pub fn resume(env: E, checkpoint: &Checkpoint) -> Result<Self, RlError> {
+        crate::check_layout(checkpoint, &env.layout())?;
+        let config: TrainConfig = serde_json::from_str(checkpoint.meta("config")?)
+            .map_err(|e| CheckpointError::Mismatch(format!("bad config in checkpoint: {e}")))?;
+        let mut runner = Self::new(env, config)?;
+        crate::load_policy_params(&runner.ppo.policy, checkpoint)?;
+        let vars = runner.ppo.policy.named_vars();
+        let moments = |kind: &str| -> Result<Vec<Vec<f32>>, CheckpointError> {
+            vars.iter().map(|(name, _)| checkpoint.f32(&format!("adam.{kind}.{name}")).map(<[f32]>::to_vec)).collect()
+        };
+        let parse = |key: &str| -> Result<f64, CheckpointError> {
+            checkpoint.meta(key)?.parse::<f64>().map_err(|e| CheckpointError::Mismatch(format!("bad {key}: {e}")))
+        };
+        runner.ppo.adam = Adam { step: parse("adam_step")? as u64, m: moments("m")?, v: moments("v")? };
+        runner.ppo.learning_rate = parse("learning_rate")?;
+        runner.iteration = parse("iteration")? as usize;
+        for (prefix, norm) in [("actor_norm", &mut runner.actor_norm), ("critic_norm", &mut runner.critic_norm)] {
+            norm.mean = checkpoint.f64(&format!("{prefix}.mean"))?.to_vec();
+            norm.var = checkpoint.f64(&format!("{prefix}.var"))?.to_vec();
+            norm.count = parse(&format!("{prefix}.count"))?;
+        }
+        let snapshot = checkpoint.bytes("env.snapshot").ok_or_else(|| CheckpointError::Mismatch("the checkpoint has no environment state".into()))?;
+        runner.env.restore(snapshot).map_err(RlError::Env)?;
+        Ok(runner)
+    }
+}

@@ -1,0 +1,267 @@
+//! PPO against hand computations, a tiny task it must learn, checkpoints and exact resume.
+
+use candle_core::{Device, Tensor};
+use quadnav_rl::networks::{ActorCritic, NetworkConfig};
+use quadnav_rl::{Checkpoint, Environment, Policy, PpoConfig, Runner, TrainConfig};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+fn t(v: &[f32], shape: (usize, usize)) -> Tensor {
+    Tensor::from_slice(v, shape, &Device::Cpu).unwrap()
+}
+
+#[test]
+fn the_ppo_loss_matches_a_hand_computation() {
+    let net = NetworkConfig { actor_hidden: vec![4], critic_hidden: vec![4], init_std: 0.7 };
+    let policy = ActorCritic::new(&net, 2, 2, 1, 3).unwrap();
+    let obs = [0.5f32, -1.0, 0.2, 0.3, -0.7, 0.9];
+    let actions = [0.3f32, -0.2, 1.1];
+    let old_log_probs = [-1.0f32, -0.5, -2.0];
+    let old_values = [0.1f32, 0.5, -0.2];
+    let advantages = [1.0f32, -0.5, 2.0];
+    let returns = [0.4f32, 0.2, 1.5];
+    let old_means = [0.0f32, 0.1, 0.2];
+    let old_std = [0.8f32];
+    let ppo = quadnav_rl::Ppo::new(PpoConfig::default(), policy);
+    let vec = |v: &[f32]| Tensor::from_slice(v, v.len(), &Device::Cpu).unwrap();
+    let (loss, [surrogate, value, entropy, kl]) = ppo
+        .minibatch_loss(
+            &t(&obs, (3, 2)),
+            &t(&obs, (3, 2)),
+            &t(&actions, (3, 1)),
+            &vec(&old_log_probs),
+            &vec(&old_values),
+            &vec(&advantages),
+            &vec(&returns),
+            &t(&old_means, (3, 1)),
+            &vec(&old_std),
+        )
+        .unwrap();
+    // The same by hand, from the network's own outputs.
+    let mean: Vec<f32> = ppo.policy.action_mean(&t(&obs, (3, 2))).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    let values: Vec<f32> = ppo.policy.value(&t(&obs, (3, 2))).unwrap().to_vec1().unwrap();
+    let std = f64::from(ppo.policy.std().unwrap().to_vec1::<f32>().unwrap()[0]);
+    assert!((std - 0.7).abs() < 1e-6, "σ starts at init_std: {std}");
+    let (mut surr, mut vloss, mut kl_hand) = (0.0, 0.0, 0.0);
+    for i in 0..3 {
+        let (a, m) = (f64::from(actions[i]), f64::from(mean[i]));
+        let logp = -0.5 * ((a - m) / std).powi(2) - std.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        let ratio = (logp - f64::from(old_log_probs[i])).exp();
+        let adv = f64::from(advantages[i]);
+        surr += (-adv * ratio).max(-adv * ratio.clamp(0.8, 1.2)) / 3.0;
+        let (v, v_old, r) = (f64::from(values[i]), f64::from(old_values[i]), f64::from(returns[i]));
+        let v_clipped = v_old + (v - v_old).clamp(-0.2, 0.2);
+        vloss += (v - r).powi(2).max((v_clipped - r).powi(2)) / 3.0;
+        let (s_old, m_old) = (0.8f64, f64::from(old_means[i]));
+        kl_hand += ((std / s_old).ln() + (s_old * s_old + (m_old - m).powi(2)) / (2.0 * std * std) - 0.5) / 3.0;
+    }
+    let ent = 0.5 + 0.5 * (2.0 * std::f64::consts::PI).ln() + std.ln();
+    let expected = surr + 1.0 * vloss - 0.01 * ent;
+    assert!((surrogate - surr).abs() < 1e-5, "{surrogate} vs {surr}");
+    assert!((value - vloss).abs() < 1e-5, "{value} vs {vloss}");
+    assert!((entropy - ent).abs() < 1e-5);
+    assert!((kl - kl_hand).abs() < 1e-5, "{kl} vs {kl_hand}");
+    assert!((f64::from(loss.to_scalar::<f32>().unwrap()) - expected).abs() < 1e-5);
+}
+
+/// A point mass on a line that must be brought to the origin: x' = x + v dt, v' = v + a dt.
+#[derive(Clone, Serialize, Deserialize)]
+struct PointMass {
+    x: Vec<f32>,
+    v: Vec<f32>,
+    steps: Vec<usize>,
+    rng_word: u128,
+    seed: u64,
+    #[serde(skip)]
+    obs: Vec<f32>,
+    #[serde(skip)]
+    rewards: Vec<f32>,
+    #[serde(skip)]
+    terminated: Vec<bool>,
+    #[serde(skip)]
+    truncated: Vec<bool>,
+    #[serde(skip)]
+    returns: Vec<f64>,
+    #[serde(skip)]
+    ended: Vec<f64>,
+}
+
+const HORIZON: usize = 40;
+
+impl PointMass {
+    fn new(n: usize, seed: u64) -> Self {
+        let mut env = Self {
+            x: vec![0.0; n],
+            v: vec![0.0; n],
+            steps: vec![0; n],
+            rng_word: 0,
+            seed,
+            obs: vec![0.0; n * 2],
+            rewards: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            returns: vec![0.0; n],
+            ended: Vec::new(),
+        };
+        let mut rng = env.rng();
+        for i in 0..n {
+            env.x[i] = rng.random_range(-1.0..1.0);
+            env.steps[i] = rng.random_range(0..HORIZON);
+        }
+        env.rng_word = rng.get_word_pos();
+        env.observe();
+        env
+    }
+
+    fn rng(&self) -> ChaCha8Rng {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
+        rng.set_word_pos(self.rng_word);
+        rng
+    }
+
+    fn observe(&mut self) {
+        self.obs = self.x.iter().zip(&self.v).flat_map(|(x, v)| [*x, *v]).collect();
+    }
+}
+
+impl Environment for PointMass {
+    fn num_envs(&self) -> usize {
+        self.x.len()
+    }
+    fn actor_size(&self) -> usize {
+        2
+    }
+    fn critic_size(&self) -> usize {
+        2
+    }
+    fn action_size(&self) -> usize {
+        1
+    }
+    fn actor_obs(&self) -> &[f32] {
+        &self.obs
+    }
+    fn critic_obs(&self) -> &[f32] {
+        &self.obs
+    }
+    fn step(&mut self, actions: &[f32]) -> Result<(), String> {
+        let mut rng = self.rng();
+        for i in 0..self.x.len() {
+            let a = actions[i].clamp(-1.0, 1.0);
+            self.v[i] += 0.1 * a;
+            self.x[i] += 0.1 * self.v[i];
+            self.rewards[i] = -self.x[i] * self.x[i] - 0.1 * self.v[i] * self.v[i];
+            self.returns[i] += f64::from(self.rewards[i]);
+            self.steps[i] += 1;
+            self.truncated[i] = self.steps[i] >= HORIZON;
+            if self.truncated[i] {
+                self.ended.push(self.returns[i]);
+                self.returns[i] = 0.0;
+                self.x[i] = rng.random_range(-1.0..1.0);
+                self.v[i] = 0.0;
+                self.steps[i] = 0;
+            }
+        }
+        self.rng_word = rng.get_word_pos();
+        self.observe();
+        Ok(())
+    }
+    fn rewards(&self) -> &[f32] {
+        &self.rewards
+    }
+    fn terminated(&self) -> &[bool] {
+        &self.terminated
+    }
+    fn truncated(&self) -> &[bool] {
+        &self.truncated
+    }
+    fn take_episode_metrics(&mut self) -> Vec<(String, f64, f64)> {
+        let ended = std::mem::take(&mut self.ended);
+        ended.iter().map(|r| ("return".to_string(), *r, 1.0)).collect()
+    }
+    fn layout(&self) -> serde_json::Value {
+        serde_json::json!({"actor_size": 2, "critic_size": 2, "action_size": 1, "task": "point_mass"})
+    }
+    fn snapshot(&self) -> Result<Vec<u8>, String> {
+        serde_json::to_vec(self).map_err(|e| e.to_string())
+    }
+    fn restore(&mut self, snapshot: &[u8]) -> Result<(), String> {
+        let restored: PointMass = serde_json::from_slice(snapshot).map_err(|e| e.to_string())?;
+        *self = Self { obs: Vec::new(), ..restored };
+        let n = self.x.len();
+        (self.rewards, self.terminated, self.truncated, self.returns) = (vec![0.0; n], vec![false; n], vec![false; n], vec![0.0; n]);
+        self.observe();
+        Ok(())
+    }
+}
+
+fn small_config(seed: u64) -> TrainConfig {
+    TrainConfig {
+        seed,
+        network: NetworkConfig { actor_hidden: vec![32, 32], critic_hidden: vec![32, 32], init_std: 1.0 },
+        ppo: PpoConfig { steps_per_env: 40, ..PpoConfig::default() },
+        ..TrainConfig::default()
+    }
+}
+
+#[test]
+fn ppo_learns_to_bring_a_point_mass_home() {
+    let mut runner = Runner::new(PointMass::new(64, 1), small_config(1)).unwrap();
+    let mut returns = Vec::new();
+    for _ in 0..40 {
+        let log = runner.iterate().unwrap();
+        returns.push(log.episodes.iter().find(|(k, _)| k == "return").map(|(_, v)| *v).unwrap_or(f64::NAN));
+    }
+    let first = returns[..3].iter().sum::<f64>() / 3.0;
+    let last = returns[returns.len() - 3..].iter().sum::<f64>() / 3.0;
+    // Doing nothing from |x| ≤ 1 averages about -13 over 40 steps; braking to the origin, about -3.
+    assert!(last > -5.0 && last > first + 3.0, "returns went from {first:.2} to {last:.2}: {returns:?}");
+}
+
+fn params(runner: &Runner<PointMass>) -> Vec<f32> {
+    runner.ppo.policy.named_vars().iter().flat_map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap()).collect()
+}
+
+#[test]
+fn resuming_continues_exactly() {
+    let mut straight = Runner::new(PointMass::new(16, 7), small_config(7)).unwrap();
+    for _ in 0..4 {
+        straight.iterate().unwrap();
+    }
+    let mut first = Runner::new(PointMass::new(16, 7), small_config(7)).unwrap();
+    first.iterate().unwrap();
+    first.iterate().unwrap();
+    let dir = std::env::temp_dir().join(format!("quadnav-resume-{}", std::process::id()));
+    let path = dir.join("ckpt.safetensors");
+    first.checkpoint().unwrap().save_atomic(&path).unwrap();
+    drop(first);
+    let checkpoint = Checkpoint::load(&path).unwrap();
+    let mut resumed = Runner::resume(PointMass::new(16, 99), &checkpoint).unwrap();
+    assert_eq!(resumed.iteration, 2);
+    resumed.iterate().unwrap();
+    resumed.iterate().unwrap();
+    assert_eq!(params(&straight), params(&resumed), "4 iterations straight = 2 + resume + 2");
+    assert_eq!(straight.ppo.learning_rate, resumed.ppo.learning_rate);
+}
+
+#[test]
+fn a_checkpoint_round_trips_into_a_policy_and_a_mismatched_layout_is_refused() {
+    let mut runner = Runner::new(PointMass::new(8, 3), small_config(3)).unwrap();
+    runner.iterate().unwrap();
+    let dir = std::env::temp_dir().join(format!("quadnav-policy-{}", std::process::id()));
+    let path = dir.join("policy.safetensors");
+    runner.checkpoint().unwrap().save_atomic(&path).unwrap();
+    let layout = runner.env.layout();
+    let policy = Policy::load(&path, Some(&layout)).unwrap();
+    let obs = [0.3f32, -0.1, -0.8, 0.2];
+    let mut normalized = obs.to_vec();
+    runner.actor_norm.apply(&mut normalized);
+    let expected: Vec<f32> = runner.ppo.policy.action_mean(&t(&normalized, (2, 2))).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    assert_eq!(policy.act(&obs).unwrap(), expected, "the loaded policy acts like the trained one");
+    let mut other = layout.clone();
+    other["actor_size"] = serde_json::json!(3);
+    let err = Policy::load(&path, Some(&other)).err().unwrap().to_string();
+    assert!(err.contains("another observation layout") && err.contains("actor_size"), "{err}");
+    std::fs::write(&path, b"garbage").unwrap();
+    assert!(Policy::load(&path, None).err().unwrap().to_string().contains("is not a quadnav checkpoint"));
+}
