@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod demo;
+mod loco;
 mod robot;
 
 #[derive(Parser)]
@@ -36,6 +37,11 @@ enum Command {
         #[command(subcommand)]
         command: robot::RobotCommand,
     },
+    /// Train and evaluate the cross-embodiment locomotion policy.
+    Loco {
+        #[command(subcommand)]
+        command: loco::LocoCommand,
+    },
     /// Measure speed; prints JSON.
     Bench {
         #[command(subcommand)]
@@ -48,6 +54,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo { out } => demo::run(&out),
         Command::Robot { command } => robot::run(command),
+        Command::Loco { command } => loco::run(command),
         Command::Bench { command } => bench::run(command),
     };
     match result {

@@ -106,6 +106,36 @@ pub struct EpisodeInfo {
     pub robot: String,
 }
 
+/// One environment's saved state (see [`LocoEnv::snapshot`]).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct EnvState {
+    rng: ([u8; 32], u64, u128),
+    body_slot: Option<usize>,
+    level: usize,
+    column: usize,
+    tile: Option<Tile>,
+    physics: Vec<f64>,
+    step: usize,
+    start_step: usize,
+    command: [f64; 3],
+    phase: f64,
+    actions: [[f64; 12]; 3],
+    prev_joint_vel: [f64; 12],
+    history: Vec<Vec<f32>>,
+    friction: f64,
+    payload: f64,
+    gain_factors: (f64, f64),
+    next_push: usize,
+    next_command: usize,
+    start_xy: [f64; 2],
+    commanded_m: f64,
+    air_time: [f64; 4],
+    terms: Vec<f64>,
+    return_: f64,
+    tracking_error: [f64; 3],
+    last: RewardState,
+}
+
 /// The shared, read-only part of a batch.
 pub struct Shared {
     pub config: EnvConfig,
@@ -128,6 +158,8 @@ pub struct LocoEnv {
     pub index: usize,
     rng: ChaCha8Rng,
     robot: Arc<Robot>,
+    /// The body pool slot the robot came from, for sampled bodies.
+    body_slot: Option<usize>,
     sim: RobotSim,
     geoms: Geoms,
     tile: Tile,
@@ -136,6 +168,8 @@ pub struct LocoEnv {
     base_mass: f64,
     // Episode state.
     step: usize,
+    /// Where `step` started: late for a first episode shortened by `randomize_start`.
+    start_step: usize,
     max_steps: usize,
     command: [f64; 3],
     command_scale: f64,
@@ -204,16 +238,16 @@ impl LocoEnv {
     pub fn new(index: usize, shared: &Shared) -> Result<Self, EnvError> {
         let c = &shared.config;
         let mut rng = ChaCha8Rng::seed_from_u64(c.seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let (robot, model) = match &shared.robots {
+        let (body_slot, (robot, model)) = match &shared.robots {
             RobotSource::Sampled { pool, resample } => {
                 let slot = if *resample {
                     rng.random_range(0..pool.len())
                 } else {
                     index
                 };
-                pool.get(slot, &shared.world_mjcf)?
+                (Some(slot), pool.get(slot, &shared.world_mjcf)?)
             }
-            RobotSource::Fixed(robot) => (robot.clone(), robot.compile(&shared.world_mjcf)?),
+            RobotSource::Fixed(robot) => (None, (robot.clone(), robot.compile(&shared.world_mjcf)?)),
         };
         let (sim, geoms) = bind(&robot, &model)?;
         let (level, column, tile) = match &shared.terrain {
@@ -230,6 +264,7 @@ impl LocoEnv {
             index,
             rng,
             robot,
+            body_slot,
             sim,
             geoms,
             tile,
@@ -237,6 +272,7 @@ impl LocoEnv {
             column,
             base_mass,
             step: 0,
+            start_step: 0,
             max_steps,
             command: [0.0; 3],
             command_scale: 1.0,
@@ -262,6 +298,7 @@ impl LocoEnv {
         env.reset(shared)?;
         if c.randomize_start {
             env.step = env.rng.random_range(0..env.max_steps);
+            env.start_step = env.step;
         }
         Ok(env)
     }
@@ -292,6 +329,119 @@ impl LocoEnv {
         self.command = command;
     }
 
+    /// Switches to the pool's body in `slot` (compiled with the world the first time).
+    fn use_body(&mut self, shared: &Shared, slot: usize) -> Result<(), EnvError> {
+        let RobotSource::Sampled { pool, .. } = &shared.robots else {
+            return Err(EnvError::Invalid("a body slot without a body pool".into()));
+        };
+        let (robot, model) = pool.get(slot, &shared.world_mjcf)?;
+        self.robot = robot;
+        let (sim, geoms) = bind(&self.robot, &model)?;
+        self.sim = sim;
+        self.geoms = geoms;
+        self.body_slot = Some(slot);
+        self.base_mass = self.sim.sim().model().body_mass()[self.sim.base_body()];
+        self.write_tile();
+        Ok(())
+    }
+
+    /// Writes this episode's friction, payload and gain factors into the model and the PD.
+    fn apply_domain(&mut self) {
+        for g in 0..self.geoms.world.len() {
+            self.sim.sim_mut().set_geom_friction(g, self.friction);
+        }
+        let base = self.sim.base_body();
+        let mass = (self.base_mass + self.payload).max(0.1 * self.base_mass);
+        self.sim.sim_mut().set_body_mass(base, mass);
+        for i in 0..12 {
+            self.sim.kp[i] = self.robot.kp[i] * self.gain_factors.0;
+            self.sim.kd[i] = self.robot.kd[i] * self.gain_factors.1;
+        }
+    }
+
+    /// Everything the next steps depend on, for exact resume.
+    pub fn snapshot(&self, shared: &Shared) -> EnvState {
+        EnvState {
+            rng: (self.rng.get_seed(), self.rng.get_stream(), self.rng.get_word_pos()),
+            body_slot: self.body_slot,
+            level: self.level,
+            column: self.column,
+            tile: matches!(shared.terrain, TerrainSource::Fixed(_)).then(|| self.tile.clone()),
+            physics: self.sim.sim().integration_state(),
+            step: self.step,
+            start_step: self.start_step,
+            command: self.command,
+            phase: self.phase,
+            actions: self.actions,
+            prev_joint_vel: self.prev_joint_vel,
+            history: self.history.iter().map(|f| f.to_vec()).collect(),
+            friction: self.friction,
+            payload: self.payload,
+            gain_factors: self.gain_factors,
+            next_push: self.next_push,
+            next_command: self.next_command,
+            start_xy: self.start_xy,
+            commanded_m: self.commanded_m,
+            air_time: self.air_time,
+            terms: self.terms.to_vec(),
+            return_: self.return_,
+            tracking_error: self.tracking_error,
+            last: self.last.clone(),
+        }
+    }
+
+    /// Puts this environment back into a [`LocoEnv::snapshot`]'s state.
+    pub fn restore(&mut self, shared: &Shared, s: &EnvState) -> Result<(), EnvError> {
+        let mut rng = ChaCha8Rng::from_seed(s.rng.0);
+        rng.set_stream(s.rng.1);
+        rng.set_word_pos(s.rng.2);
+        self.rng = rng;
+        if let Some(slot) = s.body_slot {
+            self.use_body(shared, slot)?;
+        }
+        self.level = s.level;
+        self.column = s.column;
+        self.tile = match (&shared.terrain, &s.tile) {
+            (TerrainSource::Curriculum(cur), _) => cur.tile(s.level, s.column).clone(),
+            (TerrainSource::Fixed(_), Some(tile)) => tile.clone(),
+            (TerrainSource::Fixed(_), None) => return Err(EnvError::Invalid("the saved state has no tile".into())),
+        };
+        self.write_tile();
+        (self.friction, self.payload, self.gain_factors) = (s.friction, s.payload, s.gain_factors);
+        self.apply_domain();
+        self.sim
+            .sim_mut()
+            .set_integration_state(&s.physics)
+            .map_err(RobotError::from)?;
+        let c = &shared.config;
+        self.command_scale = ((self.robot.thigh_length + self.robot.calf_length) / c.commands.reference_leg_m).sqrt();
+        self.gait_frequency = c.rewards.gait_frequency / self.command_scale;
+        self.step = s.step;
+        self.start_step = s.start_step;
+        self.command = s.command;
+        self.phase = s.phase;
+        self.actions = s.actions;
+        self.prev_joint_vel = s.prev_joint_vel;
+        if s.history.len() != self.history.len() || s.history.iter().any(|f| f.len() != FRAME) {
+            return Err(EnvError::Invalid(
+                "the saved observation history has another length".into(),
+            ));
+        }
+        for (h, saved) in self.history.iter_mut().zip(&s.history) {
+            h.copy_from_slice(saved);
+        }
+        self.next_push = s.next_push;
+        self.next_command = s.next_command;
+        self.start_xy = s.start_xy;
+        self.commanded_m = s.commanded_m;
+        self.air_time = s.air_time;
+        self.terms.copy_from_slice(&s.terms);
+        self.return_ = s.return_;
+        self.tracking_error = s.tracking_error;
+        self.last = s.last.clone();
+        Ok(())
+    }
+
     fn write_tile(&mut self) {
         let data = elevations(&self.tile);
         self.sim.sim_mut().set_hfield(self.geoms.hfield, &data);
@@ -302,13 +452,8 @@ impl LocoEnv {
     pub fn reset(&mut self, shared: &Shared) -> Result<(), EnvError> {
         let c = &shared.config;
         if let RobotSource::Sampled { pool, resample: true } = &shared.robots {
-            let (robot, model) = pool.get(self.rng.random_range(0..pool.len()), &shared.world_mjcf)?;
-            self.robot = robot;
-            let (sim, geoms) = bind(&self.robot, &model)?;
-            self.sim = sim;
-            self.geoms = geoms;
-            self.base_mass = self.sim.sim().model().body_mass()[self.sim.base_body()];
-            self.write_tile();
+            let slot = self.rng.random_range(0..pool.len());
+            self.use_body(shared, slot)?;
         }
         match &shared.terrain {
             TerrainSource::Curriculum(cur) => {
@@ -330,18 +475,7 @@ impl LocoEnv {
             uniform(&mut self.rng, d.gain_factor),
             uniform(&mut self.rng, d.gain_factor),
         );
-        let ngeom = self.geoms.world.len();
-        for g in 0..ngeom {
-            self.sim.sim_mut().set_geom_friction(g, self.friction);
-        }
-        let base = self.sim.base_body();
-        self.sim
-            .sim_mut()
-            .set_body_mass(base, (self.base_mass + self.payload).max(0.1 * self.base_mass));
-        for i in 0..12 {
-            self.sim.kp[i] = self.robot.kp[i] * self.gain_factors.0;
-            self.sim.kd[i] = self.robot.kd[i] * self.gain_factors.1;
-        }
+        self.apply_domain();
 
         let xy = [self.rng.random_range(-0.3..0.3), self.rng.random_range(-0.3..0.3)];
         let yaw = self.rng.random_range(-PI..PI);
@@ -355,6 +489,7 @@ impl LocoEnv {
         self.phase = self.rng.random_range(0.0..1.0);
         self.resample_command(c);
         self.step = 0;
+        self.start_step = 0;
         self.next_command = policy_steps(c.commands.resample_seconds, c);
         self.next_push = policy_steps(uniform(&mut self.rng, d.push_interval), c);
         self.actions = [[0.0; 12]; 3];
@@ -494,7 +629,7 @@ impl LocoEnv {
     fn finish(&mut self, shared: &Shared, ending: Ending) -> EpisodeInfo {
         let p = self.sim.base_pos();
         let walked = (p[0] - self.start_xy[0]).hypot(p[1] - self.start_xy[1]);
-        let steps = self.step.max(1);
+        let steps = (self.step - self.start_step).max(1);
         let next_level = match &shared.terrain {
             TerrainSource::Curriculum(cur) if ending != Ending::Diverged => {
                 cur.next_level(self.level, walked, self.commanded_m, &mut self.rng)
@@ -504,7 +639,7 @@ impl LocoEnv {
         let info = EpisodeInfo {
             env: self.index,
             ending,
-            steps: self.step,
+            steps,
             return_: self.return_,
             terms: self.terms,
             tracking_error: self.tracking_error.map(|e| e / steps as f64),

@@ -13,7 +13,7 @@ pub mod rewards;
 use std::sync::Arc;
 
 pub use config::EnvConfig;
-pub use env::{BodyPool, Ending, EnvError, EpisodeInfo, LocoEnv, RobotSource, Shared, TerrainSource};
+pub use env::{BodyPool, Ending, EnvError, EnvState, EpisodeInfo, LocoEnv, RobotSource, Shared, TerrainSource};
 pub use obs::ObservationLayout;
 use quadnav_terrain::Curriculum;
 use rayon::prelude::*;
@@ -172,6 +172,42 @@ impl VecEnv {
                 .into_par_iter()
                 .try_for_each(|i| pool.get(i, &self.shared.world_mjcf).map(|_| ()))?;
         }
+        Ok(())
+    }
+
+    /// The whole batch's state as JSON, for exact resume (see [`VecEnv::restore`]).
+    pub fn snapshot(&self) -> Vec<u8> {
+        let states: Vec<env::EnvState> = self.envs.iter().map(|e| e.snapshot(&self.shared)).collect();
+        // The observations are saved as they are, not recomputed on restore: after a MuJoCo step
+        // the positions MuJoCo reports lag the state by that step, and a restore cannot bring
+        // the lag back.
+        serde_json::to_vec(&(self.divergences, states, &self.actor_obs, &self.critic_obs))
+            .expect("environment states serialize")
+    }
+
+    /// Restores a [`VecEnv::snapshot`] taken from a batch with the same config.
+    pub fn restore(&mut self, snapshot: &[u8]) -> Result<(), EnvError> {
+        type Saved = (usize, Vec<env::EnvState>, Vec<f32>, Vec<f32>);
+        let (divergences, states, actor_obs, critic_obs): Saved = serde_json::from_slice(snapshot)
+            .map_err(|e| EnvError::Invalid(format!("unreadable environment state: {e}")))?;
+        if states.len() != self.envs.len()
+            || actor_obs.len() != self.actor_obs.len()
+            || critic_obs.len() != self.critic_obs.len()
+        {
+            return Err(EnvError::Invalid(format!(
+                "the saved state has {} environments, this batch {}",
+                states.len(),
+                self.envs.len()
+            )));
+        }
+        let shared = &self.shared;
+        self.envs
+            .par_iter_mut()
+            .zip(&states)
+            .try_for_each(|(env, state)| env.restore(shared, state))?;
+        self.divergences = divergences;
+        self.actor_obs = actor_obs;
+        self.critic_obs = critic_obs;
         Ok(())
     }
 

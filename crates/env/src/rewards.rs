@@ -28,7 +28,7 @@ pub const TERM_NAMES: [&str; 16] = [
 pub const NUM_TERMS: usize = TERM_NAMES.len();
 
 /// What the reward terms read after a policy step.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct RewardState {
     /// Command [vx, vy, wz] in the base frame.
     pub command: [f64; 3],

@@ -207,3 +207,28 @@ fn the_curriculum_demotes_a_robot_that_does_not_walk() {
         assert_eq!(info.level, before[info.env]);
     }
 }
+
+#[test]
+fn a_restored_snapshot_continues_bit_identically() {
+    let mut config = small(4);
+    config.episode_seconds = 1.0;
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let actions: Vec<Vec<f32>> = (0..80).map(|_| random_actions(&mut rng, 4)).collect();
+    let mut a = VecEnv::new(config.clone()).unwrap();
+    for act in &actions[..40] {
+        a.step(act).unwrap();
+    }
+    let snapshot = a.snapshot();
+    let mut b = VecEnv::new(config).unwrap();
+    b.step(&actions[0]).unwrap(); // b is somewhere else entirely before the restore
+    b.restore(&snapshot).unwrap();
+    assert_eq!(a.actor_obs, b.actor_obs);
+    assert_eq!(a.critic_obs, b.critic_obs);
+    for act in &actions[40..] {
+        a.step(act).unwrap();
+        b.step(act).unwrap();
+        assert_eq!(a.rewards, b.rewards);
+        assert_eq!(a.actor_obs, b.actor_obs);
+    }
+    assert!(b.restore(b"{}").is_err());
+}

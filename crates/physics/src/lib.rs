@@ -205,6 +205,21 @@ impl Sim {
         .sum()
     }
 
+    /// Everything the next step depends on (MuJoCo's integration state: time, positions,
+    /// velocities, warm start, applied forces), for exact save and restore.
+    pub fn integration_state(&self) -> Vec<f64> {
+        self.data.state(MjtState::mjSTATE_INTEGRATION as u32).into_vec()
+    }
+
+    /// Restores [`Sim::integration_state`] and recomputes the derived quantities.
+    pub fn set_integration_state(&mut self, state: &[f64]) -> Result<(), PhysicsError> {
+        self.data
+            .set_state(state, MjtState::mjSTATE_INTEGRATION as u32)
+            .map_err(|e| PhysicsError::Load(format!("cannot restore a saved state: {e}")))?;
+        self.data.forward();
+        Ok(())
+    }
+
     /// Recomputes positions, velocities and contacts after the state was written by hand.
     pub fn forward(&mut self) {
         self.data.forward();

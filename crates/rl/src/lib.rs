@@ -58,13 +58,20 @@ pub trait Environment {
 /// Refuses a checkpoint made for another observation or action layout.
 pub fn check_layout(checkpoint: &Checkpoint, layout: &serde_json::Value) -> Result<(), CheckpointError> {
     if checkpoint.meta("format").ok() != Some(FORMAT) {
-        return Err(CheckpointError::Mismatch(format!("not a quadnav policy checkpoint (no '{FORMAT}' format tag)")));
+        return Err(CheckpointError::Mismatch(format!(
+            "not a quadnav policy checkpoint (no '{FORMAT}' format tag)"
+        )));
     }
     let saved: serde_json::Value = serde_json::from_str(checkpoint.meta("layout")?)
         .map_err(|e| CheckpointError::Mismatch(format!("unreadable layout in checkpoint: {e}")))?;
     if &saved != layout {
         let differs: Vec<String> = match (saved.as_object(), layout.as_object()) {
-            (Some(a), Some(b)) => a.keys().chain(b.keys()).filter(|k| a.get(*k) != b.get(*k)).cloned().collect(),
+            (Some(a), Some(b)) => a
+                .keys()
+                .chain(b.keys())
+                .filter(|k| a.get(*k) != b.get(*k))
+                .cloned()
+                .collect(),
             _ => vec!["everything".into()],
         };
         let mut differs = differs;
@@ -81,9 +88,14 @@ fn load_policy_params(policy: &ActorCritic, checkpoint: &Checkpoint) -> Result<(
     for (name, var) in policy.named_vars() {
         let data = checkpoint.f32(&format!("policy.{name}"))?;
         if data.len() != var.elem_count() {
-            return Err(CheckpointError::Mismatch(format!("policy.{name} has {} values, the network {}", data.len(), var.elem_count())));
+            return Err(CheckpointError::Mismatch(format!(
+                "policy.{name} has {} values, the network {}",
+                data.len(),
+                var.elem_count()
+            )));
         }
-        let tensor = Tensor::from_slice(data, var.shape(), &Device::Cpu).map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
+        let tensor = Tensor::from_slice(data, var.shape(), &Device::Cpu)
+            .map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
         var.set(&tensor).map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
     }
     Ok(())
@@ -105,19 +117,37 @@ impl Policy {
         if let Some(layout) = expected_layout {
             check_layout(&checkpoint, layout)?;
         } else if checkpoint.meta("format").ok() != Some(FORMAT) {
-            return Err(CheckpointError::Format(path.display().to_string(), "no quadnav policy format tag".into()).into());
+            return Err(
+                CheckpointError::Format(path.display().to_string(), "no quadnav policy format tag".into()).into(),
+            );
         }
         let config: TrainConfig = serde_json::from_str(checkpoint.meta("config")?)
             .map_err(|e| CheckpointError::Mismatch(format!("bad config in checkpoint: {e}")))?;
         let layout: serde_json::Value = serde_json::from_str(checkpoint.meta("layout")?)
             .map_err(|e| CheckpointError::Mismatch(format!("unreadable layout: {e}")))?;
-        let size = |key: &str| layout[key].as_u64().map(|v| v as usize).ok_or_else(|| CheckpointError::Mismatch(format!("layout has no {key}")));
-        let network = ActorCritic::new(&config.network, size("actor_size")?, size("critic_size")?, size("action_size")?, config.seed)?;
+        let size = |key: &str| {
+            layout[key]
+                .as_u64()
+                .map(|v| v as usize)
+                .ok_or_else(|| CheckpointError::Mismatch(format!("layout has no {key}")))
+        };
+        let network = ActorCritic::new(
+            &config.network,
+            size("actor_size")?,
+            size("critic_size")?,
+            size("action_size")?,
+            config.seed,
+        )?;
         load_policy_params(&network, &checkpoint)?;
         let mut actor_norm = Normalizer::new(network.actor_input);
         actor_norm.mean = checkpoint.f64("actor_norm.mean")?.to_vec();
         actor_norm.var = checkpoint.f64("actor_norm.var")?.to_vec();
-        Ok(Self { network, actor_norm, layout, metadata: checkpoint.metadata })
+        Ok(Self {
+            network,
+            actor_norm,
+            layout,
+            metadata: checkpoint.metadata,
+        })
     }
 
     /// Mean actions for a batch of raw actor observations (rows of `actor_input`).

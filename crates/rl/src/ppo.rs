@@ -62,7 +62,13 @@ const EPS: f64 = 1e-8;
 impl Adam {
     /// Clips the gradients to a global norm of `max_norm`, then applies one Adam step.
     /// Returns the norm before clipping.
-    pub fn step(&mut self, vars: &[(String, Var)], grads: &candle_core::backprop::GradStore, lr: f64, max_norm: f64) -> Result<f64> {
+    pub fn step(
+        &mut self,
+        vars: &[(String, Var)],
+        grads: &candle_core::backprop::GradStore,
+        lr: f64,
+        max_norm: f64,
+    ) -> Result<f64> {
         let mut flat: Vec<Option<Vec<f32>>> = Vec::with_capacity(vars.len());
         let mut sq = 0.0f64;
         for (_, var) in vars {
@@ -76,7 +82,11 @@ impl Adam {
             flat.push(g);
         }
         let norm = sq.sqrt();
-        let scale = if norm > max_norm { (max_norm / (norm + 1e-6)) as f32 } else { 1.0 };
+        let scale = if norm > max_norm {
+            (max_norm / (norm + 1e-6)) as f32
+        } else {
+            1.0
+        };
         if self.m.len() != vars.len() {
             self.m = vars.iter().map(|(_, v)| vec![0.0; v.elem_count()]).collect();
             self.v = self.m.clone();
@@ -142,7 +152,12 @@ fn vector(data: Vec<f32>) -> Result<Tensor> {
 impl Ppo {
     pub fn new(config: PpoConfig, policy: ActorCritic) -> Self {
         let learning_rate = config.learning_rate;
-        Self { config, policy, adam: Adam::default(), learning_rate }
+        Self {
+            config,
+            policy,
+            adam: Adam::default(),
+            learning_rate,
+        }
     }
 
     /// The PPO loss on one minibatch, and the KL between the old and new policies on it.
@@ -182,7 +197,10 @@ impl Ppo {
         let (mean, std) = (mean.detach(), std.detach());
         let ratio_std = std.broadcast_div(old_std)?;
         let kl_terms = (ratio_std.log()?.broadcast_add(
-            &(old_std.sqr()?.broadcast_add(&(old_means - &mean)?.sqr()?)?.broadcast_div(&(std.sqr()? * 2.0)?)?),
+            &(old_std
+                .sqr()?
+                .broadcast_add(&(old_means - &mean)?.sqr()?)?
+                .broadcast_div(&(std.sqr()? * 2.0)?)?),
         )? - 0.5)?;
         let kl = kl_terms.sum(1)?.mean_all()?.to_scalar::<f32>()? as f64;
         let stats = [
@@ -200,8 +218,11 @@ impl Ppo {
         let n = rollout.steps * rollout.envs;
         let mut advantages = rollout.advantages.clone();
         let mean = advantages.iter().map(|&a| f64::from(a)).sum::<f64>() / n as f64;
-        let std = (advantages.iter().map(|&a| (f64::from(a) - mean).powi(2)).sum::<f64>() / (n as f64 - 1.0).max(1.0)).sqrt();
-        advantages.iter_mut().for_each(|a| *a = ((f64::from(*a) - mean) / (std + 1e-8)) as f32);
+        let std =
+            (advantages.iter().map(|&a| (f64::from(a) - mean).powi(2)).sum::<f64>() / (n as f64 - 1.0).max(1.0)).sqrt();
+        advantages
+            .iter_mut()
+            .for_each(|a| *a = ((f64::from(*a) - mean) / (std + 1e-8)) as f32);
         let old_std = Tensor::from_vec(rollout.std.clone(), rollout.action_size, &Device::Cpu)?;
         let vars = self.policy.named_vars();
         let batch = n / c.minibatches.max(1);

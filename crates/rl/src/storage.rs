@@ -63,7 +63,15 @@ impl Rollout {
 
     /// Records step `len`'s observations and policy outputs; rewards and dones follow in
     /// [`Rollout::finish_step`].
-    pub fn push_policy(&mut self, actor_obs: &[f32], critic_obs: &[f32], actions: &[f32], means: &[f32], log_probs: &[f32], values: &[f32]) {
+    pub fn push_policy(
+        &mut self,
+        actor_obs: &[f32],
+        critic_obs: &[f32],
+        actions: &[f32],
+        means: &[f32],
+        log_probs: &[f32],
+        values: &[f32],
+    ) {
         let (t, n) = (self.len, self.envs);
         copy_row(&mut self.actor_obs, t, n * self.actor_size, actor_obs);
         copy_row(&mut self.critic_obs, t, n * self.critic_size, critic_obs);
@@ -77,7 +85,11 @@ impl Rollout {
         let (t, n) = (self.len, self.envs);
         for i in 0..n {
             let k = t * n + i;
-            let bootstrap = if truncated[i] { gamma as f32 * self.values[k] } else { 0.0 };
+            let bootstrap = if truncated[i] {
+                gamma as f32 * self.values[k]
+            } else {
+                0.0
+            };
             self.rewards[k] = rewards[i] + bootstrap;
             self.dones[k] = terminated[i] || truncated[i];
         }
@@ -86,7 +98,17 @@ impl Rollout {
 
     /// Fills advantages and returns by GAE(γ, λ), with `last_values` = V(s_T).
     pub fn compute_returns(&mut self, last_values: &[f32], gamma: f64, lambda: f64) {
-        gae(&self.rewards, &self.values, &self.dones, last_values, gamma, lambda, self.envs, &mut self.advantages, &mut self.returns);
+        gae(
+            &self.rewards,
+            &self.values,
+            &self.dones,
+            last_values,
+            gamma,
+            lambda,
+            self.envs,
+            &mut self.advantages,
+            &mut self.returns,
+        );
     }
 }
 

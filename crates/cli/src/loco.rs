@@ -1,0 +1,127 @@
+//! `quadnav loco …`: train, evaluate and export the locomotion policy.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+use quadnav_loco::eval::evaluate;
+use quadnav_loco::train::{TrainOptions, export_policy, train};
+
+#[derive(Subcommand)]
+pub enum LocoCommand {
+    /// Train the cross-embodiment policy with PPO (resumable: interrupt and pass --resume).
+    Train {
+        /// cpu (a 2-core machine, about two hours) or paper (4096 environments, 10,000 iterations)
+        #[arg(long, default_value = "cpu")]
+        preset: String,
+        /// An environment config (TOML, see configs/env.toml) instead of the preset's
+        #[arg(long)]
+        env_config: Option<PathBuf>,
+        #[arg(long)]
+        envs: Option<usize>,
+        #[arg(long)]
+        iterations: Option<usize>,
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long, default_value = "runs/loco")]
+        out: PathBuf,
+        /// Continue the run in OUT from its last checkpoint, exactly where it stopped
+        #[arg(long)]
+        resume: bool,
+    },
+    /// Success rate and velocity tracking error of a policy on a robot and terrain.
+    Eval {
+        #[arg(long)]
+        policy: PathBuf,
+        /// random (bodies from the paper's ranges), go2, a1, or an MJCF/URDF file
+        #[arg(long, default_value = "random")]
+        robot: String,
+        /// flat, rough, slope_up, slope_down, stairs_up, stairs_down, boxes, stairs_eval, boxes_eval
+        #[arg(long, default_value = "flat")]
+        terrain: String,
+        #[arg(long, default_value_t = 1000)]
+        episodes: usize,
+        #[arg(long, default_value_t = 12345)]
+        seed: u64,
+        /// Write the result as JSON to a file, or `-` for standard output
+        #[arg(long)]
+        json: Option<String>,
+    },
+    /// Write the policy part of a training checkpoint (what ships and what inference loads).
+    Export {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+pub fn run(command: LocoCommand) -> Result<()> {
+    match command {
+        LocoCommand::Train {
+            preset,
+            env_config,
+            envs,
+            iterations,
+            seed,
+            out,
+            resume,
+        } => {
+            let command = std::env::args().collect::<Vec<_>>().join(" ");
+            let opts = TrainOptions {
+                preset,
+                env_config,
+                envs,
+                iterations,
+                seed,
+                out: out.clone(),
+                resume,
+                progress: true,
+                command,
+            };
+            let last = train(&opts)?;
+            match last {
+                Some(log) => println!(
+                    "trained to iteration {}; checkpoint and metrics in {}",
+                    log.iteration,
+                    out.display()
+                ),
+                None => println!(
+                    "nothing to do: the run in {} is already at its last iteration",
+                    out.display()
+                ),
+            }
+        }
+        LocoCommand::Eval {
+            policy,
+            robot,
+            terrain,
+            episodes,
+            seed,
+            json,
+        } => {
+            let result = evaluate(&policy, &robot, &terrain, episodes, seed)?;
+            let text = serde_json::to_string_pretty(&result)?;
+            match json.as_deref() {
+                Some("-") => println!("{text}"),
+                Some(path) => std::fs::write(path, &text).with_context(|| format!("cannot write {path}"))?,
+                None => println!(
+                    "{} on {}: success {:.1} % over {} episodes, VTE vx {:.3} vy {:.3} m/s, wz {:.3} rad/s ({:.1} s)",
+                    result.robot,
+                    result.terrain,
+                    100.0 * result.success_rate,
+                    result.episodes,
+                    result.vte.vx,
+                    result.vte.vy,
+                    result.vte.wz,
+                    result.seconds
+                ),
+            }
+        }
+        LocoCommand::Export { checkpoint, out } => {
+            export_policy(&checkpoint, &out)?;
+            println!("wrote {}", out.display());
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,22 @@
+//! The cross-embodiment locomotion controller: the environment bound to the RL runner
+//! ([`task`]), training runs and presets ([`train`]) and evaluation ([`eval`]).
+
+pub mod eval;
+pub mod task;
+pub mod train;
+
+#[derive(Debug, thiserror::Error)]
+pub enum LocoError {
+    #[error(transparent)]
+    Env(#[from] quadnav_env::EnvError),
+    #[error(transparent)]
+    EnvConfig(#[from] quadnav_env::config::ConfigError),
+    #[error(transparent)]
+    Rl(#[from] quadnav_rl::RlError),
+    #[error(transparent)]
+    Checkpoint(#[from] quadnav_rl::CheckpointError),
+    #[error("cannot write {0}: {1}")]
+    Io(String, String),
+    #[error("{0}")]
+    Invalid(String),
+}

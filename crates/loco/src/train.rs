@@ -1,0 +1,274 @@
+//! Training runs: presets, the loop with its progress bar, metrics CSV and checkpoints, and
+//! resuming an interrupted run.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use quadnav_env::EnvConfig;
+use quadnav_env::rewards::TERM_NAMES;
+use quadnav_rl::{Checkpoint, IterationLog, Runner, TrainConfig};
+
+use crate::LocoError;
+use crate::task::LocoTask;
+
+/// A named pair of environment and training configs.
+pub struct Preset {
+    pub env: EnvConfig,
+    pub train: TrainConfig,
+}
+
+/// `paper`: 4096 environments and 10,000 iterations with the paper's reward weights, for a
+/// machine with many cores. `cpu`: what a 2-core machine can train in about two hours; see
+/// docs/training.md for the choices and why.
+pub fn preset(name: &str) -> Result<Preset, LocoError> {
+    match name {
+        "paper" => Ok(Preset {
+            env: EnvConfig {
+                num_envs: 4096,
+                ..EnvConfig::default()
+            },
+            train: TrainConfig {
+                iterations: 10_000,
+                checkpoint_every: 50,
+                ..TrainConfig::default()
+            },
+        }),
+        "cpu" => {
+            let mut env = EnvConfig {
+                num_envs: 192,
+                ..EnvConfig::default()
+            };
+            // DESIGN §4's trap: standing must not pay. Torques cost less so that moving is cheap,
+            // feet are paid for air time, and the base is asked to stay level.
+            env.rewards.torques = -1e-5;
+            env.rewards.feet_air_time = 1.0;
+            env.rewards.orientation = -1.0;
+            let train = TrainConfig {
+                iterations: 1500,
+                checkpoint_every: 10,
+                ..TrainConfig::default()
+            };
+            Ok(Preset { env, train })
+        }
+        other => Err(LocoError::Invalid(format!(
+            "unknown preset '{other}': expected cpu or paper"
+        ))),
+    }
+}
+
+pub struct TrainOptions {
+    pub preset: String,
+    pub env_config: Option<PathBuf>,
+    pub envs: Option<usize>,
+    pub iterations: Option<usize>,
+    pub seed: Option<u64>,
+    pub out: PathBuf,
+    pub resume: bool,
+    pub progress: bool,
+    /// The command line, recorded in every checkpoint.
+    pub command: String,
+}
+
+pub const CHECKPOINT: &str = "checkpoint.safetensors";
+pub const METRICS: &str = "metrics.csv";
+
+fn episode_columns() -> Vec<String> {
+    let mut c: Vec<String> = [
+        "episode_return",
+        "episode_seconds",
+        "fell",
+        "terrain_level",
+        "vte_vx",
+        "vte_vy",
+        "vte_wz",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    c.extend(TERM_NAMES.iter().map(|t| format!("reward_{t}")));
+    c
+}
+
+const UPDATE_COLUMNS: [&str; 13] = [
+    "iteration",
+    "samples",
+    "samples_per_s",
+    "collect_s",
+    "update_s",
+    "mean_reward",
+    "value_loss",
+    "surrogate_loss",
+    "entropy",
+    "kl",
+    "learning_rate",
+    "action_std",
+    "grad_norm",
+];
+
+fn csv_row(log: &IterationLog, total_samples: usize) -> String {
+    let u = &log.update;
+    let mut fields: Vec<String> = vec![
+        log.iteration.to_string(),
+        total_samples.to_string(),
+        format!("{:.1}", log.samples_per_s),
+        format!("{:.3}", log.collect_s),
+        format!("{:.3}", log.update_s),
+        format!("{:.5}", log.mean_reward),
+        format!("{:.5}", u.value_loss),
+        format!("{:.5}", u.surrogate_loss),
+        format!("{:.4}", u.entropy),
+        format!("{:.5}", u.kl),
+        format!("{:.3e}", u.learning_rate),
+        format!("{:.4}", u.action_std),
+        format!("{:.4}", u.grad_norm),
+    ];
+    for column in episode_columns() {
+        fields.push(
+            log.episodes
+                .iter()
+                .find(|(k, _)| *k == column)
+                .map(|(_, v)| format!("{v:.5}"))
+                .unwrap_or_default(),
+        );
+    }
+    fields.join(",")
+}
+
+fn git_commit() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// Runs (or resumes) training until the configured number of iterations, checkpointing every
+/// `checkpoint_every` iterations and at the end. Returns the last iteration's log.
+pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
+    std::fs::create_dir_all(&opts.out).map_err(|e| LocoError::Io(opts.out.display().to_string(), e.to_string()))?;
+    let checkpoint_path = opts.out.join(CHECKPOINT);
+    let mut runner = if opts.resume {
+        let checkpoint = Checkpoint::load(&checkpoint_path)?;
+        let env_config = EnvConfig::from_toml(checkpoint.meta("env_config")?, "the checkpoint's env_config")?;
+        let mut runner = Runner::resume(LocoTask::new(env_config)?, &checkpoint)?;
+        if let Some(iterations) = opts.iterations {
+            runner.config.iterations = iterations;
+        }
+        runner
+    } else {
+        if checkpoint_path.exists() {
+            return Err(LocoError::Invalid(format!(
+                "{} already holds a run; pass --resume to continue it or choose another --out",
+                opts.out.display()
+            )));
+        }
+        let preset = preset(&opts.preset)?;
+        let mut env = match &opts.env_config {
+            Some(path) => EnvConfig::load(path)?,
+            None => preset.env,
+        };
+        let mut train = preset.train;
+        if let Some(n) = opts.envs {
+            env.num_envs = n;
+        }
+        if let Some(n) = opts.iterations {
+            train.iterations = n;
+        }
+        if let Some(seed) = opts.seed {
+            env.seed = seed;
+            train.seed = seed;
+        }
+        let run_toml = format!(
+            "# quadnav loco train\n[env]\n{}\n[train]\n{}",
+            env.to_toml(),
+            toml::to_string_pretty(&train).unwrap_or_default()
+        );
+        std::fs::write(opts.out.join("run.toml"), run_toml)
+            .map_err(|e| LocoError::Io("run.toml".into(), e.to_string()))?;
+        let task = LocoTask::new(env.clone())?;
+        task.env.warm_body_pool()?;
+        let mut runner = Runner::new(task, train)?;
+        runner.metadata.insert("env_config".into(), env.to_toml());
+        runner
+    };
+    runner.metadata.insert("command".into(), opts.command.clone());
+    runner.metadata.insert("git_commit".into(), git_commit());
+    runner.metadata.insert("seed".into(), runner.config.seed.to_string());
+
+    let metrics_path = opts.out.join(METRICS);
+    let new_file = !metrics_path.exists() || !opts.resume;
+    let mut metrics = std::fs::OpenOptions::new()
+        .create(true)
+        .append(!new_file)
+        .write(true)
+        .truncate(new_file)
+        .open(&metrics_path)
+        .map_err(|e| LocoError::Io(metrics_path.display().to_string(), e.to_string()))?;
+    if new_file {
+        let mut header: Vec<String> = UPDATE_COLUMNS.iter().map(|s| s.to_string()).collect();
+        header.extend(episode_columns());
+        writeln!(metrics, "{}", header.join(",")).map_err(|e| LocoError::Io("metrics.csv".into(), e.to_string()))?;
+    }
+
+    let total = runner.config.iterations;
+    let bar = if opts.progress {
+        indicatif::ProgressBar::new(total as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} it | {msg} | {elapsed} elapsed, {eta} left")
+            .expect("a valid template"),
+    );
+    bar.set_position(runner.iteration as u64);
+    let samples_per_iteration = runner.env.env.num_envs() * runner.config.ppo.steps_per_env;
+    let mut last = None;
+    while runner.iteration < total {
+        let log = runner.iterate()?;
+        let total_samples = log.iteration * samples_per_iteration;
+        writeln!(metrics, "{}", csv_row(&log, total_samples))
+            .map_err(|e| LocoError::Io("metrics.csv".into(), e.to_string()))?;
+        let metric = |name: &str| {
+            log.episodes
+                .iter()
+                .find(|(k, _)| k == name)
+                .map(|(_, v)| *v)
+                .unwrap_or(f64::NAN)
+        };
+        bar.set_message(format!(
+            "{:.0} samples/s | return {:.2} | vx err {:.2} m/s | fell {:.0}% | level {:.2}",
+            log.samples_per_s,
+            metric("episode_return"),
+            metric("vte_vx"),
+            100.0 * metric("fell"),
+            runner.env.env.mean_level()
+        ));
+        bar.set_position(log.iteration as u64);
+        if log.iteration % runner.config.checkpoint_every.max(1) == 0 || log.iteration == total {
+            metrics.flush().ok();
+            save(&runner, &checkpoint_path)?;
+        }
+        last = Some(log);
+    }
+    bar.finish();
+    Ok(last)
+}
+
+fn save(runner: &Runner<LocoTask>, path: &Path) -> Result<(), LocoError> {
+    runner
+        .checkpoint()?
+        .save_atomic(path)
+        .map_err(|e| LocoError::Io(path.display().to_string(), e.to_string()))
+}
+
+/// Writes a policy-only copy of a checkpoint (no optimizer moments, no environment state): what
+/// ships and what inference loads.
+pub fn export_policy(checkpoint: &Path, out: &Path) -> Result<(), LocoError> {
+    let mut c = Checkpoint::load(checkpoint)?;
+    c.arrays
+        .retain(|name, _| !name.starts_with("adam.") && name != "env.snapshot");
+    c.save_atomic(out)
+        .map_err(|e| LocoError::Io(out.display().to_string(), e.to_string()))
+}
