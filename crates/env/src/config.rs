@@ -121,7 +121,10 @@ pub struct RewardConfig {
     pub gait_frequency: f64,
     /// Air time that `feet_air_time` rewards above, seconds.
     pub air_time_threshold: f64,
-    /// Negative totals are clipped to zero (legged_gym's `only_positive_rewards`).
+    /// Negative totals (all terms but the fall) are clipped to zero before the fall penalty is
+    /// added (legged_gym's `only_positive_rewards`). Without it, per-step penalties larger than
+    /// the tracking reward make an early fall the best policy (seen: episodes of 0.27 s after
+    /// 50 iterations with the paper's weights).
     pub only_positive: bool,
 }
 

@@ -571,11 +571,16 @@ impl LocoEnv {
             for k in 0..NUM_TERMS {
                 let r = terms[k] * weights[k] * dt;
                 self.terms[k] += r;
-                reward += r;
+                if k != rewards::FALL {
+                    reward += r;
+                }
             }
+            // Clipping keeps living worth at least as much as dying; the fall penalty comes
+            // after it, as in legged_gym, or it would be clipped away too.
             if c.rewards.only_positive {
                 reward = reward.max(0.0);
             }
+            reward += terms[rewards::FALL] * weights[rewards::FALL] * dt;
             for k in 0..3 {
                 let actual = if k < 2 { state.lin_vel[k] } else { state.ang_vel[2] };
                 self.tracking_error[k] += (self.command[k] - actual).abs();

@@ -27,6 +27,9 @@ pub const TERM_NAMES: [&str; 16] = [
 
 pub const NUM_TERMS: usize = TERM_NAMES.len();
 
+/// Index of the fall term, which `only_positive` never clips.
+pub const FALL: usize = 3;
+
 /// What the reward terms read after a policy step.
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct RewardState {

@@ -43,6 +43,7 @@ pub fn preset(name: &str) -> Result<Preset, LocoError> {
             env.rewards.torques = -1e-5;
             env.rewards.feet_air_time = 1.0;
             env.rewards.orientation = -1.0;
+            env.rewards.only_positive = true;
             let train = TrainConfig {
                 iterations: 1500,
                 checkpoint_every: 10,
