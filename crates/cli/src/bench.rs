@@ -40,17 +40,8 @@ pub enum BenchCommand {
 
 pub fn run(command: BenchCommand) -> Result<()> {
     match command {
-        BenchCommand::Env {
-            envs,
-            steps,
-            json: _,
-            robots,
-        } => {
-            let config = EnvConfig {
-                num_envs: envs,
-                robots,
-                ..EnvConfig::default()
-            };
+        BenchCommand::Env { envs, steps, json: _, robots } => {
+            let config = EnvConfig { num_envs: envs, robots, ..EnvConfig::default() };
             let mut env = VecEnv::new(config)?;
             let warm = Instant::now();
             env.warm_body_pool()?;

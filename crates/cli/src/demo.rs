@@ -78,23 +78,12 @@ pub fn run(out: &Path) -> Result<()> {
     )?;
     writeln!(md, "{standing} of {} robots stand.\n", robots.len())?;
     md += &table;
-    writeln!(
-        md,
-        "\nEach robot's MJCF is in `robots/`; open one with MuJoCo's `simulate` to look at it.\n"
-    )?;
+    writeln!(md, "\nEach robot's MJCF is in `robots/`; open one with MuJoCo's `simulate` to look at it.\n")?;
     writeln!(md, "## Still missing\n\n{STILL_MISSING}")?;
-    writeln!(
-        md,
-        "Made in {:.1} s by `quadnav demo`.",
-        started.elapsed().as_secs_f64()
-    )?;
+    writeln!(md, "Made in {:.1} s by `quadnav demo`.", started.elapsed().as_secs_f64())?;
     let report_path = dir.join("report.md");
     std::fs::write(&report_path, md)?;
-    println!(
-        "\n{standing} of {} robots stand; report in {}",
-        robots.len(),
-        report_path.display()
-    );
+    println!("\n{standing} of {} robots stand; report in {}", robots.len(), report_path.display());
     println!("Still missing:\n{STILL_MISSING}");
     if standing != robots.len() {
         anyhow::bail!("{} robots fell", robots.len() - standing);

@@ -58,15 +58,7 @@ pub enum LocoCommand {
 
 pub fn run(command: LocoCommand) -> Result<()> {
     match command {
-        LocoCommand::Train {
-            preset,
-            env_config,
-            envs,
-            iterations,
-            seed,
-            out,
-            resume,
-        } => {
+        LocoCommand::Train { preset, env_config, envs, iterations, seed, out, resume } => {
             let command = std::env::args().collect::<Vec<_>>().join(" ");
             let opts = TrainOptions {
                 preset,
@@ -81,25 +73,13 @@ pub fn run(command: LocoCommand) -> Result<()> {
             };
             let last = train(&opts)?;
             match last {
-                Some(log) => println!(
-                    "trained to iteration {}; checkpoint and metrics in {}",
-                    log.iteration,
-                    out.display()
-                ),
-                None => println!(
-                    "nothing to do: the run in {} is already at its last iteration",
-                    out.display()
-                ),
+                Some(log) => {
+                    println!("trained to iteration {}; checkpoint and metrics in {}", log.iteration, out.display())
+                }
+                None => println!("nothing to do: the run in {} is already at its last iteration", out.display()),
             }
         }
-        LocoCommand::Eval {
-            policy,
-            robot,
-            terrain,
-            episodes,
-            seed,
-            json,
-        } => {
+        LocoCommand::Eval { policy, robot, terrain, episodes, seed, json } => {
             let result = evaluate(&policy, &robot, &terrain, episodes, seed)?;
             let text = serde_json::to_string_pretty(&result)?;
             match json.as_deref() {

@@ -4,11 +4,7 @@ use std::path::PathBuf;
 use std::process::Command;
 
 fn quadnav(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_quadnav"))
-        .args(args)
-        .env("RUST_BACKTRACE", "1")
-        .output()
-        .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_quadnav")).args(args).env("RUST_BACKTRACE", "1").output().unwrap();
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stdout).into(),
@@ -30,18 +26,12 @@ fn assert_one_line_error(args: &[&str], expected: &str) {
     assert_eq!(stderr.trim_end().lines().count(), 1, "{args:?}: {stderr}");
     assert!(stderr.starts_with("error: "), "{stderr}");
     assert!(stderr.contains(expected), "{args:?}: expected '{expected}' in {stderr}");
-    assert!(
-        !stderr.contains("panicked") && !stderr.contains("backtrace"),
-        "{stderr}"
-    );
+    assert!(!stderr.contains("panicked") && !stderr.contains("backtrace"), "{stderr}");
 }
 
 #[test]
 fn a_missing_file() {
-    assert_one_line_error(
-        &["robot", "info", "/no/such/robot.xml"],
-        "cannot read /no/such/robot.xml",
-    );
+    assert_one_line_error(&["robot", "info", "/no/such/robot.xml"], "cannot read /no/such/robot.xml");
 }
 
 #[test]
@@ -53,12 +43,7 @@ fn malformed_xml() {
 #[test]
 fn a_robot_with_eight_joints() {
     let mut legs = String::new();
-    for (leg, x, y) in [
-        ("FL", 0.2, 0.1),
-        ("FR", 0.2, -0.1),
-        ("RL", -0.2, 0.1),
-        ("RR", -0.2, -0.1),
-    ] {
+    for (leg, x, y) in [("FL", 0.2, 0.1), ("FR", 0.2, -0.1), ("RL", -0.2, 0.1), ("RR", -0.2, -0.1)] {
         legs += &format!(
             "<body name='{leg}_thigh' pos='{x} {y} 0'><joint name='{leg}_thigh_joint' axis='0 1 0'/>\
              <geom type='capsule' fromto='0 0 0 0 0 -0.2' size='0.02'/>\
@@ -70,10 +55,7 @@ fn a_robot_with_eight_joints() {
         "<mujoco><worldbody><body name='base' pos='0 0 0.4'><freejoint/><geom type='box' size='0.25 0.1 0.05'/>{legs}</body></worldbody></mujoco>"
     );
     let path = temp_file("eight.xml", &xml);
-    assert_one_line_error(
-        &["robot", "info", &path],
-        "8 hinge joints; a quadruped has 12, three per leg",
-    );
+    assert_one_line_error(&["robot", "info", &path], "8 hinge joints; a quadruped has 12, three per leg");
 }
 
 #[test]
@@ -82,15 +64,9 @@ fn a_negative_mass() {
         "thigh_radius": 0.02, "thigh_length": 0.21, "thigh_mass": 1.1, "calf_radius": 0.022, "calf_length": 0.21,
         "calf_mass": 0.24, "motor_p_gain": 1.0, "motor_d_gain": 1.0}"#;
     let path = temp_file("negative.json", morphology);
-    assert_one_line_error(
-        &["robot", "info", &path],
-        "base_mass = -3 is not a finite positive number",
-    );
+    assert_one_line_error(&["robot", "info", &path], "base_mass = -3 is not a finite positive number");
     let path = temp_file("huge.json", &morphology.replace("-3.0", "40.0"));
-    assert_one_line_error(
-        &["robot", "info", &path],
-        "base_mass = 40 kg is outside the training range [4.8, 19.5] kg",
-    );
+    assert_one_line_error(&["robot", "info", &path], "base_mass = 40 kg is outside the training range [4.8, 19.5] kg");
 }
 
 #[test]

@@ -199,14 +199,7 @@ pub struct ObservationConfig {
 
 impl Default for ObservationConfig {
     fn default() -> Self {
-        Self {
-            level: 1.0,
-            lin_vel: 0.1,
-            ang_vel: 0.2,
-            gravity: 0.05,
-            joint_pos: 0.01,
-            joint_vel: 1.5,
-        }
+        Self { level: 1.0, lin_vel: 0.1, ang_vel: 0.2, gravity: 0.05, joint_pos: 0.01, joint_vel: 1.5 }
     }
 }
 
@@ -246,9 +239,7 @@ mod tests {
         assert_eq!(partial.num_envs, 8);
         assert_eq!(partial.rewards.torques, -1e-5);
         assert_eq!(partial.rewards.tracking_lin_vel, 3.0);
-        let err = EnvConfig::from_toml("[rewards]\ntorque = 1.0\n", "typo.toml")
-            .unwrap_err()
-            .to_string();
+        let err = EnvConfig::from_toml("[rewards]\ntorque = 1.0\n", "typo.toml").unwrap_err().to_string();
         assert!(err.contains("typo.toml") && err.contains("torque"), "{err}");
     }
 }

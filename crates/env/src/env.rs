@@ -41,10 +41,7 @@ pub struct BodyPool {
 
 impl BodyPool {
     pub fn new(seed: u64, size: usize) -> Self {
-        Self {
-            seed,
-            slots: (0..size.max(1)).map(|_| std::sync::OnceLock::new()).collect(),
-        }
+        Self { seed, slots: (0..size.max(1)).map(|_| std::sync::OnceLock::new()).collect() }
     }
 
     pub fn len(&self) -> usize {
@@ -221,17 +218,11 @@ fn bind(robot: &Robot, model: &Model) -> Result<(RobotSim, Geoms), EnvError> {
 
 /// Policy steps in `seconds`, at least one.
 fn policy_steps(seconds: f64, c: &EnvConfig) -> usize {
-    (seconds / (c.decimation as f64 * quadnav_physics::TIMESTEP))
-        .round()
-        .max(1.0) as usize
+    (seconds / (c.decimation as f64 * quadnav_physics::TIMESTEP)).round().max(1.0) as usize
 }
 
 fn uniform(rng: &mut ChaCha8Rng, range: [f64; 2]) -> f64 {
-    if range[1] > range[0] {
-        rng.random_range(range[0]..range[1])
-    } else {
-        range[0]
-    }
+    if range[1] > range[0] { rng.random_range(range[0]..range[1]) } else { range[0] }
 }
 
 impl LocoEnv {
@@ -240,11 +231,7 @@ impl LocoEnv {
         let mut rng = ChaCha8Rng::seed_from_u64(c.seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let (body_slot, (robot, model)) = match &shared.robots {
             RobotSource::Sampled { pool, resample } => {
-                let slot = if *resample {
-                    rng.random_range(0..pool.len())
-                } else {
-                    index
-                };
+                let slot = if *resample { rng.random_range(0..pool.len()) } else { index };
                 (Some(slot), pool.get(slot, &shared.world_mjcf)?)
             }
             RobotSource::Fixed(robot) => (None, (robot.clone(), robot.compile(&shared.world_mjcf)?)),
@@ -409,10 +396,7 @@ impl LocoEnv {
         self.write_tile();
         (self.friction, self.payload, self.gain_factors) = (s.friction, s.payload, s.gain_factors);
         self.apply_domain();
-        self.sim
-            .sim_mut()
-            .set_integration_state(&s.physics)
-            .map_err(RobotError::from)?;
+        self.sim.sim_mut().set_integration_state(&s.physics).map_err(RobotError::from)?;
         let c = &shared.config;
         self.command_scale = ((self.robot.thigh_length + self.robot.calf_length) / c.commands.reference_leg_m).sqrt();
         self.gait_frequency = c.rewards.gait_frequency / self.command_scale;
@@ -423,9 +407,7 @@ impl LocoEnv {
         self.actions = s.actions;
         self.prev_joint_vel = s.prev_joint_vel;
         if s.history.len() != self.history.len() || s.history.iter().any(|f| f.len() != FRAME) {
-            return Err(EnvError::Invalid(
-                "the saved observation history has another length".into(),
-            ));
+            return Err(EnvError::Invalid("the saved observation history has another length".into()));
         }
         for (h, saved) in self.history.iter_mut().zip(&s.history) {
             h.copy_from_slice(saved);
@@ -471,10 +453,7 @@ impl LocoEnv {
         let d = &c.domain;
         self.friction = uniform(&mut self.rng, d.friction);
         self.payload = uniform(&mut self.rng, d.payload);
-        self.gain_factors = (
-            uniform(&mut self.rng, d.gain_factor),
-            uniform(&mut self.rng, d.gain_factor),
-        );
+        self.gain_factors = (uniform(&mut self.rng, d.gain_factor), uniform(&mut self.rng, d.gain_factor));
         self.apply_domain();
 
         let xy = [self.rng.random_range(-0.3..0.3), self.rng.random_range(-0.3..0.3)];
@@ -537,11 +516,7 @@ impl LocoEnv {
         let mut a = [0.0; 12];
         for i in 0..12 {
             let v = f64::from(action[i]);
-            let v = if v.is_finite() {
-                v.clamp(-c.action_clip, c.action_clip)
-            } else {
-                0.0
-            };
+            let v = if v.is_finite() { v.clamp(-c.action_clip, c.action_clip) } else { 0.0 };
             a[i] = v + noise.sample(&mut self.rng);
         }
         self.actions = [a, self.actions[0], self.actions[1]];
@@ -661,10 +636,7 @@ impl LocoEnv {
 
     fn base_touches_ground(&self) -> bool {
         let g = &self.geoms;
-        self.sim
-            .sim()
-            .contacts()
-            .any(|(a, b)| (g.world[a] && g.base[b]) || (g.world[b] && g.base[a]))
+        self.sim.sim().contacts().any(|(a, b)| (g.world[a] && g.base[b]) || (g.world[b] && g.base[a]))
     }
 
     /// Reads everything the rewards need from the simulation after a step.
@@ -692,11 +664,7 @@ impl LocoEnv {
         let mut air_time_at_touchdown = [0.0; 4];
         for i in 0..4 {
             if foot_contact[i] {
-                air_time_at_touchdown[i] = if self.air_time[i] > 0.0 {
-                    self.air_time[i] + dt
-                } else {
-                    0.0
-                };
+                air_time_at_touchdown[i] = if self.air_time[i] > 0.0 { self.air_time[i] + dt } else { 0.0 };
                 self.air_time[i] = 0.0;
             } else {
                 self.air_time[i] += dt;
@@ -719,11 +687,7 @@ impl LocoEnv {
             foot_force,
             foot_speed_xy,
             foot_contact,
-            desired_contact: if standing {
-                [1.0; 4]
-            } else {
-                rewards::trot_contact(self.phase)
-            },
+            desired_contact: if standing { [1.0; 4] } else { rewards::trot_contact(self.phase) },
             air_time_at_touchdown,
             collision,
             fell: false,
@@ -743,11 +707,7 @@ impl LocoEnv {
                     NoiseKind::JointPos => o.joint_pos,
                     NoiseKind::JointVel => o.joint_vel,
                 };
-            if scale > 0.0 {
-                rng.random_range(-1.0..=1.0) * scale
-            } else {
-                0.0
-            }
+            if scale > 0.0 { rng.random_range(-1.0..=1.0) * scale } else { 0.0 }
         };
         let s = &self.last;
         let input = FrameInput {
@@ -778,11 +738,7 @@ impl LocoEnv {
         };
         let morphology = self.robot.morphology.map(|m| m.to_array()).unwrap_or([f64::NAN; 12]);
         for (v, r) in morphology.iter().zip(RANGES) {
-            put(if v.is_finite() {
-                2.0 * (v - r.min) / (r.max - r.min) - 1.0
-            } else {
-                0.0
-            });
+            put(if v.is_finite() { 2.0 * (v - r.min) / (r.max - r.min) - 1.0 } else { 0.0 });
         }
         put(self.friction);
         put(self.payload);

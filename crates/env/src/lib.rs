@@ -41,33 +41,21 @@ impl VecEnv {
             return Err(EnvError::Invalid("num_envs must be at least 1".into()));
         }
         let robots = match config.robots.as_str() {
-            "sampled" => RobotSource::Sampled {
-                pool: BodyPool::new(config.seed, config.body_pool),
-                resample: true,
-            },
-            "sampled_fixed" => RobotSource::Sampled {
-                pool: BodyPool::new(config.seed, config.num_envs),
-                resample: false,
-            },
+            "sampled" => RobotSource::Sampled { pool: BodyPool::new(config.seed, config.body_pool), resample: true },
+            "sampled_fixed" => {
+                RobotSource::Sampled { pool: BodyPool::new(config.seed, config.num_envs), resample: false }
+            }
             name => RobotSource::Fixed(Arc::new(quadnav_robots::external::resolve(name)?)),
         };
         let terrain = match config.terrain.as_str() {
             "curriculum" => TerrainSource::Curriculum(Curriculum::new(config.curriculum.clone(), config.seed)),
             name => TerrainSource::Fixed(
-                name.parse()
-                    .map_err(|e: quadnav_terrain::UnknownTerrain| EnvError::Invalid(e.to_string()))?,
+                name.parse().map_err(|e: quadnav_terrain::UnknownTerrain| EnvError::Invalid(e.to_string()))?,
             ),
         };
-        let shared = Shared {
-            world_mjcf: quadnav_terrain::mjcf::world(),
-            config,
-            robots,
-            terrain,
-        };
-        let envs: Vec<LocoEnv> = (0..shared.config.num_envs)
-            .into_par_iter()
-            .map(|i| LocoEnv::new(i, &shared))
-            .collect::<Result<_, _>>()?;
+        let shared = Shared { world_mjcf: quadnav_terrain::mjcf::world(), config, robots, terrain };
+        let envs: Vec<LocoEnv> =
+            (0..shared.config.num_envs).into_par_iter().map(|i| LocoEnv::new(i, &shared)).collect::<Result<_, _>>()?;
         let layout = ObservationLayout::new(shared.config.history, shared.config.action_scale);
         let n = envs.len();
         let mut vec_env = Self {
@@ -168,9 +156,7 @@ impl VecEnv {
     /// then never pauses to compile, and a benchmark measures the steady state.
     pub fn warm_body_pool(&self) -> Result<(), EnvError> {
         if let RobotSource::Sampled { pool, .. } = &self.shared.robots {
-            (0..pool.len())
-                .into_par_iter()
-                .try_for_each(|i| pool.get(i, &self.shared.world_mjcf).map(|_| ()))?;
+            (0..pool.len()).into_par_iter().try_for_each(|i| pool.get(i, &self.shared.world_mjcf).map(|_| ()))?;
         }
         Ok(())
     }
@@ -201,10 +187,7 @@ impl VecEnv {
             )));
         }
         let shared = &self.shared;
-        self.envs
-            .par_iter_mut()
-            .zip(&states)
-            .try_for_each(|(env, state)| env.restore(shared, state))?;
+        self.envs.par_iter_mut().zip(&states).try_for_each(|(env, state)| env.restore(shared, state))?;
         self.divergences = divergences;
         self.actor_obs = actor_obs;
         self.critic_obs = critic_obs;

@@ -118,33 +118,22 @@ pub fn action_smoothness(s: &RewardState) -> f64 {
 /// Σ (1 - C) (1 - exp(-|f|² / 100)): force on feet that the gait wants in the air
 /// (walk-these-ways' swing term, read as a penalty).
 pub fn swing_foot_force(s: &RewardState) -> f64 {
-    (0..4)
-        .map(|i| (1.0 - s.desired_contact[i]) * (1.0 - (-s.foot_force[i].powi(2) / 100.0).exp()))
-        .sum()
+    (0..4).map(|i| (1.0 - s.desired_contact[i]) * (1.0 - (-s.foot_force[i].powi(2) / 100.0).exp())).sum()
 }
 
 /// Σ C (1 - exp(-|v_xy|² / 2)): motion of feet the gait wants on the ground.
 pub fn stance_foot_velocity(s: &RewardState) -> f64 {
-    (0..4)
-        .map(|i| s.desired_contact[i] * (1.0 - (-s.foot_speed_xy[i].powi(2) / 2.0).exp()))
-        .sum()
+    (0..4).map(|i| s.desired_contact[i] * (1.0 - (-s.foot_speed_xy[i].powi(2) / 2.0).exp())).sum()
 }
 
 /// Σ over feet in contact of |v_xy|²: slipping.
 pub fn feet_slide(s: &RewardState) -> f64 {
-    (0..4)
-        .filter(|&i| s.foot_contact[i])
-        .map(|i| s.foot_speed_xy[i].powi(2))
-        .sum()
+    (0..4).filter(|&i| s.foot_contact[i]).map(|i| s.foot_speed_xy[i].powi(2)).sum()
 }
 
 /// |q - q_default|².
 pub fn joint_deviation(s: &RewardState) -> f64 {
-    s.joint_pos
-        .iter()
-        .zip(&s.default_pose)
-        .map(|(q, d)| (q - d).powi(2))
-        .sum()
+    s.joint_pos.iter().zip(&s.default_pose).map(|(q, d)| (q - d).powi(2)).sum()
 }
 
 /// |g_xy|²: the base not level.
@@ -157,11 +146,7 @@ pub fn feet_air_time(s: &RewardState, threshold: f64) -> f64 {
     if (s.command[0].powi(2) + s.command[1].powi(2)).sqrt() < 0.1 {
         return 0.0;
     }
-    s.air_time_at_touchdown
-        .iter()
-        .filter(|&&t| t > 0.0)
-        .map(|t| t - threshold)
-        .sum()
+    s.air_time_at_touchdown.iter().filter(|&&t| t > 0.0).map(|t| t - threshold).sum()
 }
 
 /// Every term, unweighted, in [`TERM_NAMES`] order.

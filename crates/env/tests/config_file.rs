@@ -6,9 +6,5 @@ use quadnav_env::EnvConfig;
 fn the_shipped_config_file_holds_the_defaults() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/env.toml");
     let shipped = EnvConfig::load(&path).unwrap();
-    assert_eq!(
-        shipped,
-        EnvConfig::default(),
-        "regenerate configs/env.toml from EnvConfig::default().to_toml()"
-    );
+    assert_eq!(shipped, EnvConfig::default(), "regenerate configs/env.toml from EnvConfig::default().to_toml()");
 }

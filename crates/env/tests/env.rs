@@ -7,10 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn small(num_envs: usize) -> EnvConfig {
-    EnvConfig {
-        num_envs,
-        ..EnvConfig::default()
-    }
+    EnvConfig { num_envs, ..EnvConfig::default() }
 }
 
 fn random_actions(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
@@ -73,10 +70,7 @@ fn a_diverged_simulation_resets_that_environment_alone_and_is_counted() {
     let diverged: Vec<_> = env.finished.iter().filter(|e| e.ending == Ending::Diverged).collect();
     assert_eq!(diverged.len(), 1);
     assert_eq!(diverged[0].env, 1);
-    assert!(
-        env.truncated[1] && !env.terminated[1],
-        "a divergence is not the policy's fall"
-    );
+    assert!(env.truncated[1] && !env.terminated[1], "a divergence is not the policy's fall");
     let after: Vec<String> = env.envs().iter().map(|e| e.robot().name.clone()).collect();
     assert_ne!(before[1], after[1], "environment 1 restarted with a new body");
     assert!(env.actor_obs.iter().all(|v| v.is_finite()));
@@ -116,26 +110,15 @@ fn a_robot_standing_still_collects_the_expected_rewards() {
     let term = |name: &str| info.terms[TERM_NAMES.iter().position(|n| *n == name).unwrap()];
     let seconds = info.steps as f64 * 0.02;
     // Standing under a zero command tracks it perfectly: weight × dt × steps.
-    assert!(
-        term("tracking_lin_vel") > 0.95 * 3.0 * seconds,
-        "{}",
-        term("tracking_lin_vel")
-    );
+    assert!(term("tracking_lin_vel") > 0.95 * 3.0 * seconds, "{}", term("tracking_lin_vel"));
     assert!(term("tracking_ang_vel") > 0.95 * 1.5 * seconds);
     assert_eq!(term("fall"), 0.0);
     assert_eq!(term("collision"), 0.0);
     // Holding the pose costs little: the penalties are a few per cent of the tracking reward.
     let penalties: f64 = info.terms.iter().filter(|t| **t < 0.0).sum();
     assert!(penalties > -0.1 * term("tracking_lin_vel"), "penalties {penalties}");
-    assert!(
-        (info.terms.iter().sum::<f64>() - info.return_).abs() < 1e-9,
-        "terms add up to the return"
-    );
-    assert!(
-        info.tracking_error.iter().all(|e| *e < 0.05),
-        "{:?}",
-        info.tracking_error
-    );
+    assert!((info.terms.iter().sum::<f64>() - info.return_).abs() < 1e-9, "terms add up to the return");
+    assert!(info.tracking_error.iter().all(|e| *e < 0.05), "{:?}", info.tracking_error);
 }
 
 #[test]
@@ -151,17 +134,9 @@ fn standing_under_a_walking_command_earns_a_third_of_the_tracking_reward_and_pay
     let term = |name: &str| info.terms[TERM_NAMES.iter().position(|n| *n == name).unwrap()] / info.steps as f64;
     // The DESIGN §4 trap, measured: exp(-0.5² / 0.25) = 0.37 of the tracking reward without moving…
     let expected = 3.0 * (-1.0f64).exp() * 0.02;
-    assert!(
-        (term("tracking_lin_vel") - expected).abs() < 0.003,
-        "{} vs {expected}",
-        term("tracking_lin_vel")
-    );
+    assert!((term("tracking_lin_vel") - expected).abs() < 0.003, "{} vs {expected}", term("tracking_lin_vel"));
     // …but the gait clock wants two feet in the air, and standing on them costs more than that.
-    assert!(
-        term("swing_foot_force") + term("stance_foot_velocity") < -expected,
-        "{}",
-        term("swing_foot_force")
-    );
+    assert!(term("swing_foot_force") + term("stance_foot_velocity") < -expected, "{}", term("swing_foot_force"));
     assert!(info.return_ < 0.0);
 }
 

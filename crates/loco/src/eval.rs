@@ -39,11 +39,7 @@ pub fn eval_config(policy_env: &EnvConfig, robot: &str, terrain: &str, seed: u64
     let mut c = policy_env.clone();
     c.num_envs = envs;
     c.seed = seed;
-    c.robots = if robot == "random" {
-        "sampled".into()
-    } else {
-        robot.into()
-    };
+    c.robots = if robot == "random" { "sampled".into() } else { robot.into() };
     c.terrain = terrain.into();
     c.randomize_start = false;
     c.domain.push_interval = [1e9, 1e9];
@@ -56,10 +52,7 @@ pub fn eval_config(policy_env: &EnvConfig, robot: &str, terrain: &str, seed: u64
 /// The environment config a checkpoint was trained with.
 pub fn policy_env_config(policy: &Path) -> Result<EnvConfig, LocoError> {
     let checkpoint = Checkpoint::load(policy)?;
-    Ok(EnvConfig::from_toml(
-        checkpoint.meta("env_config")?,
-        "the policy's env_config",
-    )?)
+    Ok(EnvConfig::from_toml(checkpoint.meta("env_config")?, "the policy's env_config")?)
 }
 
 pub fn evaluate(
@@ -95,11 +88,7 @@ pub fn evaluate(
         terrain: terrain.to_string(),
         episodes: done.len(),
         success_rate: successes as f64 / done.len().max(1) as f64,
-        vte: Vte {
-            vx: mean(0),
-            vy: mean(1),
-            wz: mean(2),
-        },
+        vte: Vte { vx: mean(0), vy: mean(1), wz: mean(2) },
         diverged,
         seconds: started.elapsed().as_secs_f64(),
     })

@@ -12,10 +12,7 @@ pub struct LocoTask {
 impl LocoTask {
     pub fn new(config: EnvConfig) -> Result<Self, quadnav_env::EnvError> {
         let env = VecEnv::new(config)?;
-        Ok(Self {
-            env,
-            metrics: Vec::new(),
-        })
+        Ok(Self { env, metrics: Vec::new() })
     }
 }
 

@@ -23,37 +23,32 @@ pub struct Preset {
 pub fn preset(name: &str) -> Result<Preset, LocoError> {
     match name {
         "paper" => Ok(Preset {
-            env: EnvConfig {
-                num_envs: 4096,
-                ..EnvConfig::default()
-            },
-            train: TrainConfig {
-                iterations: 10_000,
-                checkpoint_every: 50,
-                ..TrainConfig::default()
-            },
+            env: EnvConfig { num_envs: 4096, ..EnvConfig::default() },
+            train: TrainConfig { iterations: 10_000, checkpoint_every: 50, ..TrainConfig::default() },
         }),
         "cpu" => {
-            let mut env = EnvConfig {
-                num_envs: 192,
-                ..EnvConfig::default()
-            };
-            // DESIGN §4's trap: standing must not pay. Torques cost less so that moving is cheap,
-            // feet are paid for air time, and the base is asked to stay level.
-            env.rewards.torques = -1e-5;
-            env.rewards.feet_air_time = 1.0;
-            env.rewards.orientation = -1.0;
-            env.rewards.only_positive = true;
-            let train = TrainConfig {
-                iterations: 1500,
-                checkpoint_every: 10,
-                ..TrainConfig::default()
-            };
+            let mut env = EnvConfig { num_envs: 192, ..EnvConfig::default() };
+            // DESIGN §4's trap: standing must not pay. Negative totals are clipped (so an early
+            // fall never pays either), and the regularizers are scaled to legged_gym's sizes so
+            // that a walking gait nets a positive reward: with the paper's weights a random
+            // policy pays -45 per second in penalties against at most +4.5 for tracking, every
+            // total clips to zero, and only "do not fall" is learned (seen in the first run).
+            let r = &mut env.rewards;
+            r.only_positive = true;
+            r.collision = -1.0;
+            r.torques = -1e-5;
+            r.action_rate = -0.01;
+            r.action_smoothness = -0.01;
+            r.swing_foot_force = -1.0;
+            r.stance_foot_velocity = -1.0;
+            r.feet_slide = -0.25;
+            r.joint_deviation = -0.1;
+            r.feet_air_time = 1.0;
+            r.orientation = -1.0;
+            let train = TrainConfig { iterations: 1500, checkpoint_every: 10, ..TrainConfig::default() };
             Ok(Preset { env, train })
         }
-        other => Err(LocoError::Invalid(format!(
-            "unknown preset '{other}': expected cpu or paper"
-        ))),
+        other => Err(LocoError::Invalid(format!("unknown preset '{other}': expected cpu or paper"))),
     }
 }
 
@@ -74,18 +69,11 @@ pub const CHECKPOINT: &str = "checkpoint.safetensors";
 pub const METRICS: &str = "metrics.csv";
 
 fn episode_columns() -> Vec<String> {
-    let mut c: Vec<String> = [
-        "episode_return",
-        "episode_seconds",
-        "fell",
-        "terrain_level",
-        "vte_vx",
-        "vte_vy",
-        "vte_wz",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let mut c: Vec<String> =
+        ["episode_return", "episode_seconds", "fell", "terrain_level", "vte_vx", "vte_vy", "vte_wz"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
     c.extend(TERM_NAMES.iter().map(|t| format!("reward_{t}")));
     c
 }
@@ -124,13 +112,8 @@ fn csv_row(log: &IterationLog, total_samples: usize) -> String {
         format!("{:.4}", u.grad_norm),
     ];
     for column in episode_columns() {
-        fields.push(
-            log.episodes
-                .iter()
-                .find(|(k, _)| *k == column)
-                .map(|(_, v)| format!("{v:.5}"))
-                .unwrap_or_default(),
-        );
+        fields
+            .push(log.episodes.iter().find(|(k, _)| *k == column).map(|(_, v)| format!("{v:.5}")).unwrap_or_default());
     }
     fields.join(",")
 }
@@ -214,11 +197,7 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
     }
 
     let total = runner.config.iterations;
-    let bar = if opts.progress {
-        indicatif::ProgressBar::new(total as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    let bar = if opts.progress { indicatif::ProgressBar::new(total as u64) } else { indicatif::ProgressBar::hidden() };
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} it | {msg} | {elapsed} elapsed, {eta} left")
             .expect("a valid template"),
@@ -231,13 +210,7 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
         let total_samples = log.iteration * samples_per_iteration;
         writeln!(metrics, "{}", csv_row(&log, total_samples))
             .map_err(|e| LocoError::Io("metrics.csv".into(), e.to_string()))?;
-        let metric = |name: &str| {
-            log.episodes
-                .iter()
-                .find(|(k, _)| k == name)
-                .map(|(_, v)| *v)
-                .unwrap_or(f64::NAN)
-        };
+        let metric = |name: &str| log.episodes.iter().find(|(k, _)| k == name).map(|(_, v)| *v).unwrap_or(f64::NAN);
         bar.set_message(format!(
             "{:.0} samples/s | return {:.2} | vx err {:.2} m/s | fell {:.0}% | level {:.2}",
             log.samples_per_s,
@@ -258,18 +231,13 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
 }
 
 fn save(runner: &Runner<LocoTask>, path: &Path) -> Result<(), LocoError> {
-    runner
-        .checkpoint()?
-        .save_atomic(path)
-        .map_err(|e| LocoError::Io(path.display().to_string(), e.to_string()))
+    runner.checkpoint()?.save_atomic(path).map_err(|e| LocoError::Io(path.display().to_string(), e.to_string()))
 }
 
 /// Writes a policy-only copy of a checkpoint (no optimizer moments, no environment state): what
 /// ships and what inference loads.
 pub fn export_policy(checkpoint: &Path, out: &Path) -> Result<(), LocoError> {
     let mut c = Checkpoint::load(checkpoint)?;
-    c.arrays
-        .retain(|name, _| !name.starts_with("adam.") && name != "env.snapshot");
-    c.save_atomic(out)
-        .map_err(|e| LocoError::Io(out.display().to_string(), e.to_string()))
+    c.arrays.retain(|name, _| !name.starts_with("adam.") && name != "env.snapshot");
+    c.save_atomic(out).map_err(|e| LocoError::Io(out.display().to_string(), e.to_string()))
 }

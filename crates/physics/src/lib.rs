@@ -76,10 +76,7 @@ impl Model {
     pub fn from_file(path: &Path) -> Result<Self, PhysicsError> {
         quiet_mujoco();
         if let Err(e) = std::fs::metadata(path) {
-            return Err(PhysicsError::Io {
-                path: path.display().to_string(),
-                reason: e.to_string(),
-            });
+            return Err(PhysicsError::Io { path: path.display().to_string(), reason: e.to_string() });
         }
         let raw = MjModel::from_xml(path).map_err(|e| PhysicsError::Load(one_line(&e.to_string())))?;
         Ok(Self { raw: Arc::new(raw) })
@@ -187,22 +184,15 @@ impl Sim {
     }
 
     fn diverged(&self, reason: &str) -> PhysicsError {
-        PhysicsError::Diverged {
-            time: self.data.time(),
-            reason: reason.to_string(),
-        }
+        PhysicsError::Diverged { time: self.data.time(), reason: reason.to_string() }
     }
 
     fn instability_warnings(&self) -> i32 {
         let w = self.data.warning();
-        [
-            MjtWarning::mjWARN_BADQPOS,
-            MjtWarning::mjWARN_BADQVEL,
-            MjtWarning::mjWARN_BADQACC,
-        ]
-        .iter()
-        .map(|&kind| w[kind as usize].number)
-        .sum()
+        [MjtWarning::mjWARN_BADQPOS, MjtWarning::mjWARN_BADQVEL, MjtWarning::mjWARN_BADQACC]
+            .iter()
+            .map(|&kind| w[kind as usize].number)
+            .sum()
     }
 
     /// Everything the next step depends on (MuJoCo's integration state: time, positions,
@@ -271,10 +261,7 @@ impl Sim {
 
     /// Geom pairs in contact now.
     pub fn contacts(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
-        self.data
-            .contact()
-            .iter()
-            .map(|c| (c.geom[0] as usize, c.geom[1] as usize))
+        self.data.contact().iter().map(|c| (c.geom[0] as usize, c.geom[1] as usize))
     }
 
     /// Geom pairs in contact with the force between them (contact frame: normal first).
@@ -326,9 +313,7 @@ mod tests {
             .to_string();
         assert!(!err.contains('\n'), "{err}");
         assert!(err.contains("size"), "{err}");
-        let err = Model::from_file(Path::new("/nonexistent/robot.xml"))
-            .unwrap_err()
-            .to_string();
+        let err = Model::from_file(Path::new("/nonexistent/robot.xml")).unwrap_err().to_string();
         assert!(err.starts_with("cannot read /nonexistent/robot.xml"), "{err}");
     }
 

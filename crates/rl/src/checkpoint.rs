@@ -35,18 +35,14 @@ impl Checkpoint {
     pub fn f32(&self, name: &str) -> Result<&[f32], CheckpointError> {
         match self.arrays.get(name) {
             Some(Array::F32(_, v)) => Ok(v),
-            _ => Err(CheckpointError::Mismatch(format!(
-                "the checkpoint has no f32 array '{name}'"
-            ))),
+            _ => Err(CheckpointError::Mismatch(format!("the checkpoint has no f32 array '{name}'"))),
         }
     }
 
     pub fn f64(&self, name: &str) -> Result<&[f64], CheckpointError> {
         match self.arrays.get(name) {
             Some(Array::F64(_, v)) => Ok(v),
-            _ => Err(CheckpointError::Mismatch(format!(
-                "the checkpoint has no f64 array '{name}'"
-            ))),
+            _ => Err(CheckpointError::Mismatch(format!("the checkpoint has no f64 array '{name}'"))),
         }
     }
 
@@ -69,18 +65,12 @@ impl Checkpoint {
             .arrays
             .iter()
             .map(|(name, a)| match a {
-                Array::F32(shape, v) => (
-                    name.clone(),
-                    Dtype::F32,
-                    shape.clone(),
-                    v.iter().flat_map(|x| x.to_le_bytes()).collect(),
-                ),
-                Array::F64(shape, v) => (
-                    name.clone(),
-                    Dtype::F64,
-                    shape.clone(),
-                    v.iter().flat_map(|x| x.to_le_bytes()).collect(),
-                ),
+                Array::F32(shape, v) => {
+                    (name.clone(), Dtype::F32, shape.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect())
+                }
+                Array::F64(shape, v) => {
+                    (name.clone(), Dtype::F64, shape.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect())
+                }
                 Array::Bytes(v) => (name.clone(), Dtype::U8, vec![v.len()], v.clone()),
             })
             .collect();
@@ -118,15 +108,11 @@ impl Checkpoint {
             let array = match view.dtype() {
                 Dtype::F32 => Array::F32(
                     view.shape().to_vec(),
-                    data.chunks_exact(4)
-                        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                        .collect(),
+                    data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
                 ),
                 Dtype::F64 => Array::F64(
                     view.shape().to_vec(),
-                    data.chunks_exact(8)
-                        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
-                        .collect(),
+                    data.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes"))).collect(),
                 ),
                 Dtype::U8 => Array::Bytes(data.to_vec()),
                 other => return Err(format(format!("array '{name}' has unsupported type {other:?}"))),
@@ -147,12 +133,8 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("quadnav-ckpt-{}", std::process::id()));
         let path = dir.join("a.safetensors");
         let mut c = Checkpoint::default();
-        c.arrays.insert(
-            "w".into(),
-            Array::F32(vec![2, 2], vec![1.0, -2.5, 3.25, f32::MIN_POSITIVE]),
-        );
-        c.arrays
-            .insert("n".into(), Array::F64(vec![1], vec![std::f64::consts::PI]));
+        c.arrays.insert("w".into(), Array::F32(vec![2, 2], vec![1.0, -2.5, 3.25, f32::MIN_POSITIVE]));
+        c.arrays.insert("n".into(), Array::F64(vec![1], vec![std::f64::consts::PI]));
         c.arrays.insert("env".into(), Array::Bytes(b"state".to_vec()));
         c.metadata.insert("layout".into(), "{}".into());
         c.save_atomic(&path).unwrap();

@@ -58,20 +58,13 @@ pub trait Environment {
 /// Refuses a checkpoint made for another observation or action layout.
 pub fn check_layout(checkpoint: &Checkpoint, layout: &serde_json::Value) -> Result<(), CheckpointError> {
     if checkpoint.meta("format").ok() != Some(FORMAT) {
-        return Err(CheckpointError::Mismatch(format!(
-            "not a quadnav policy checkpoint (no '{FORMAT}' format tag)"
-        )));
+        return Err(CheckpointError::Mismatch(format!("not a quadnav policy checkpoint (no '{FORMAT}' format tag)")));
     }
     let saved: serde_json::Value = serde_json::from_str(checkpoint.meta("layout")?)
         .map_err(|e| CheckpointError::Mismatch(format!("unreadable layout in checkpoint: {e}")))?;
     if &saved != layout {
         let differs: Vec<String> = match (saved.as_object(), layout.as_object()) {
-            (Some(a), Some(b)) => a
-                .keys()
-                .chain(b.keys())
-                .filter(|k| a.get(*k) != b.get(*k))
-                .cloned()
-                .collect(),
+            (Some(a), Some(b)) => a.keys().chain(b.keys()).filter(|k| a.get(*k) != b.get(*k)).cloned().collect(),
             _ => vec!["everything".into()],
         };
         let mut differs = differs;
@@ -118,7 +111,7 @@ impl Policy {
             check_layout(&checkpoint, layout)?;
         } else if checkpoint.meta("format").ok() != Some(FORMAT) {
             return Err(
-                CheckpointError::Format(path.display().to_string(), "no quadnav policy format tag".into()).into(),
+                CheckpointError::Format(path.display().to_string(), "no quadnav policy format tag".into()).into()
             );
         }
         let config: TrainConfig = serde_json::from_str(checkpoint.meta("config")?)
@@ -142,12 +135,7 @@ impl Policy {
         let mut actor_norm = Normalizer::new(network.actor_input);
         actor_norm.mean = checkpoint.f64("actor_norm.mean")?.to_vec();
         actor_norm.var = checkpoint.f64("actor_norm.var")?.to_vec();
-        Ok(Self {
-            network,
-            actor_norm,
-            layout,
-            metadata: checkpoint.metadata,
-        })
+        Ok(Self { network, actor_norm, layout, metadata: checkpoint.metadata })
     }
 
     /// Mean actions for a batch of raw actor observations (rows of `actor_input`).

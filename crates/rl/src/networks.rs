@@ -17,11 +17,7 @@ pub struct NetworkConfig {
 
 impl Default for NetworkConfig {
     fn default() -> Self {
-        Self {
-            actor_hidden: vec![512, 256, 128],
-            critic_hidden: vec![512, 256, 128],
-            init_std: 1.0,
-        }
+        Self { actor_hidden: vec![512, 256, 128], critic_hidden: vec![512, 256, 128], init_std: 1.0 }
     }
 }
 
@@ -35,10 +31,7 @@ pub struct Mlp {
 fn new_var(vars: &VarMap, name: &str, values: Vec<f32>, shape: &[usize]) -> Result<Tensor> {
     let var = Var::from_tensor(&Tensor::from_vec(values, shape, &Device::Cpu)?)?;
     let tensor = var.as_tensor().clone();
-    vars.data()
-        .lock()
-        .expect("the var map is not poisoned")
-        .insert(name.to_string(), var);
+    vars.data().lock().expect("the var map is not poisoned").insert(name.to_string(), var);
     Ok(tensor)
 }
 
@@ -60,12 +53,7 @@ impl Mlp {
             let (fan_in, fan_out) = (w[0], w[1]);
             let bound = 1.0 / (fan_in as f32).sqrt();
             let mut draw = |n: usize| (0..n).map(|_| rng.random_range(-bound..bound)).collect::<Vec<f32>>();
-            let weight = new_var(
-                vars,
-                &format!("{prefix}.{i}.weight"),
-                draw(fan_in * fan_out),
-                &[fan_out, fan_in],
-            )?;
+            let weight = new_var(vars, &format!("{prefix}.{i}.weight"), draw(fan_in * fan_out), &[fan_out, fan_in])?;
             let bias = new_var(vars, &format!("{prefix}.{i}.bias"), draw(fan_out), &[fan_out])?;
             layers.push(Linear::new(weight, Some(bias)));
         }
@@ -119,15 +107,7 @@ impl ActorCritic {
         let init = inverse_softplus(config.init_std - MIN_STD) as f32;
         new_var(&vars, "std_param", vec![init; actions], &[actions])?;
         let std_param = vars.data().lock().expect("the var map is not poisoned")["std_param"].clone();
-        Ok(Self {
-            vars,
-            actor,
-            critic,
-            std_param,
-            actor_input,
-            critic_input,
-            actions,
-        })
+        Ok(Self { vars, actor, critic, std_param, actor_input, critic_input, actions })
     }
 
     /// σ per action dimension.

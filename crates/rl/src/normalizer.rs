@@ -15,11 +15,7 @@ const CLIP: f64 = 10.0;
 
 impl Normalizer {
     pub fn new(size: usize) -> Self {
-        Self {
-            mean: vec![0.0; size],
-            var: vec![1.0; size],
-            count: 0.0,
-        }
+        Self { mean: vec![0.0; size], var: vec![1.0; size], count: 0.0 }
     }
 
     pub fn size(&self) -> usize {
@@ -76,9 +72,7 @@ mod tests {
 
     #[test]
     fn running_statistics_match_the_whole_batch() {
-        let rows: Vec<f32> = (0..200)
-            .map(|i| (i as f32 * 0.37).sin() * 3.0 + (i % 2) as f32)
-            .collect();
+        let rows: Vec<f32> = (0..200).map(|i| (i as f32 * 0.37).sin() * 3.0 + (i % 2) as f32).collect();
         let mut incremental = Normalizer::new(2);
         for chunk in rows.chunks(20) {
             incremental.update(chunk);

@@ -82,11 +82,7 @@ impl Adam {
             flat.push(g);
         }
         let norm = sq.sqrt();
-        let scale = if norm > max_norm {
-            (max_norm / (norm + 1e-6)) as f32
-        } else {
-            1.0
-        };
+        let scale = if norm > max_norm { (max_norm / (norm + 1e-6)) as f32 } else { 1.0 };
         if self.m.len() != vars.len() {
             self.m = vars.iter().map(|(_, v)| vec![0.0; v.elem_count()]).collect();
             self.v = self.m.clone();
@@ -152,12 +148,7 @@ fn vector(data: Vec<f32>) -> Result<Tensor> {
 impl Ppo {
     pub fn new(config: PpoConfig, policy: ActorCritic) -> Self {
         let learning_rate = config.learning_rate;
-        Self {
-            config,
-            policy,
-            adam: Adam::default(),
-            learning_rate,
-        }
+        Self { config, policy, adam: Adam::default(), learning_rate }
     }
 
     /// The PPO loss on one minibatch, and the KL between the old and new policies on it.
@@ -197,10 +188,7 @@ impl Ppo {
         let (mean, std) = (mean.detach(), std.detach());
         let ratio_std = std.broadcast_div(old_std)?;
         let kl_terms = (ratio_std.log()?.broadcast_add(
-            &(old_std
-                .sqr()?
-                .broadcast_add(&(old_means - &mean)?.sqr()?)?
-                .broadcast_div(&(std.sqr()? * 2.0)?)?),
+            &(old_std.sqr()?.broadcast_add(&(old_means - &mean)?.sqr()?)?.broadcast_div(&(std.sqr()? * 2.0)?)?),
         )? - 0.5)?;
         let kl = kl_terms.sum(1)?.mean_all()?.to_scalar::<f32>()? as f64;
         let stats = [
@@ -220,9 +208,7 @@ impl Ppo {
         let mean = advantages.iter().map(|&a| f64::from(a)).sum::<f64>() / n as f64;
         let std =
             (advantages.iter().map(|&a| (f64::from(a) - mean).powi(2)).sum::<f64>() / (n as f64 - 1.0).max(1.0)).sqrt();
-        advantages
-            .iter_mut()
-            .for_each(|a| *a = ((f64::from(*a) - mean) / (std + 1e-8)) as f32);
+        advantages.iter_mut().for_each(|a| *a = ((f64::from(*a) - mean) / (std + 1e-8)) as f32);
         let old_std = Tensor::from_vec(rollout.std.clone(), rollout.action_size, &Device::Cpu)?;
         let vars = self.policy.named_vars();
         let batch = n / c.minibatches.max(1);

@@ -113,17 +113,9 @@ impl<E: Environment> Runner<E> {
             self.critic_norm.update(&critic);
             self.actor_norm.apply(&mut actor);
             self.critic_norm.apply(&mut critic);
-            let mean: Vec<f32> = self
-                .ppo
-                .policy
-                .action_mean(&matrix(&actor, n, self.env.actor_size())?)?
-                .flatten_all()?
-                .to_vec1()?;
-            let values: Vec<f32> = self
-                .ppo
-                .policy
-                .value(&matrix(&critic, n, self.env.critic_size())?)?
-                .to_vec1()?;
+            let mean: Vec<f32> =
+                self.ppo.policy.action_mean(&matrix(&actor, n, self.env.actor_size())?)?.flatten_all()?.to_vec1()?;
+            let values: Vec<f32> = self.ppo.policy.value(&matrix(&critic, n, self.env.critic_size())?)?.to_vec1()?;
             let mut actions = vec![0f32; n * k];
             let mut log_probs = vec![0f32; n];
             for i in 0..n {
@@ -135,12 +127,10 @@ impl<E: Environment> Runner<E> {
                 }
                 log_probs[i] = (-0.5 * quad - log_std_sum - log_norm) as f32;
             }
-            self.rollout
-                .push_policy(&actor, &critic, &actions, &mean, &log_probs, &values);
+            self.rollout.push_policy(&actor, &critic, &actions, &mean, &log_probs, &values);
             self.env.step(&actions).map_err(RlError::Env)?;
             reward_sum += self.env.rewards().iter().map(|r| f64::from(*r)).sum::<f64>();
-            self.rollout
-                .finish_step(self.env.rewards(), self.env.terminated(), self.env.truncated(), gamma);
+            self.rollout.finish_step(self.env.rewards(), self.env.terminated(), self.env.truncated(), gamma);
             for (name, value, weight) in self.env.take_episode_metrics() {
                 let e = episodes.entry(name).or_default();
                 e.0 += value * weight;
@@ -149,13 +139,8 @@ impl<E: Environment> Runner<E> {
         }
         let mut critic = self.env.critic_obs().to_vec();
         self.critic_norm.apply(&mut critic);
-        let last_values: Vec<f32> = self
-            .ppo
-            .policy
-            .value(&matrix(&critic, n, self.env.critic_size())?)?
-            .to_vec1()?;
-        self.rollout
-            .compute_returns(&last_values, gamma, self.config.ppo.lambda);
+        let last_values: Vec<f32> = self.ppo.policy.value(&matrix(&critic, n, self.env.critic_size())?)?.to_vec1()?;
+        self.rollout.compute_returns(&last_values, gamma, self.config.ppo.lambda);
         let collect_s = started.elapsed().as_secs_f64();
 
         let update_started = Instant::now();
@@ -180,38 +165,24 @@ impl<E: Environment> Runner<E> {
         let mut c = Checkpoint::default();
         for (k, (name, var)) in self.ppo.policy.named_vars().iter().enumerate() {
             let shape = var.shape().dims().to_vec();
-            c.arrays.insert(
-                format!("policy.{name}"),
-                Array::F32(shape.clone(), var.as_tensor().flatten_all()?.to_vec1()?),
-            );
+            c.arrays
+                .insert(format!("policy.{name}"), Array::F32(shape.clone(), var.as_tensor().flatten_all()?.to_vec1()?));
             if let (Some(m), Some(v)) = (self.ppo.adam.m.get(k), self.ppo.adam.v.get(k)) {
-                c.arrays
-                    .insert(format!("adam.m.{name}"), Array::F32(shape.clone(), m.clone()));
+                c.arrays.insert(format!("adam.m.{name}"), Array::F32(shape.clone(), m.clone()));
                 c.arrays.insert(format!("adam.v.{name}"), Array::F32(shape, v.clone()));
             }
         }
         for (prefix, norm) in [("actor_norm", &self.actor_norm), ("critic_norm", &self.critic_norm)] {
-            c.arrays.insert(
-                format!("{prefix}.mean"),
-                Array::F64(vec![norm.size()], norm.mean.clone()),
-            );
-            c.arrays
-                .insert(format!("{prefix}.var"), Array::F64(vec![norm.size()], norm.var.clone()));
+            c.arrays.insert(format!("{prefix}.mean"), Array::F64(vec![norm.size()], norm.mean.clone()));
+            c.arrays.insert(format!("{prefix}.var"), Array::F64(vec![norm.size()], norm.var.clone()));
             c.metadata.insert(format!("{prefix}.count"), norm.count.to_string());
         }
-        c.arrays.insert(
-            "env.snapshot".into(),
-            Array::Bytes(self.env.snapshot().map_err(RlError::Env)?),
-        );
+        c.arrays.insert("env.snapshot".into(), Array::Bytes(self.env.snapshot().map_err(RlError::Env)?));
         c.metadata.insert("format".into(), crate::FORMAT.into());
-        c.metadata.insert(
-            "config".into(),
-            serde_json::to_string(&self.config).expect("the config serializes"),
-        );
+        c.metadata.insert("config".into(), serde_json::to_string(&self.config).expect("the config serializes"));
         c.metadata.insert("layout".into(), self.env.layout().to_string());
         c.metadata.insert("iteration".into(), self.iteration.to_string());
-        c.metadata
-            .insert("learning_rate".into(), format!("{:e}", self.ppo.learning_rate));
+        c.metadata.insert("learning_rate".into(), format!("{:e}", self.ppo.learning_rate));
         c.metadata.insert("adam_step".into(), self.ppo.adam.step.to_string());
         for (k, v) in &self.metadata {
             c.metadata.insert(k.clone(), v.clone());
@@ -229,27 +200,15 @@ impl<E: Environment> Runner<E> {
         crate::load_policy_params(&runner.ppo.policy, checkpoint)?;
         let vars = runner.ppo.policy.named_vars();
         let moments = |kind: &str| -> Result<Vec<Vec<f32>>, CheckpointError> {
-            vars.iter()
-                .map(|(name, _)| checkpoint.f32(&format!("adam.{kind}.{name}")).map(<[f32]>::to_vec))
-                .collect()
+            vars.iter().map(|(name, _)| checkpoint.f32(&format!("adam.{kind}.{name}")).map(<[f32]>::to_vec)).collect()
         };
         let parse = |key: &str| -> Result<f64, CheckpointError> {
-            checkpoint
-                .meta(key)?
-                .parse::<f64>()
-                .map_err(|e| CheckpointError::Mismatch(format!("bad {key}: {e}")))
+            checkpoint.meta(key)?.parse::<f64>().map_err(|e| CheckpointError::Mismatch(format!("bad {key}: {e}")))
         };
-        runner.ppo.adam = Adam {
-            step: parse("adam_step")? as u64,
-            m: moments("m")?,
-            v: moments("v")?,
-        };
+        runner.ppo.adam = Adam { step: parse("adam_step")? as u64, m: moments("m")?, v: moments("v")? };
         runner.ppo.learning_rate = parse("learning_rate")?;
         runner.iteration = parse("iteration")? as usize;
-        for (prefix, norm) in [
-            ("actor_norm", &mut runner.actor_norm),
-            ("critic_norm", &mut runner.critic_norm),
-        ] {
+        for (prefix, norm) in [("actor_norm", &mut runner.actor_norm), ("critic_norm", &mut runner.critic_norm)] {
             norm.mean = checkpoint.f64(&format!("{prefix}.mean"))?.to_vec();
             norm.var = checkpoint.f64(&format!("{prefix}.var"))?.to_vec();
             norm.count = parse(&format!("{prefix}.count"))?;

@@ -85,11 +85,7 @@ impl Rollout {
         let (t, n) = (self.len, self.envs);
         for i in 0..n {
             let k = t * n + i;
-            let bootstrap = if truncated[i] {
-                gamma as f32 * self.values[k]
-            } else {
-                0.0
-            };
+            let bootstrap = if truncated[i] { gamma as f32 * self.values[k] } else { 0.0 };
             self.rewards[k] = rewards[i] + bootstrap;
             self.dones[k] = terminated[i] || truncated[i];
         }

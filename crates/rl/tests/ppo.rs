@@ -13,11 +13,7 @@ fn t(v: &[f32], shape: (usize, usize)) -> Tensor {
 
 #[test]
 fn the_ppo_loss_matches_a_hand_computation() {
-    let net = NetworkConfig {
-        actor_hidden: vec![4],
-        critic_hidden: vec![4],
-        init_std: 0.7,
-    };
+    let net = NetworkConfig { actor_hidden: vec![4], critic_hidden: vec![4], init_std: 0.7 };
     let policy = ActorCritic::new(&net, 2, 2, 1, 3).unwrap();
     let obs = [0.5f32, -1.0, 0.2, 0.3, -0.7, 0.9];
     let actions = [0.3f32, -0.2, 1.1];
@@ -43,14 +39,7 @@ fn the_ppo_loss_matches_a_hand_computation() {
         )
         .unwrap();
     // The same by hand, from the network's own outputs.
-    let mean: Vec<f32> = ppo
-        .policy
-        .action_mean(&t(&obs, (3, 2)))
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap();
+    let mean: Vec<f32> = ppo.policy.action_mean(&t(&obs, (3, 2))).unwrap().flatten_all().unwrap().to_vec1().unwrap();
     let values: Vec<f32> = ppo.policy.value(&t(&obs, (3, 2))).unwrap().to_vec1().unwrap();
     let std = f64::from(ppo.policy.std().unwrap().to_vec1::<f32>().unwrap()[0]);
     assert!((std - 0.7).abs() < 1e-6, "σ starts at init_std: {std}");
@@ -198,10 +187,7 @@ impl Environment for PointMass {
     }
     fn restore(&mut self, snapshot: &[u8]) -> Result<(), String> {
         let restored: PointMass = serde_json::from_slice(snapshot).map_err(|e| e.to_string())?;
-        *self = Self {
-            obs: Vec::new(),
-            ..restored
-        };
+        *self = Self { obs: Vec::new(), ..restored };
         let n = self.x.len();
         (self.rewards, self.terminated, self.truncated, self.returns) =
             (vec![0.0; n], vec![false; n], vec![false; n], vec![0.0; n]);
@@ -213,15 +199,8 @@ impl Environment for PointMass {
 fn small_config(seed: u64) -> TrainConfig {
     TrainConfig {
         seed,
-        network: NetworkConfig {
-            actor_hidden: vec![32, 32],
-            critic_hidden: vec![32, 32],
-            init_std: 1.0,
-        },
-        ppo: PpoConfig {
-            steps_per_env: 40,
-            ..PpoConfig::default()
-        },
+        network: NetworkConfig { actor_hidden: vec![32, 32], critic_hidden: vec![32, 32], init_std: 1.0 },
+        ppo: PpoConfig { steps_per_env: 40, ..PpoConfig::default() },
         ..TrainConfig::default()
     }
 }
@@ -232,21 +211,12 @@ fn ppo_learns_to_bring_a_point_mass_home() {
     let mut returns = Vec::new();
     for _ in 0..40 {
         let log = runner.iterate().unwrap();
-        returns.push(
-            log.episodes
-                .iter()
-                .find(|(k, _)| k == "return")
-                .map(|(_, v)| *v)
-                .unwrap_or(f64::NAN),
-        );
+        returns.push(log.episodes.iter().find(|(k, _)| k == "return").map(|(_, v)| *v).unwrap_or(f64::NAN));
     }
     let first = returns[..3].iter().sum::<f64>() / 3.0;
     let last = returns[returns.len() - 3..].iter().sum::<f64>() / 3.0;
     // Doing nothing from |x| ≤ 1 averages about -13 over 40 steps; braking to the origin, about -3.
-    assert!(
-        last > -5.0 && last > first + 3.0,
-        "returns went from {first:.2} to {last:.2}: {returns:?}"
-    );
+    assert!(last > -5.0 && last > first + 3.0, "returns went from {first:.2} to {last:.2}: {returns:?}");
 }
 
 fn params(runner: &Runner<PointMass>) -> Vec<f32> {
@@ -277,11 +247,7 @@ fn resuming_continues_exactly() {
     assert_eq!(resumed.iteration, 2);
     resumed.iterate().unwrap();
     resumed.iterate().unwrap();
-    assert_eq!(
-        params(&straight),
-        params(&resumed),
-        "4 iterations straight = 2 + resume + 2"
-    );
+    assert_eq!(params(&straight), params(&resumed), "4 iterations straight = 2 + resume + 2");
     assert_eq!(straight.ppo.learning_rate, resumed.ppo.learning_rate);
 }
 
@@ -297,33 +263,13 @@ fn a_checkpoint_round_trips_into_a_policy_and_a_mismatched_layout_is_refused() {
     let obs = [0.3f32, -0.1, -0.8, 0.2];
     let mut normalized = obs.to_vec();
     runner.actor_norm.apply(&mut normalized);
-    let expected: Vec<f32> = runner
-        .ppo
-        .policy
-        .action_mean(&t(&normalized, (2, 2)))
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap();
-    assert_eq!(
-        policy.act(&obs).unwrap(),
-        expected,
-        "the loaded policy acts like the trained one"
-    );
+    let expected: Vec<f32> =
+        runner.ppo.policy.action_mean(&t(&normalized, (2, 2))).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    assert_eq!(policy.act(&obs).unwrap(), expected, "the loaded policy acts like the trained one");
     let mut other = layout.clone();
     other["actor_size"] = serde_json::json!(3);
     let err = Policy::load(&path, Some(&other)).err().unwrap().to_string();
-    assert!(
-        err.contains("another observation layout") && err.contains("actor_size"),
-        "{err}"
-    );
+    assert!(err.contains("another observation layout") && err.contains("actor_size"), "{err}");
     std::fs::write(&path, b"garbage").unwrap();
-    assert!(
-        Policy::load(&path, None)
-            .err()
-            .unwrap()
-            .to_string()
-            .contains("is not a quadnav checkpoint")
-    );
+    assert!(Policy::load(&path, None).err().unwrap().to_string().contains("is not a quadnav checkpoint"));
 }

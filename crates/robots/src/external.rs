@@ -23,10 +23,7 @@ pub fn load(path: &Path) -> Result<Robot, RobotError> {
         })
     })?;
     let spec = MjSpec::from_xml(path).map_err(load_error)?;
-    let name = path
-        .file_stem()
-        .map(|s| s.to_string_lossy().to_string())
-        .unwrap_or_else(|| "robot".into());
+    let name = path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "robot".into());
     from_spec(spec, &name, Origin::File(path.display().to_string()))
 }
 
@@ -54,17 +51,11 @@ fn load_error(e: impl std::fmt::Display) -> RobotError {
 }
 
 fn has_free_joint(spec: &MjSpec) -> bool {
-    spec.joint_iter()
-        .any(|j| j.type_() == mujoco_rs::prelude::MjtJoint::mjJNT_FREE)
+    spec.joint_iter().any(|j| j.type_() == mujoco_rs::prelude::MjtJoint::mjJNT_FREE)
 }
 
 fn one_line(message: &str) -> String {
-    message
-        .lines()
-        .map(str::trim)
-        .filter(|l| !l.is_empty())
-        .collect::<Vec<_>>()
-        .join("; ")
+    message.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join("; ")
 }
 
 /// A generated robot from its morphology, validated against the paper's ranges.
@@ -98,17 +89,11 @@ pub fn resolve(what: &str) -> Result<Robot, RobotError> {
     let path = Path::new(what);
     if path.extension().is_some_and(|e| e == "json") {
         let text = std::fs::read_to_string(path).map_err(|e| {
-            RobotError::Physics(quadnav_physics::PhysicsError::Io {
-                path: what.to_string(),
-                reason: e.to_string(),
-            })
+            RobotError::Physics(quadnav_physics::PhysicsError::Io { path: what.to_string(), reason: e.to_string() })
         })?;
         let morphology: Morphology =
             serde_json::from_str(&text).map_err(|e| RobotError::BadMorphologyFile(format!("{what}: {e}")))?;
-        let name = path
-            .file_stem()
-            .map(|s| s.to_string_lossy().to_string())
-            .unwrap_or_default();
+        let name = path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
         return generated(&name, Origin::Morphology, morphology);
     }
     if path.extension().is_some() || path.exists() {
@@ -119,9 +104,5 @@ pub fn resolve(what: &str) -> Result<Robot, RobotError> {
 
 /// The body the sampler draws for `seed`.
 pub fn sampled(seed: u64) -> Result<Robot, RobotError> {
-    generated(
-        &format!("sampled_{seed}"),
-        Origin::Sampled { seed },
-        Morphology::sample(seed),
-    )
+    generated(&format!("sampled_{seed}"), Origin::Sampled { seed }, Morphology::sample(seed))
 }

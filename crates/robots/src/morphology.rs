@@ -43,78 +43,18 @@ pub struct Range {
 
 /// Paper Table 1a, in the field order of [`Morphology`].
 pub const RANGES: [Range; 12] = [
-    Range {
-        name: "base_length",
-        unit: "m",
-        min: 0.24,
-        max: 0.91,
-    },
-    Range {
-        name: "base_width",
-        unit: "m",
-        min: 0.16,
-        max: 0.39,
-    },
-    Range {
-        name: "base_height",
-        unit: "m",
-        min: 0.06,
-        max: 0.21,
-    },
-    Range {
-        name: "base_mass",
-        unit: "kg",
-        min: 4.8,
-        max: 19.5,
-    },
-    Range {
-        name: "thigh_radius",
-        unit: "m",
-        min: 0.02,
-        max: 0.05,
-    },
-    Range {
-        name: "thigh_length",
-        unit: "m",
-        min: 0.16,
-        max: 0.46,
-    },
-    Range {
-        name: "thigh_mass",
-        unit: "kg",
-        min: 0.56,
-        max: 1.69,
-    },
-    Range {
-        name: "calf_radius",
-        unit: "m",
-        min: 0.02,
-        max: 0.05,
-    },
-    Range {
-        name: "calf_length",
-        unit: "m",
-        min: 0.12,
-        max: 0.39,
-    },
-    Range {
-        name: "calf_mass",
-        unit: "kg",
-        min: 0.12,
-        max: 0.39,
-    },
-    Range {
-        name: "motor_p_gain",
-        unit: "",
-        min: 0.7,
-        max: 1.3,
-    },
-    Range {
-        name: "motor_d_gain",
-        unit: "",
-        min: 0.7,
-        max: 1.3,
-    },
+    Range { name: "base_length", unit: "m", min: 0.24, max: 0.91 },
+    Range { name: "base_width", unit: "m", min: 0.16, max: 0.39 },
+    Range { name: "base_height", unit: "m", min: 0.06, max: 0.21 },
+    Range { name: "base_mass", unit: "kg", min: 4.8, max: 19.5 },
+    Range { name: "thigh_radius", unit: "m", min: 0.02, max: 0.05 },
+    Range { name: "thigh_length", unit: "m", min: 0.16, max: 0.46 },
+    Range { name: "thigh_mass", unit: "kg", min: 0.56, max: 1.69 },
+    Range { name: "calf_radius", unit: "m", min: 0.02, max: 0.05 },
+    Range { name: "calf_length", unit: "m", min: 0.12, max: 0.39 },
+    Range { name: "calf_mass", unit: "kg", min: 0.12, max: 0.39 },
+    Range { name: "motor_p_gain", unit: "", min: 0.7, max: 1.3 },
+    Range { name: "motor_d_gain", unit: "", min: 0.7, max: 1.3 },
 ];
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -122,13 +62,7 @@ pub enum MorphologyError {
     #[error("{name} = {value} is not a finite positive number")]
     NotPhysical { name: &'static str, value: f64 },
     #[error("{name} = {value} {unit} is outside the training range [{min}, {max}] {unit}")]
-    OutOfRange {
-        name: &'static str,
-        value: f64,
-        unit: &'static str,
-        min: f64,
-        max: f64,
-    },
+    OutOfRange { name: &'static str, value: f64, unit: &'static str, min: f64, max: f64 },
     #[error("unknown morphology parameter '{0}'")]
     UnknownParameter(String),
 }
@@ -185,10 +119,7 @@ impl Morphology {
     pub fn validate_physical(&self) -> Result<(), MorphologyError> {
         for (range, value) in RANGES.iter().zip(self.to_array()) {
             if !(value.is_finite() && value > 0.0) {
-                return Err(MorphologyError::NotPhysical {
-                    name: range.name,
-                    value,
-                });
+                return Err(MorphologyError::NotPhysical { name: range.name, value });
             }
         }
         Ok(())
@@ -201,13 +132,7 @@ impl Morphology {
             // A tolerance of a few ULPs so that values printed and parsed back still validate.
             let tol = 1e-9 * r.max;
             if value < r.min - tol || value > r.max + tol {
-                return Err(MorphologyError::OutOfRange {
-                    name: r.name,
-                    value,
-                    unit: r.unit,
-                    min: r.min,
-                    max: r.max,
-                });
+                return Err(MorphologyError::OutOfRange { name: r.name, value, unit: r.unit, min: r.min, max: r.max });
             }
         }
         Ok(())
@@ -252,11 +177,7 @@ mod tests {
             let lo = samples.iter().map(|s| s[i]).fold(f64::INFINITY, f64::min);
             let hi = samples.iter().map(|s| s[i]).fold(f64::NEG_INFINITY, f64::max);
             let span = r.max - r.min;
-            assert!(
-                lo < r.min + 0.05 * span && hi > r.max - 0.05 * span,
-                "{}: [{lo}, {hi}]",
-                r.name
-            );
+            assert!(lo < r.min + 0.05 * span && hi > r.max - 0.05 * span, "{}: [{lo}, {hi}]", r.name);
         }
     }
 
@@ -269,10 +190,7 @@ mod tests {
             "base_mass = 30 kg is outside the training range [4.8, 19.5] kg"
         );
         m.base_mass = -2.0;
-        assert_eq!(
-            m.validate().unwrap_err().to_string(),
-            "base_mass = -2 is not a finite positive number"
-        );
+        assert_eq!(m.validate().unwrap_err().to_string(), "base_mass = -2 is not a finite positive number");
         m.base_mass = 10.0;
         m.calf_length = f64::NAN;
         assert!(m.validate().unwrap_err().to_string().starts_with("calf_length = NaN"));

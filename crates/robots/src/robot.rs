@@ -82,10 +82,7 @@ pub fn standing_pose(thigh_length: f64, calf_length: f64, foot_x: f64) -> (f64, 
     let knee_interior = ((a * a + b * b - d * d) / (2.0 * a * b)).clamp(-1.0, 1.0).acos();
     let thigh_from_foot_line = ((a * a + d * d - b * b) / (2.0 * a * d)).clamp(-1.0, 1.0).acos();
     let foot_line = (-foot_x).atan2(h);
-    (
-        foot_line + thigh_from_foot_line,
-        -(std::f64::consts::PI - knee_interior),
-    )
+    (foot_line + thigh_from_foot_line, -(std::f64::consts::PI - knee_interior))
 }
 
 /// Where a robot came from.
@@ -153,10 +150,7 @@ fn not_quadruped(msg: impl Into<String>) -> RobotError {
 /// The leg a joint name points to, from tokens like `FL`, `LF`, `front_left`, `lh` (left hind).
 fn leg_from_name(name: &str) -> Option<usize> {
     let lower = name.to_ascii_lowercase();
-    let tokens: Vec<&str> = lower
-        .split(|c: char| !c.is_ascii_alphanumeric())
-        .filter(|t| !t.is_empty())
-        .collect();
+    let tokens: Vec<&str> = lower.split(|c: char| !c.is_ascii_alphanumeric()).filter(|t| !t.is_empty()).collect();
     let code = |t: &str| match t {
         "fl" | "lf" => Some(0),
         "fr" | "rf" => Some(1),
@@ -212,16 +206,10 @@ impl Robot {
         let jnt_type = raw.jnt_type();
         let jnt_body = raw.jnt_bodyid();
         let parent = raw.body_parentid();
-        let joint_name = |j: usize| {
-            model
-                .name(MjtObjBase::mjOBJ_JOINT, j)
-                .map(str::to_string)
-                .unwrap_or(format!("joint {j}"))
-        };
+        let joint_name =
+            |j: usize| model.name(MjtObjBase::mjOBJ_JOINT, j).map(str::to_string).unwrap_or(format!("joint {j}"));
 
-        let free: Vec<usize> = (0..jnt_type.len())
-            .filter(|&j| jnt_type[j] == MjtJoint::mjJNT_FREE)
-            .collect();
+        let free: Vec<usize> = (0..jnt_type.len()).filter(|&j| jnt_type[j] == MjtJoint::mjJNT_FREE).collect();
         let base = match free.as_slice() {
             [j] => jnt_body[*j] as usize,
             [] => return Err(not_quadruped("no free joint: the base must be a floating body")),
@@ -237,14 +225,9 @@ impl Robot {
                 others.join(", ")
             )));
         }
-        let hinges: Vec<usize> = (0..jnt_type.len())
-            .filter(|&j| jnt_type[j] == MjtJoint::mjJNT_HINGE)
-            .collect();
+        let hinges: Vec<usize> = (0..jnt_type.len()).filter(|&j| jnt_type[j] == MjtJoint::mjJNT_HINGE).collect();
         if hinges.len() != 12 {
-            return Err(not_quadruped(format!(
-                "{} hinge joints; a quadruped has 12, three per leg",
-                hinges.len()
-            )));
+            return Err(not_quadruped(format!("{} hinge joints; a quadruped has 12, three per leg", hinges.len())));
         }
         let is_ancestor = |a: usize, mut b: usize| {
             while b != 0 {
@@ -257,10 +240,7 @@ impl Robot {
         };
         // Each leg is a chain of three hinges: hip (abduction), thigh, knee, root to tip.
         let depth = |j: usize| {
-            hinges
-                .iter()
-                .filter(|&&k| k != j && is_ancestor(jnt_body[k] as usize, jnt_body[j] as usize))
-                .count()
+            hinges.iter().filter(|&&k| k != j && is_ancestor(jnt_body[k] as usize, jnt_body[j] as usize)).count()
         };
         let mut chains: Vec<Vec<usize>> = Vec::new();
         for &root in hinges.iter().filter(|&&j| depth(j) == 0) {
@@ -343,25 +323,17 @@ impl Robot {
                 b == knee_body || is_ancestor(knee_body, b)
             };
             let candidates: Vec<usize> = (0..geom_body.len()).filter(|&g| below_knee(g)).collect();
-            let spheres: Vec<usize> = candidates
-                .iter()
-                .copied()
-                .filter(|&g| geom_type[g] == MjtGeomBase::mjGEOM_SPHERE)
-                .collect();
+            let spheres: Vec<usize> =
+                candidates.iter().copied().filter(|&g| geom_type[g] == MjtGeomBase::mjGEOM_SPHERE).collect();
             let pool = if spheres.is_empty() { &candidates } else { &spheres };
             let bottom = |g: usize| in_base(sim.geom_pos(g))[2] - rbound[g];
-            let foot = pool
-                .iter()
-                .copied()
-                .min_by(|&a, &b| bottom(a).total_cmp(&bottom(b)))
-                .ok_or_else(|| not_quadruped(format!("no geom below the knee {} to stand on", joint_name(chain[2]))))?;
+            let foot =
+                pool.iter().copied().min_by(|&a, &b| bottom(a).total_cmp(&bottom(b))).ok_or_else(|| {
+                    not_quadruped(format!("no geom below the knee {} to stand on", joint_name(chain[2])))
+                })?;
             let body = geom_body[foot] as usize;
             let geom_in_body = (0..foot).filter(|&g| geom_body[g] as usize == body).count();
-            let radius = if geom_type[foot] == MjtGeomBase::mjGEOM_SPHERE {
-                geom_size[foot][0]
-            } else {
-                rbound[foot]
-            };
+            let radius = if geom_type[foot] == MjtGeomBase::mjGEOM_SPHERE { geom_size[foot][0] } else { rbound[foot] };
             feet.push(Foot {
                 body: model.name(MjtObjBase::mjOBJ_BODY, body).unwrap_or_default().to_string(),
                 geom_in_body,
@@ -417,12 +389,8 @@ impl Robot {
             .sum();
         let rule = motor_rule(total_mass, thigh_length + calf_length, hip_spacing);
         let actuator_limits = actuator_torque_limits(raw);
-        let torque_limit: [f64; 12] = std::array::from_fn(|i| {
-            actuator_limits
-                .get(&canonical[i])
-                .copied()
-                .unwrap_or(rule.torque_limit[i % 3])
-        });
+        let torque_limit: [f64; 12] =
+            std::array::from_fn(|i| actuator_limits.get(&canonical[i]).copied().unwrap_or(rule.torque_limit[i % 3]));
 
         // Standing height: base at the origin, default pose, lowest foot bottom below it.
         {
@@ -439,18 +407,13 @@ impl Robot {
             .zip(&feet)
             .map(|(_, foot)| {
                 let body = model.body_id(&foot.body).expect("foot body exists");
-                let g = (0..geom_body.len())
-                    .filter(|&g| geom_body[g] as usize == body)
-                    .nth(foot.geom_in_body)
-                    .unwrap();
+                let g = (0..geom_body.len()).filter(|&g| geom_body[g] as usize == body).nth(foot.geom_in_body).unwrap();
                 sim.geom_pos(g)[2] - foot.radius
             })
             .fold(f64::INFINITY, f64::min);
         let standing_height = sim.body_pos(base)[2] - lowest;
 
-        let camera_site = model
-            .id(MjtObjBase::mjOBJ_SITE, "front_camera")
-            .map(|_| "front_camera".to_string());
+        let camera_site = model.id(MjtObjBase::mjOBJ_SITE, "front_camera").map(|_| "front_camera".to_string());
         let base_body = model.name(MjtObjBase::mjOBJ_BODY, base).unwrap_or("").to_string();
         if base_body.is_empty() {
             return Err(not_quadruped("the floating base body has no name"));

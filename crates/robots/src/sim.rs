@@ -30,14 +30,9 @@ impl RobotSim {
     pub fn new(robot: &Robot, model: &Model) -> Result<Self, RobotError> {
         let raw = model.raw();
         let missing = |what: &str, name: &str| RobotError::NotAQuadruped(format!("the scene has no {what} '{name}'"));
-        let joint = |name: &str| {
-            model
-                .id(quadnav_physics::MjtObjBase::mjOBJ_JOINT, name)
-                .ok_or_else(|| missing("joint", name))
-        };
-        let base_body = model
-            .body_id(&robot.base_body)
-            .ok_or_else(|| missing("body", &robot.base_body))?;
+        let joint =
+            |name: &str| model.id(quadnav_physics::MjtObjBase::mjOBJ_JOINT, name).ok_or_else(|| missing("joint", name));
+        let base_body = model.body_id(&robot.base_body).ok_or_else(|| missing("body", &robot.base_body))?;
         let free = (0..raw.ffi().njnt as usize)
             .find(|&j| raw.jnt_type()[j] == MjtJoint::mjJNT_FREE && raw.jnt_bodyid()[j] as usize == base_body)
             .ok_or_else(|| missing("free joint on", &robot.base_body))?;

@@ -7,9 +7,7 @@ use quadnav_robots::external::load;
 use quadnav_robots::{RobotError, canonical_joint, stand_test};
 
 fn menagerie(file: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../assets/robots/menagerie")
-        .join(file)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets/robots/menagerie").join(file)
 }
 
 fn write_temp(name: &str, text: &str) -> PathBuf {
@@ -93,23 +91,12 @@ fn urdf_quadruped(legs: &[(&str, f64, f64)]) -> String {
             format!("0 {} 0", y.signum() * 0.08),
             "0 1 0",
         );
-        s += &joint(
-            "KFE",
-            &format!("{leg}_upper"),
-            &format!("{leg}_lower"),
-            "0 0 -0.2".into(),
-            "0 1 0",
-        );
+        s += &joint("KFE", &format!("{leg}_upper"), &format!("{leg}_lower"), "0 0 -0.2".into(), "0 1 0");
     }
     s + "</robot>\n"
 }
 
-const LEGS: [(&str, f64, f64); 4] = [
-    ("RH", -0.22, -0.1),
-    ("LF", 0.22, 0.1),
-    ("RF", 0.22, -0.1),
-    ("LH", -0.22, 0.1),
-];
+const LEGS: [(&str, f64, f64); 4] = [("RH", -0.22, -0.1), ("LF", 0.22, 0.1), ("RF", 0.22, -0.1), ("LH", -0.22, 0.1)];
 
 #[test]
 fn a_urdf_quadruped_gets_a_floating_base_canonical_joints_and_stands() {
@@ -119,10 +106,7 @@ fn a_urdf_quadruped_gets_a_floating_base_canonical_joints_and_stands() {
     assert_eq!(robot.joints[3], "RF_HAA");
     assert_eq!(robot.joints[8], "LH_KFE");
     assert_eq!(robot.joints[11], "RH_KFE");
-    assert_eq!(
-        robot.torque_limit, [30.0; 12],
-        "URDF effort limits become actuator force limits"
-    );
+    assert_eq!(robot.torque_limit, [30.0; 12], "URDF effort limits become actuator force limits");
     let report = stand_test(&robot, 3.0).unwrap();
     assert!(report.stands, "{report:?}");
 }
@@ -131,19 +115,11 @@ fn a_urdf_quadruped_gets_a_floating_base_canonical_joints_and_stands() {
 fn files_that_are_not_quadrupeds_are_refused_with_what_is_missing() {
     let three_legs = write_temp("tripod.urdf", &urdf_quadruped(&LEGS[..3]));
     let err = load(&three_legs).unwrap_err().to_string();
-    assert_eq!(
-        err,
-        "not a 12-joint quadruped: 9 hinge joints; a quadruped has 12, three per leg"
-    );
+    assert_eq!(err, "not a 12-joint quadruped: 9 hinge joints; a quadruped has 12, three per leg");
 
     let swapped = [LEGS[0], ("LF", -0.22, 0.1), LEGS[2], ("LH", 0.22, 0.1)];
-    let err = load(&write_temp("mislabeled.urdf", &urdf_quadruped(&swapped)))
-        .unwrap_err()
-        .to_string();
-    assert!(
-        err.contains("named for the FL leg but its hip sits where the RL leg should be"),
-        "{err}"
-    );
+    let err = load(&write_temp("mislabeled.urdf", &urdf_quadruped(&swapped))).unwrap_err().to_string();
+    assert!(err.contains("named for the FL leg but its hip sits where the RL leg should be"), "{err}");
 
     let malformed = write_temp("broken.xml", "<mujoco><worldbody><body>");
     let err = load(&malformed).unwrap_err();

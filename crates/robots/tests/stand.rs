@@ -8,9 +8,7 @@ use quadnav_robots::external::{load, resolve, sampled};
 use quadnav_robots::{Robot, stand_test};
 
 fn menagerie(file: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../assets/robots/menagerie")
-        .join(file)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets/robots/menagerie").join(file)
 }
 
 fn assert_stands(robot: &Robot) {
@@ -40,10 +38,5 @@ fn a_hundred_sampled_morphologies_stand() {
             (!report.stands).then(|| format!("seed {seed}: {report:?}"))
         })
         .collect();
-    assert!(
-        failures.is_empty(),
-        "{} of 100 fell:\n{}",
-        failures.len(),
-        failures.join("\n")
-    );
+    assert!(failures.is_empty(), "{} of 100 fell:\n{}", failures.len(), failures.join("\n"));
 }

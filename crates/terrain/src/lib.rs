@@ -41,39 +41,21 @@ impl std::str::FromStr for TerrainSpec {
         let unknown = || UnknownTerrain(s.to_string());
         match s {
             "stairs_eval" => {
-                return Ok(Self {
-                    kind: TerrainKind::StairsUp,
-                    difficulty: STAIRS_EVAL_DIFFICULTY,
-                });
+                return Ok(Self { kind: TerrainKind::StairsUp, difficulty: STAIRS_EVAL_DIFFICULTY });
             }
             "stairs_down_eval" => {
-                return Ok(Self {
-                    kind: TerrainKind::StairsDown,
-                    difficulty: STAIRS_EVAL_DIFFICULTY,
-                });
+                return Ok(Self { kind: TerrainKind::StairsDown, difficulty: STAIRS_EVAL_DIFFICULTY });
             }
             "boxes_eval" => {
-                return Ok(Self {
-                    kind: TerrainKind::Boxes,
-                    difficulty: BOXES_EVAL_DIFFICULTY,
-                });
+                return Ok(Self { kind: TerrainKind::Boxes, difficulty: BOXES_EVAL_DIFFICULTY });
             }
             _ => {}
         }
         let (name, difficulty) = match s.split_once(':') {
-            Some((name, d)) => (
-                name,
-                d.parse::<f64>()
-                    .ok()
-                    .filter(|d| (0.0..=1.0).contains(d))
-                    .ok_or_else(unknown)?,
-            ),
+            Some((name, d)) => (name, d.parse::<f64>().ok().filter(|d| (0.0..=1.0).contains(d)).ok_or_else(unknown)?),
             None => (s, 1.0),
         };
-        let kind = TerrainKind::ALL
-            .into_iter()
-            .find(|k| k.name() == name)
-            .ok_or_else(unknown)?;
+        let kind = TerrainKind::ALL.into_iter().find(|k| k.name() == name).ok_or_else(unknown)?;
         Ok(Self { kind, difficulty })
     }
 }
@@ -96,15 +78,7 @@ pub struct CurriculumConfig {
 
 impl Default for CurriculumConfig {
     fn default() -> Self {
-        Self {
-            levels: 10,
-            columns: 20,
-            stairs: 1.0,
-            boxes: 1.0,
-            rough: 1.0,
-            slopes: 1.0,
-            max_initial_level: 0,
-        }
+        Self { levels: 10, columns: 20, stairs: 1.0, boxes: 1.0, rough: 1.0, slopes: 1.0, max_initial_level: 0 }
     }
 }
 
@@ -126,11 +100,7 @@ impl Curriculum {
                 tiles.push(Tile::generate(kind, d, &mut rng));
             }
         }
-        Self {
-            config,
-            column_kinds,
-            tiles,
-        }
+        Self { config, column_kinds, tiles }
     }
 
     pub fn tile(&self, level: usize, column: usize) -> &Tile {
@@ -150,11 +120,7 @@ impl Curriculum {
     /// them), down one when it walked less than half of what its commands asked for.
     pub fn next_level(&self, level: usize, walked: f64, commanded: f64, rng: &mut impl Rng) -> usize {
         if walked > PROMOTION_DISTANCE {
-            if level + 1 >= self.config.levels {
-                rng.random_range(0..self.config.levels)
-            } else {
-                level + 1
-            }
+            if level + 1 >= self.config.levels { rng.random_range(0..self.config.levels) } else { level + 1 }
         } else if walked < 0.5 * commanded {
             level.saturating_sub(1)
         } else {
@@ -218,17 +184,9 @@ mod tests {
         let c = Curriculum::new(CurriculumConfig::default(), 1);
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         assert_eq!(c.next_level(3, 4.5, 10.0, &mut rng), 4, "walked past the tile edge");
-        assert_eq!(
-            c.next_level(3, 3.0, 10.0, &mut rng),
-            2,
-            "less than half of the commanded 10 m"
-        );
+        assert_eq!(c.next_level(3, 3.0, 10.0, &mut rng), 2, "less than half of the commanded 10 m");
         assert_eq!(c.next_level(0, 1.0, 10.0, &mut rng), 0, "level 0 is the floor");
-        assert_eq!(
-            c.next_level(3, 3.9, 6.0, &mut rng),
-            3,
-            "between half the command and the promotion distance"
-        );
+        assert_eq!(c.next_level(3, 3.9, 6.0, &mut rng), 3, "between half the command and the promotion distance");
         let past_top: Vec<usize> = (0..50).map(|_| c.next_level(9, 5.0, 10.0, &mut rng)).collect();
         assert!(past_top.iter().all(|&l| l < 10) && past_top.iter().any(|&l| l < 9));
     }

@@ -33,14 +33,10 @@ pub fn world() -> String {
     );
     // Four slabs around the tile with their tops at z = 0.
     let (c, w) = (half + frame / 2.0, frame / 2.0);
-    for (i, (x, y, sx, sy)) in [
-        (c, 0.0, w, half + frame),
-        (-c, 0.0, w, half + frame),
-        (0.0, c, half, w),
-        (0.0, -c, half, w),
-    ]
-    .into_iter()
-    .enumerate()
+    for (i, (x, y, sx, sy)) in
+        [(c, 0.0, w, half + frame), (-c, 0.0, w, half + frame), (0.0, c, half, w), (0.0, -c, half, w)]
+            .into_iter()
+            .enumerate()
     {
         s += &format!(
             "    <geom name=\"frame_{i}\" type=\"box\" pos=\"{x} {y} -0.5\" size=\"{sx} {sy} 0.5\" rgba=\"0.5 0.55 0.5 1\"/>\n"

@@ -41,15 +41,8 @@ pub enum TerrainKind {
 }
 
 impl TerrainKind {
-    pub const ALL: [TerrainKind; 7] = [
-        Self::Flat,
-        Self::SlopeUp,
-        Self::SlopeDown,
-        Self::Rough,
-        Self::StairsUp,
-        Self::StairsDown,
-        Self::Boxes,
-    ];
+    pub const ALL: [TerrainKind; 7] =
+        [Self::Flat, Self::SlopeUp, Self::SlopeDown, Self::Rough, Self::StairsUp, Self::StairsDown, Self::Boxes];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -164,11 +157,7 @@ impl Tile {
                 heights[idx] = 0.0;
             }
         }
-        Self {
-            kind,
-            difficulty,
-            heights,
-        }
+        Self { kind, difficulty, heights }
     }
 
     /// Terrain height at (x, y), bilinear between grid points; 0 outside the tile (the frame).
@@ -178,10 +167,7 @@ impl Tile {
             return 0.0;
         }
         let (u, v) = ((x + half) / RESOLUTION, (y + half) / RESOLUTION);
-        let (i, j) = (
-            (u.floor() as usize).min(SAMPLES - 2),
-            (v.floor() as usize).min(SAMPLES - 2),
-        );
+        let (i, j) = ((u.floor() as usize).min(SAMPLES - 2), (v.floor() as usize).min(SAMPLES - 2));
         let (fu, fv) = (u - i as f64, v - j as f64);
         let at = |i: usize, j: usize| self.heights[j * SAMPLES + i];
         (1.0 - fv) * ((1.0 - fu) * at(i, j) + fu * at(i + 1, j))

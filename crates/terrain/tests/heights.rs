@@ -16,19 +16,11 @@ fn every_tile_has_a_flat_start_platform_and_a_border_at_zero() {
         let t = tile(kind, 1.0);
         for (x, y) in [(0.0, 0.0), (0.9, -0.9), (-0.5, 0.7)] {
             if kind != TerrainKind::Rough {
-                assert_eq!(
-                    t.height_at(x, y),
-                    t.height_at(0.0, 0.0),
-                    "{kind:?} platform at ({x}, {y})"
-                );
+                assert_eq!(t.height_at(x, y), t.height_at(0.0, 0.0), "{kind:?} platform at ({x}, {y})");
             }
         }
         for (x, y) in [(3.999, 0.0), (0.0, -3.999), (4.5, 1.0)] {
-            assert!(
-                t.height_at(x, y).abs() < 0.02,
-                "{kind:?} border at ({x}, {y}) is {}",
-                t.height_at(x, y)
-            );
+            assert!(t.height_at(x, y).abs() < 0.02, "{kind:?} border at ({x}, {y}) is {}", t.height_at(x, y));
         }
     }
 }
@@ -40,25 +32,13 @@ fn stairs_rise_by_the_step_height_every_step() {
         let h = tile::step_height(d);
         // Walking out along +x from the platform, grid point by grid point, the robot climbs
         // one step at a time, each exactly h high and about STEP_DEPTH deep.
-        let heights: Vec<f64> = (0..=30)
-            .map(|i| t.height_at(PLATFORM_HALF_WIDTH + 0.1 * i as f64, 0.0))
-            .collect();
-        let rises: Vec<f64> = heights
-            .windows(2)
-            .map(|w| w[1] - w[0])
-            .filter(|r| r.abs() > 1e-9)
-            .collect();
+        let heights: Vec<f64> = (0..=30).map(|i| t.height_at(PLATFORM_HALF_WIDTH + 0.1 * i as f64, 0.0)).collect();
+        let rises: Vec<f64> = heights.windows(2).map(|w| w[1] - w[0]).filter(|r| r.abs() > 1e-9).collect();
         assert!(rises.len() >= 8, "d = {d}: {} steps", rises.len());
-        assert!(
-            rises.iter().all(|r| (r - h).abs() < 1e-9),
-            "d = {d}: rises {rises:?}, step height {h}"
-        );
+        assert!(rises.iter().all(|r| (r - h).abs() < 1e-9), "d = {d}: rises {rises:?}, step height {h}");
         assert!(t.height_at(0.0, 0.0) < heights[30], "the centre is the bottom");
         let down = tile(TerrainKind::StairsDown, d);
-        assert!(
-            (down.height_at(0.0, 0.0) + t.height_at(0.0, 0.0)).abs() < 1e-9,
-            "down mirrors up"
-        );
+        assert!((down.height_at(0.0, 0.0) + t.height_at(0.0, 0.0)).abs() < 1e-9, "down mirrors up");
     }
 }
 
@@ -92,9 +72,7 @@ fn mujoco_sees_the_heights_the_tile_has() {
     // Spots on the flat of a step (the grid around them is level), spread over the tile.
     let level = |x: f64, y: f64| {
         let h = t.height_at(x, y);
-        [(-0.06, 0.0), (0.06, 0.0), (0.0, -0.06), (0.0, 0.06)]
-            .iter()
-            .all(|(dx, dy)| t.height_at(x + dx, y + dy) == h)
+        [(-0.06, 0.0), (0.06, 0.0), (0.0, -0.06), (0.0, 0.06)].iter().all(|(dx, dy)| t.height_at(x + dx, y + dy) == h)
     };
     let mut spots: Vec<(f64, f64)> = Vec::new();
     for i in 0..140 {
@@ -123,9 +101,6 @@ fn mujoco_sees_the_heights_the_tile_has() {
         let body = model.body_id(&format!("ball{i}")).unwrap();
         let z = sim.body_pos(body)[2];
         let expected = t.height_at(*x, *y) + 0.03;
-        assert!(
-            (z - expected).abs() < 0.01,
-            "cube at ({x}, {y}) rests at {z}, tile says {expected}"
-        );
+        assert!((z - expected).abs() < 0.01, "cube at ({x}, {y}) rests at {z}, tile says {expected}");
     }
 }
