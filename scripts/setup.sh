@@ -53,10 +53,18 @@ install_software_egl() {
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
 }
 
+install_font() {
+  # Learning curves and reports label their plots with DejaVu Sans.
+  [[ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ]] && return 0
+  say "installing Debian's fonts-dejavu-core for plot labels"
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq fonts-dejavu-core >/dev/null || say "no font: plots will be skipped"
+}
+
 if ! command -v cargo >/dev/null 2>&1; then
   say "cargo is missing: install Rust 1.95 or newer with rustup (https://rustup.rs) and run this again"
   exit 1
 fi
 install_mujoco
+install_font
 [[ "${1:-}" == "--render" ]] && install_software_egl
 exit 0

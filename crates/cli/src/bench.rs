@@ -26,6 +26,16 @@ pub enum BenchCommand {
         #[arg(long, default_value = "sampled")]
         robots: String,
     },
+    /// PPO with the paper's networks on 256 environments: rollout and update samples per second,
+    /// the update's GFLOP/s, and a 2048² matrix product's in the same run.
+    Ppo {
+        #[arg(long)]
+        json: bool,
+        #[arg(long, default_value_t = 256)]
+        envs: usize,
+        #[arg(long, default_value_t = 3)]
+        iterations: usize,
+    },
     /// MuJoCo steps of 5 ms per second on one core, PD control on flat ground, for the Go2 and
     /// A1 presets, 32 sampled bodies and Menagerie's Go2 and A1 files.
     Physics {
@@ -40,6 +50,43 @@ pub enum BenchCommand {
 
 pub fn run(command: BenchCommand) -> Result<()> {
     match command {
+        BenchCommand::Ppo { json: _, envs, iterations } => {
+            let preset = quadnav_loco::train::preset("cpu")?;
+            let task = quadnav_loco::task::LocoTask::new(EnvConfig { num_envs: envs, ..preset.env })?;
+            task.env.warm_body_pool()?;
+            let (a, c) = (task.env.layout.actor_size, task.env.layout.critic_size);
+            let network = preset.train.network.clone();
+            let epochs = preset.train.ppo.epochs;
+            let mut runner = quadnav_rl::Runner::new(task, preset.train)?;
+            runner.iterate()?; // warm-up: first allocations, first compiles
+            let (mut samples, mut collect, mut update) = (0usize, 0.0, 0.0);
+            for _ in 0..iterations {
+                let log = runner.iterate()?;
+                samples += log.samples;
+                collect += log.collect_s;
+                update += log.update_s;
+            }
+            let macs = |sizes: &[usize]| sizes.windows(2).map(|w| w[0] * w[1]).sum::<usize>() as f64;
+            let mut actor = vec![a];
+            actor.extend(&network.actor_hidden);
+            actor.push(12);
+            let mut critic = vec![c];
+            critic.extend(&network.critic_hidden);
+            critic.push(1);
+            // Forward 2 FLOPs per multiply-add, backward twice the forward, for every epoch.
+            let flops_per_sample = 6.0 * (macs(&actor) + macs(&critic)) * epochs as f64;
+            let update_rate = samples as f64 / update;
+            let report = json!({
+                "rollout_samples_per_s": (samples as f64 / collect).round(),
+                "update_samples_per_s": update_rate.round(),
+                "update_gflops": (update_rate * flops_per_sample / 1e9 * 10.0).round() / 10.0,
+                "gemm_peak_gflops": (gemm_gflops()? * 10.0).round() / 10.0,
+                "envs": envs,
+                "samples_per_iteration": samples / iterations.max(1),
+                "threads": rayon::current_num_threads(),
+            });
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        }
         BenchCommand::Env { envs, steps, json: _, robots } => {
             let config = EnvConfig { num_envs: envs, robots, ..EnvConfig::default() };
             let mut env = VecEnv::new(config)?;
@@ -94,6 +141,20 @@ pub fn run(command: BenchCommand) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// GFLOP/s of a 2048 × 2048 f32 matrix product in candle, best of five.
+fn gemm_gflops() -> Result<f64> {
+    let n = 2048;
+    let x = candle_core::Tensor::ones((n, n), candle_core::DType::F32, &candle_core::Device::Cpu)?;
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let start = Instant::now();
+        let y = x.matmul(&x)?;
+        y.sum_all()?.to_scalar::<f32>()?;
+        best = best.min(start.elapsed().as_secs_f64());
+    }
+    Ok(2.0 * (n as f64).powi(3) / best / 1e9)
 }
 
 /// Standing in place with the PD holding the default pose: the contacts and PD are exercised as

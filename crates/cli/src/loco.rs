@@ -47,6 +47,11 @@ pub enum LocoCommand {
         #[arg(long)]
         json: Option<String>,
     },
+    /// Draw a run's learning curve (RUN/learning_curve.png) from its metrics CSV.
+    Curve {
+        #[arg(long, default_value = "runs/loco")]
+        run: PathBuf,
+    },
     /// Write the policy part of a training checkpoint (what ships and what inference loads).
     Export {
         #[arg(long)]
@@ -97,6 +102,9 @@ pub fn run(command: LocoCommand) -> Result<()> {
                     result.seconds
                 ),
             }
+        }
+        LocoCommand::Curve { run } => {
+            println!("wrote {}", quadnav_loco::plot::learning_curve(&run)?.display());
         }
         LocoCommand::Export { checkpoint, out } => {
             export_policy(&checkpoint, &out)?;

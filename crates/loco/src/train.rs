@@ -136,7 +136,8 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
     let mut runner = if opts.resume {
         let checkpoint = Checkpoint::load(&checkpoint_path)?;
         let env_config = EnvConfig::from_toml(checkpoint.meta("env_config")?, "the checkpoint's env_config")?;
-        let mut runner = Runner::resume(LocoTask::new(env_config)?, &checkpoint)?;
+        let mut runner = Runner::resume(LocoTask::new(env_config.clone())?, &checkpoint)?;
+        runner.metadata.insert("env_config".into(), env_config.to_toml());
         if let Some(iterations) = opts.iterations {
             runner.config.iterations = iterations;
         }
@@ -223,6 +224,9 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
         if log.iteration % runner.config.checkpoint_every.max(1) == 0 || log.iteration == total {
             metrics.flush().ok();
             save(&runner, &checkpoint_path)?;
+            if let Err(e) = crate::plot::learning_curve(&opts.out) {
+                bar.println(format!("warning: no learning curve: {e}"));
+            }
         }
         last = Some(log);
     }

@@ -1,0 +1,57 @@
+//! A training run end to end: train, interrupt, resume, export, evaluate, and refuse a policy
+//! whose observation layout does not match.
+
+use quadnav_env::{EnvConfig, VecEnv};
+use quadnav_loco::eval::evaluate;
+use quadnav_loco::task::layout;
+use quadnav_loco::train::{CHECKPOINT, METRICS, TrainOptions, export_policy, train};
+use quadnav_rl::Policy;
+
+fn options(out: &std::path::Path, iterations: usize, resume: bool) -> TrainOptions {
+    TrainOptions {
+        preset: "cpu".into(),
+        env_config: None,
+        envs: Some(4),
+        iterations: Some(iterations),
+        seed: Some(3),
+        out: out.to_path_buf(),
+        resume,
+        progress: false,
+        command: "test".into(),
+    }
+}
+
+#[test]
+fn train_resume_export_and_evaluate() {
+    let out = std::env::temp_dir().join(format!("quadnav-loco-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let log = train(&options(&out, 2, false)).unwrap().unwrap();
+    assert_eq!(log.iteration, 2);
+    assert!(out.join(CHECKPOINT).exists());
+    let err = train(&options(&out, 2, false)).err().unwrap().to_string();
+    assert!(err.contains("--resume"), "{err}");
+    let log = train(&options(&out, 3, true)).unwrap().unwrap();
+    assert_eq!(log.iteration, 3, "resumed at 2, ran one more");
+    let rows = std::fs::read_to_string(out.join(METRICS)).unwrap().lines().count();
+    assert_eq!(rows, 1 + 3, "header and one row per iteration, across the resume");
+
+    let policy = out.join("policy.safetensors");
+    export_policy(&out.join(CHECKPOINT), &policy).unwrap();
+    let full = std::fs::metadata(out.join(CHECKPOINT)).unwrap().len();
+    let exported = std::fs::metadata(&policy).unwrap().len();
+    assert!(exported < full / 2, "the policy alone is smaller: {exported} vs {full}");
+    let loaded = Policy::load(&policy, None).unwrap();
+    assert!(loaded.metadata["git_commit"].len() >= 7);
+    assert_eq!(loaded.metadata["seed"], "3");
+
+    let result = evaluate(&policy, "go2", "flat", 2, 7).unwrap();
+    assert_eq!(result.episodes, 2);
+    assert!((0.0..=1.0).contains(&result.success_rate));
+    assert!(result.vte.vx.is_finite());
+
+    let other =
+        VecEnv::new(EnvConfig { num_envs: 1, history: 3, robots: "go2".into(), ..EnvConfig::default() }).unwrap();
+    let err = Policy::load(&policy, Some(&layout(&other))).err().unwrap().to_string();
+    assert!(err.contains("another observation layout") && err.contains("history"), "{err}");
+    std::fs::remove_dir_all(&out).ok();
+}
