@@ -29,19 +29,21 @@ pub fn preset(name: &str) -> Result<Preset, LocoError> {
         "cpu" => {
             let mut env = EnvConfig { num_envs: 192, ..EnvConfig::default() };
             // DESIGN §4's trap: standing must not pay. Negative totals are clipped (so an early
-            // fall never pays either), and the regularizers are scaled to legged_gym's sizes so
-            // that a walking gait nets a positive reward: with the paper's weights a random
-            // policy pays -45 per second in penalties against at most +4.5 for tracking, every
-            // total clips to zero, and only "do not fall" is learned (seen in the first run).
+            // fall never pays either) and the regularizers are legged_gym's: with the paper's
+            // weights a random policy paid 45 per second in penalties against at most 4.5 for
+            // tracking, and with them scaled down tenfold still 6.4 against 0.9 (the gait-clock,
+            // slide and smoothness terms are dominated by the exploration noise); every total
+            // clipped to zero and only "do not fall" was learned. The gait-clock terms stay
+            // available for fine-tuning a walking policy.
             let r = &mut env.rewards;
             r.only_positive = true;
             r.collision = -1.0;
             r.torques = -1e-5;
             r.action_rate = -0.01;
-            r.action_smoothness = -0.01;
-            r.swing_foot_force = -1.0;
-            r.stance_foot_velocity = -1.0;
-            r.feet_slide = -0.25;
+            r.action_smoothness = 0.0;
+            r.swing_foot_force = 0.0;
+            r.stance_foot_velocity = 0.0;
+            r.feet_slide = 0.0;
             r.joint_deviation = -0.1;
             r.feet_air_time = 1.0;
             r.orientation = -1.0;
