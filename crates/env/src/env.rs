@@ -34,9 +34,12 @@ pub enum RobotSource {
 /// physics; drawing from the pool instead made the environment 1.1 ms per reset cheaper (the
 /// bench went from 0.80 to 0.89 of the physics ceiling). Slot `i` always holds the same body
 /// whichever environment or thread builds it, so results stay independent of thread counts.
+/// A described body and its scene compiled with the world.
+type PoolBody = (Arc<Robot>, Model);
+
 pub struct BodyPool {
     seed: u64,
-    slots: Vec<std::sync::OnceLock<Result<(Arc<Robot>, Model), String>>>,
+    slots: Vec<std::sync::OnceLock<Result<PoolBody, String>>>,
 }
 
 impl BodyPool {
@@ -110,14 +113,23 @@ pub struct EnvState {
     body_slot: Option<usize>,
     level: usize,
     column: usize,
+    /// Only for fixed terrain: curriculum tiles are regenerated from the level and column.
     tile: Option<Tile>,
     physics: Vec<f64>,
+    episode: Episode,
+}
+
+/// What changes during an episode, besides the simulation itself.
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
+struct Episode {
     step: usize,
+    /// Where `step` started: late for a first episode shortened by `randomize_start`.
     start_step: usize,
     command: [f64; 3],
     phase: f64,
     actions: [[f64; 12]; 3],
     prev_joint_vel: [f64; 12],
+    /// Actor frames, newest first.
     history: Vec<Vec<f32>>,
     friction: f64,
     payload: f64,
@@ -127,7 +139,7 @@ pub struct EnvState {
     start_xy: [f64; 2],
     commanded_m: f64,
     air_time: [f64; 4],
-    terms: Vec<f64>,
+    terms: [f64; NUM_TERMS],
     return_: f64,
     tracking_error: [f64; 3],
     last: RewardState,
@@ -163,30 +175,10 @@ pub struct LocoEnv {
     level: usize,
     column: usize,
     base_mass: f64,
-    // Episode state.
-    step: usize,
-    /// Where `step` started: late for a first episode shortened by `randomize_start`.
-    start_step: usize,
     max_steps: usize,
-    command: [f64; 3],
     command_scale: f64,
-    phase: f64,
     gait_frequency: f64,
-    actions: [[f64; 12]; 3],
-    prev_joint_vel: [f64; 12],
-    history: Vec<[f32; FRAME]>,
-    friction: f64,
-    payload: f64,
-    gain_factors: (f64, f64),
-    next_push: usize,
-    next_command: usize,
-    start_xy: [f64; 2],
-    commanded_m: f64,
-    air_time: [f64; 4],
-    terms: [f64; NUM_TERMS],
-    return_: f64,
-    tracking_error: [f64; 3],
-    last: RewardState,
+    ep: Episode,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -258,34 +250,20 @@ impl LocoEnv {
             level,
             column,
             base_mass,
-            step: 0,
-            start_step: 0,
             max_steps,
-            command: [0.0; 3],
             command_scale: 1.0,
-            phase: 0.0,
             gait_frequency: 0.0,
-            actions: [[0.0; 12]; 3],
-            prev_joint_vel: [0.0; 12],
-            history: vec![[0.0; FRAME]; c.history + 1],
-            friction: 1.0,
-            payload: 0.0,
-            gain_factors: (1.0, 1.0),
-            next_push: 0,
-            next_command: 0,
-            start_xy: [0.0; 2],
-            commanded_m: 0.0,
-            air_time: [0.0; 4],
-            terms: [0.0; NUM_TERMS],
-            return_: 0.0,
-            tracking_error: [0.0; 3],
-            last: RewardState::default(),
+            ep: Episode {
+                history: vec![vec![0.0; FRAME]; c.history + 1],
+                gain_factors: (1.0, 1.0),
+                ..Episode::default()
+            },
         };
         env.write_tile();
         env.reset(shared)?;
         if c.randomize_start {
-            env.step = env.rng.random_range(0..env.max_steps);
-            env.start_step = env.step;
+            env.ep.step = env.rng.random_range(0..env.max_steps);
+            env.ep.start_step = env.ep.step;
         }
         Ok(env)
     }
@@ -307,13 +285,13 @@ impl LocoEnv {
     }
 
     pub fn command(&self) -> [f64; 3] {
-        self.command
+        self.ep.command
     }
 
     /// Replaces the command (the navigation stack drives the robot this way); it then holds
     /// until the next resample, which callers can push back with a long `resample_seconds`.
     pub fn set_command(&mut self, command: [f64; 3]) {
-        self.command = command;
+        self.ep.command = command;
     }
 
     /// Switches to the pool's body in `slot` (compiled with the world the first time).
@@ -335,14 +313,14 @@ impl LocoEnv {
     /// Writes this episode's friction, payload and gain factors into the model and the PD.
     fn apply_domain(&mut self) {
         for g in 0..self.geoms.world.len() {
-            self.sim.sim_mut().set_geom_friction(g, self.friction);
+            self.sim.sim_mut().set_geom_friction(g, self.ep.friction);
         }
         let base = self.sim.base_body();
-        let mass = (self.base_mass + self.payload).max(0.1 * self.base_mass);
+        let mass = (self.base_mass + self.ep.payload).max(0.1 * self.base_mass);
         self.sim.sim_mut().set_body_mass(base, mass);
         for i in 0..12 {
-            self.sim.kp[i] = self.robot.kp[i] * self.gain_factors.0;
-            self.sim.kd[i] = self.robot.kd[i] * self.gain_factors.1;
+            self.sim.kp[i] = self.robot.kp[i] * self.ep.gain_factors.0;
+            self.sim.kd[i] = self.robot.kd[i] * self.ep.gain_factors.1;
         }
     }
 
@@ -355,30 +333,15 @@ impl LocoEnv {
             column: self.column,
             tile: matches!(shared.terrain, TerrainSource::Fixed(_)).then(|| self.tile.clone()),
             physics: self.sim.sim().integration_state(),
-            step: self.step,
-            start_step: self.start_step,
-            command: self.command,
-            phase: self.phase,
-            actions: self.actions,
-            prev_joint_vel: self.prev_joint_vel,
-            history: self.history.iter().map(|f| f.to_vec()).collect(),
-            friction: self.friction,
-            payload: self.payload,
-            gain_factors: self.gain_factors,
-            next_push: self.next_push,
-            next_command: self.next_command,
-            start_xy: self.start_xy,
-            commanded_m: self.commanded_m,
-            air_time: self.air_time,
-            terms: self.terms.to_vec(),
-            return_: self.return_,
-            tracking_error: self.tracking_error,
-            last: self.last.clone(),
+            episode: self.ep.clone(),
         }
     }
 
     /// Puts this environment back into a [`LocoEnv::snapshot`]'s state.
     pub fn restore(&mut self, shared: &Shared, s: &EnvState) -> Result<(), EnvError> {
+        if s.episode.history.len() != self.ep.history.len() || s.episode.history.iter().any(|f| f.len() != FRAME) {
+            return Err(EnvError::Invalid("the saved observation history has another length".into()));
+        }
         let mut rng = ChaCha8Rng::from_seed(s.rng.0);
         rng.set_stream(s.rng.1);
         rng.set_word_pos(s.rng.2);
@@ -394,34 +357,18 @@ impl LocoEnv {
             (TerrainSource::Fixed(_), None) => return Err(EnvError::Invalid("the saved state has no tile".into())),
         };
         self.write_tile();
-        (self.friction, self.payload, self.gain_factors) = (s.friction, s.payload, s.gain_factors);
+        self.ep = s.episode.clone();
         self.apply_domain();
         self.sim.sim_mut().set_integration_state(&s.physics).map_err(RobotError::from)?;
-        let c = &shared.config;
-        self.command_scale = ((self.robot.thigh_length + self.robot.calf_length) / c.commands.reference_leg_m).sqrt();
-        self.gait_frequency = c.rewards.gait_frequency / self.command_scale;
-        self.step = s.step;
-        self.start_step = s.start_step;
-        self.command = s.command;
-        self.phase = s.phase;
-        self.actions = s.actions;
-        self.prev_joint_vel = s.prev_joint_vel;
-        if s.history.len() != self.history.len() || s.history.iter().any(|f| f.len() != FRAME) {
-            return Err(EnvError::Invalid("the saved observation history has another length".into()));
-        }
-        for (h, saved) in self.history.iter_mut().zip(&s.history) {
-            h.copy_from_slice(saved);
-        }
-        self.next_push = s.next_push;
-        self.next_command = s.next_command;
-        self.start_xy = s.start_xy;
-        self.commanded_m = s.commanded_m;
-        self.air_time = s.air_time;
-        self.terms.copy_from_slice(&s.terms);
-        self.return_ = s.return_;
-        self.tracking_error = s.tracking_error;
-        self.last = s.last.clone();
+        self.set_gait_scales(&shared.config);
         Ok(())
+    }
+
+    /// Command ranges and gait frequency for this body's legs (Froude scaling).
+    fn set_gait_scales(&mut self, c: &EnvConfig) {
+        let leg = self.robot.thigh_length + self.robot.calf_length;
+        self.command_scale = (leg / c.commands.reference_leg_m).sqrt();
+        self.gait_frequency = c.rewards.gait_frequency / self.command_scale;
     }
 
     fn write_tile(&mut self) {
@@ -451,37 +398,35 @@ impl LocoEnv {
             }
         }
         let d = &c.domain;
-        self.friction = uniform(&mut self.rng, d.friction);
-        self.payload = uniform(&mut self.rng, d.payload);
-        self.gain_factors = (uniform(&mut self.rng, d.gain_factor), uniform(&mut self.rng, d.gain_factor));
+        self.ep.friction = uniform(&mut self.rng, d.friction);
+        self.ep.payload = uniform(&mut self.rng, d.payload);
+        self.ep.gain_factors = (uniform(&mut self.rng, d.gain_factor), uniform(&mut self.rng, d.gain_factor));
         self.apply_domain();
 
         let xy = [self.rng.random_range(-0.3..0.3), self.rng.random_range(-0.3..0.3)];
         let yaw = self.rng.random_range(-PI..PI);
         let ground = self.tile.height_at(xy[0], xy[1]);
         self.sim.reset_standing(xy, yaw, ground + 0.02);
-        self.start_xy = xy;
+        self.ep.start_xy = xy;
 
-        let leg = self.robot.thigh_length + self.robot.calf_length;
-        self.command_scale = (leg / c.commands.reference_leg_m).sqrt();
-        self.gait_frequency = c.rewards.gait_frequency / self.command_scale;
-        self.phase = self.rng.random_range(0.0..1.0);
+        self.set_gait_scales(c);
+        self.ep.phase = self.rng.random_range(0.0..1.0);
         self.resample_command(c);
-        self.step = 0;
-        self.start_step = 0;
-        self.next_command = policy_steps(c.commands.resample_seconds, c);
-        self.next_push = policy_steps(uniform(&mut self.rng, d.push_interval), c);
-        self.actions = [[0.0; 12]; 3];
-        self.prev_joint_vel = [0.0; 12];
-        self.commanded_m = 0.0;
-        self.air_time = [0.0; 4];
-        self.terms = [0.0; NUM_TERMS];
-        self.return_ = 0.0;
-        self.tracking_error = [0.0; 3];
-        self.last = self.reward_state(c);
+        self.ep.step = 0;
+        self.ep.start_step = 0;
+        self.ep.next_command = policy_steps(c.commands.resample_seconds, c);
+        self.ep.next_push = policy_steps(uniform(&mut self.rng, d.push_interval), c);
+        self.ep.actions = [[0.0; 12]; 3];
+        self.ep.prev_joint_vel = [0.0; 12];
+        self.ep.commanded_m = 0.0;
+        self.ep.air_time = [0.0; 4];
+        self.ep.terms = [0.0; NUM_TERMS];
+        self.ep.return_ = 0.0;
+        self.ep.tracking_error = [0.0; 3];
+        self.ep.last = self.reward_state(c);
         let frame = self.frame(c, true);
-        for h in &mut self.history {
-            *h = frame;
+        for h in &mut self.ep.history {
+            h.copy_from_slice(&frame);
         }
         Ok(())
     }
@@ -490,12 +435,12 @@ impl LocoEnv {
         let cc = &c.commands;
         let s = self.command_scale;
         if self.rng.random_bool(cc.zero_probability.clamp(0.0, 1.0)) {
-            self.command = [0.0; 3];
+            self.ep.command = [0.0; 3];
             return;
         }
         let vx = self.rng.random_range(cc.vx_min_fraction.min(1.0)..=1.0) * cc.vx_max * s;
         let sign = if self.rng.random_bool(0.5) { 1.0 } else { -1.0 };
-        self.command = [
+        self.ep.command = [
             sign * vx,
             self.rng.random_range(-1.0..=1.0) * cc.vy_max * s,
             self.rng.random_range(-1.0..=1.0) * cc.wz_max * s,
@@ -519,7 +464,7 @@ impl LocoEnv {
             let v = if v.is_finite() { v.clamp(-c.action_clip, c.action_clip) } else { 0.0 };
             a[i] = v + noise.sample(&mut self.rng);
         }
-        self.actions = [a, self.actions[0], self.actions[1]];
+        self.ep.actions = [a, self.ep.actions[0], self.ep.actions[1]];
         let default = self.robot.default_pose;
         let targets: [f64; 12] = std::array::from_fn(|i| default[i] + c.action_scale * a[i]);
 
@@ -534,7 +479,7 @@ impl LocoEnv {
         let (reward, ending) = if diverged {
             (0.0, Some(Ending::Diverged))
         } else {
-            self.phase = (self.phase + self.gait_frequency * dt).rem_euclid(1.0);
+            self.ep.phase = (self.ep.phase + self.gait_frequency * dt).rem_euclid(1.0);
             let state = self.reward_state(c);
             let tilted = tilt(self.sim.base_quat()) > FALL_TILT;
             let fell = tilted || self.base_touches_ground();
@@ -545,7 +490,7 @@ impl LocoEnv {
             let mut reward = 0.0;
             for k in 0..NUM_TERMS {
                 let r = terms[k] * weights[k] * dt;
-                self.terms[k] += r;
+                self.ep.terms[k] += r;
                 if k != rewards::FALL {
                     reward += r;
                 }
@@ -558,31 +503,31 @@ impl LocoEnv {
             reward += terms[rewards::FALL] * weights[rewards::FALL] * dt;
             for k in 0..3 {
                 let actual = if k < 2 { state.lin_vel[k] } else { state.ang_vel[2] };
-                self.tracking_error[k] += (self.command[k] - actual).abs();
+                self.ep.tracking_error[k] += (self.ep.command[k] - actual).abs();
             }
-            self.commanded_m += self.command[0].hypot(self.command[1]) * dt;
-            self.last = state;
-            self.step += 1;
-            if self.step == self.next_push {
+            self.ep.commanded_m += self.ep.command[0].hypot(self.ep.command[1]) * dt;
+            self.ep.last = state;
+            self.ep.step += 1;
+            if self.ep.step == self.ep.next_push {
                 let v = c.domain.push_velocity;
                 let dv = [self.rng.random_range(-v..=v), self.rng.random_range(-v..=v), 0.0];
                 self.sim.push(dv);
-                self.next_push += policy_steps(uniform(&mut self.rng, c.domain.push_interval), c);
+                self.ep.next_push += policy_steps(uniform(&mut self.rng, c.domain.push_interval), c);
             }
-            if self.step >= self.next_command {
+            if self.ep.step >= self.ep.next_command {
                 self.resample_command(c);
-                self.next_command += policy_steps(c.commands.resample_seconds, c);
+                self.ep.next_command += policy_steps(c.commands.resample_seconds, c);
             }
             let ending = if fell {
                 Some(Ending::Fell)
-            } else if self.step >= self.max_steps {
+            } else if self.ep.step >= self.max_steps {
                 Some(Ending::TimedOut)
             } else {
                 None
             };
             (reward, ending)
         };
-        self.return_ += reward;
+        self.ep.return_ += reward;
 
         let info = match ending {
             Some(ending) => {
@@ -592,8 +537,8 @@ impl LocoEnv {
             }
             None => {
                 let frame = self.frame(c, true);
-                self.history.rotate_right(1);
-                self.history[0] = frame;
+                self.ep.history.rotate_right(1);
+                self.ep.history[0].copy_from_slice(&frame);
                 None
             }
         };
@@ -608,11 +553,11 @@ impl LocoEnv {
 
     fn finish(&mut self, shared: &Shared, ending: Ending) -> EpisodeInfo {
         let p = self.sim.base_pos();
-        let walked = (p[0] - self.start_xy[0]).hypot(p[1] - self.start_xy[1]);
-        let steps = (self.step - self.start_step).max(1);
+        let walked = (p[0] - self.ep.start_xy[0]).hypot(p[1] - self.ep.start_xy[1]);
+        let steps = (self.ep.step - self.ep.start_step).max(1);
         let next_level = match &shared.terrain {
             TerrainSource::Curriculum(cur) if ending != Ending::Diverged => {
-                cur.next_level(self.level, walked, self.commanded_m, &mut self.rng)
+                cur.next_level(self.level, walked, self.ep.commanded_m, &mut self.rng)
             }
             _ => self.level,
         };
@@ -620,11 +565,11 @@ impl LocoEnv {
             env: self.index,
             ending,
             steps,
-            return_: self.return_,
-            terms: self.terms,
-            tracking_error: self.tracking_error.map(|e| e / steps as f64),
+            return_: self.ep.return_,
+            terms: self.ep.terms,
+            tracking_error: self.ep.tracking_error.map(|e| e / steps as f64),
             walked_m: walked,
-            commanded_m: self.commanded_m,
+            commanded_m: self.ep.commanded_m,
             level: self.level,
             next_level,
             terrain: self.tile.kind.name(),
@@ -664,18 +609,18 @@ impl LocoEnv {
         let mut air_time_at_touchdown = [0.0; 4];
         for i in 0..4 {
             if foot_contact[i] {
-                air_time_at_touchdown[i] = if self.air_time[i] > 0.0 { self.air_time[i] + dt } else { 0.0 };
-                self.air_time[i] = 0.0;
+                air_time_at_touchdown[i] = if self.ep.air_time[i] > 0.0 { self.ep.air_time[i] + dt } else { 0.0 };
+                self.ep.air_time[i] = 0.0;
             } else {
-                self.air_time[i] += dt;
+                self.ep.air_time[i] += dt;
             }
         }
         let joint_vel = self.sim.joint_vel();
-        let joint_acc: [f64; 12] = std::array::from_fn(|i| (joint_vel[i] - self.prev_joint_vel[i]) / dt);
-        self.prev_joint_vel = joint_vel;
-        let standing = self.command.iter().all(|v| v.abs() < 1e-9);
+        let joint_acc: [f64; 12] = std::array::from_fn(|i| (joint_vel[i] - self.ep.prev_joint_vel[i]) / dt);
+        self.ep.prev_joint_vel = joint_vel;
+        let standing = self.ep.command.iter().all(|v| v.abs() < 1e-9);
         RewardState {
-            command: self.command,
+            command: self.ep.command,
             lin_vel: self.sim.base_lin_vel(),
             ang_vel: self.sim.base_ang_vel(),
             projected_gravity: projected_gravity(self.sim.base_quat()),
@@ -683,11 +628,11 @@ impl LocoEnv {
             default_pose: self.robot.default_pose,
             joint_acc,
             torques: *self.sim.torques(),
-            actions: self.actions,
+            actions: self.ep.actions,
             foot_force,
             foot_speed_xy,
             foot_contact,
-            desired_contact: if standing { [1.0; 4] } else { rewards::trot_contact(self.phase) },
+            desired_contact: if standing { [1.0; 4] } else { rewards::trot_contact(self.ep.phase) },
             air_time_at_touchdown,
             collision,
             fell: false,
@@ -709,16 +654,16 @@ impl LocoEnv {
                 };
             if scale > 0.0 { rng.random_range(-1.0..=1.0) * scale } else { 0.0 }
         };
-        let s = &self.last;
+        let s = &self.ep.last;
         let input = FrameInput {
             lin_vel: s.lin_vel,
             ang_vel: s.ang_vel,
             gravity: s.projected_gravity,
             joint_offset: std::array::from_fn(|i| s.joint_pos[i] - s.default_pose[i]),
-            joint_vel: self.prev_joint_vel,
-            command: self.command,
-            last_action: &self.actions[0],
-            phase: self.phase,
+            joint_vel: self.ep.prev_joint_vel,
+            command: self.ep.command,
+            last_action: &self.ep.actions[0],
+            phase: self.ep.phase,
         };
         let mut out = [0f32; FRAME];
         write_frame(&mut out, &input, &mut noise);
@@ -726,7 +671,7 @@ impl LocoEnv {
     }
 
     fn write_observations(&mut self, c: &EnvConfig, actor: &mut [f32], critic: &mut [f32]) {
-        for (h, frame) in self.history.iter().enumerate() {
+        for (h, frame) in self.ep.history.iter().enumerate() {
             actor[h * FRAME..(h + 1) * FRAME].copy_from_slice(frame);
         }
         let clean = self.frame(c, false);
@@ -740,11 +685,11 @@ impl LocoEnv {
         for (v, r) in morphology.iter().zip(RANGES) {
             put(if v.is_finite() { 2.0 * (v - r.min) / (r.max - r.min) - 1.0 } else { 0.0 });
         }
-        put(self.friction);
-        put(self.payload);
-        put(self.gain_factors.0);
-        put(self.gain_factors.1);
-        for contact in self.last.foot_contact {
+        put(self.ep.friction);
+        put(self.ep.payload);
+        put(self.ep.gain_factors.0);
+        put(self.ep.gain_factors.1);
+        for contact in self.ep.last.foot_contact {
             put(f64::from(u8::from(contact)));
         }
         let sim = self.sim.sim();
