@@ -115,6 +115,7 @@ pub struct RewardConfig {
     pub joint_deviation: f64,
     pub orientation: f64,
     pub feet_air_time: f64,
+    pub alive: f64,
     /// σ² of the tracking kernels exp(-err² / σ²).
     pub tracking_sigma: f64,
     /// Trot frequency for the reference leg, Hz; scaled by √(reference / ℓ) per body.
@@ -147,6 +148,7 @@ impl Default for RewardConfig {
             joint_deviation: -0.5,
             orientation: 0.0,
             feet_air_time: 0.0,
+            alive: 0.0,
             tracking_sigma: 0.25,
             gait_frequency: 2.0,
             air_time_threshold: 0.25,

@@ -6,7 +6,7 @@
 use crate::config::RewardConfig;
 
 /// Names of the terms, in the order of [`terms`]'s output and of per-term episode sums.
-pub const TERM_NAMES: [&str; 16] = [
+pub const TERM_NAMES: [&str; 17] = [
     "tracking_lin_vel",
     "tracking_ang_vel",
     "collision",
@@ -23,6 +23,7 @@ pub const TERM_NAMES: [&str; 16] = [
     "joint_deviation",
     "orientation",
     "feet_air_time",
+    "alive",
 ];
 
 pub const NUM_TERMS: usize = TERM_NAMES.len();
@@ -149,6 +150,12 @@ pub fn feet_air_time(s: &RewardState, threshold: f64) -> f64 {
     s.air_time_at_touchdown.iter().filter(|&&t| t > 0.0).map(|t| t - threshold).sum()
 }
 
+/// 1 on every step the robot has not fallen: makes living worth more than an early fall when
+/// the penalties outweigh the tracking reward early in training.
+pub fn alive(s: &RewardState) -> f64 {
+    f64::from(u8::from(!s.fell))
+}
+
 /// Every term, unweighted, in [`TERM_NAMES`] order.
 pub fn terms(s: &RewardState, c: &RewardConfig) -> [f64; NUM_TERMS] {
     [
@@ -168,6 +175,7 @@ pub fn terms(s: &RewardState, c: &RewardConfig) -> [f64; NUM_TERMS] {
         joint_deviation(s),
         orientation(s),
         feet_air_time(s, c.air_time_threshold),
+        alive(s),
     ]
 }
 
@@ -190,6 +198,7 @@ pub fn weights(c: &RewardConfig) -> [f64; NUM_TERMS] {
         c.joint_deviation,
         c.orientation,
         c.feet_air_time,
+        c.alive,
     ]
 }
 

@@ -28,15 +28,16 @@ pub fn preset(name: &str) -> Result<Preset, LocoError> {
         }),
         "cpu" => {
             let mut env = EnvConfig { num_envs: 192, ..EnvConfig::default() };
-            // DESIGN §4's trap: standing must not pay. Negative totals are clipped (so an early
-            // fall never pays either) and the regularizers are legged_gym's: with the paper's
-            // weights a random policy paid 45 per second in penalties against at most 4.5 for
-            // tracking, and with them scaled down tenfold still 6.4 against 0.9 (the gait-clock,
-            // slide and smoothness terms are dominated by the exploration noise); every total
-            // clipped to zero and only "do not fall" was learned. The gait-clock terms stay
-            // available for fine-tuning a walking policy.
+            // DESIGN §4's trap: standing must not pay, and an early fall must not pay either.
+            // With the paper's weights a random policy pays 45 per second in penalties against
+            // at most 4.5 for tracking, so falling at once is its best return; clipping negative
+            // totals to zero (legged_gym) removes that, but then every total clips and only
+            // "do not fall" is learned (two runs of 200 iterations: tracking never rose). So:
+            // legged_gym's regularizers, no clipping, and an alive bonus that makes living
+            // worth more than the fall penalty saves. The gait-clock terms stay available for
+            // fine-tuning a walking policy.
             let r = &mut env.rewards;
-            r.only_positive = true;
+            r.alive = 1.0;
             r.collision = -1.0;
             r.torques = -1e-5;
             r.action_rate = -0.01;
