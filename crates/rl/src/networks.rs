@@ -1,6 +1,6 @@
 //! Actor and critic MLPs and the Gaussian policy head, on candle.
 
-use candle_core::{Device, Result, Tensor, Var};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, Device, Layout, Result, Shape, Tensor, Var};
 use candle_nn::{Linear, Module, VarMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -18,6 +18,52 @@ pub struct NetworkConfig {
 impl Default for NetworkConfig {
     fn default() -> Self {
         Self { actor_hidden: vec![512, 256, 128], critic_hidden: vec![512, 256, 128], init_std: 1.0 }
+    }
+}
+
+/// ELU (α = 1) as one pass forward and one backward. candle's own ELU backward builds two masks,
+/// converts them, exponentiates and multiplies: seven passes over each hidden activation, which
+/// cost about as much as the layer's matrix product. Its derivative, 1 for x > 0 and e^x = y + 1
+/// otherwise, needs only the output.
+struct FusedElu;
+
+fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &'static str) -> Result<&'a [f32]> {
+    let (start, end) =
+        layout.contiguous_offsets().ok_or_else(|| candle_core::Error::Msg(format!("{op}: non-contiguous input")))?;
+    match storage {
+        CpuStorage::F32(v) => Ok(&v[start..end]),
+        _ => Err(candle_core::Error::Msg(format!("{op}: f32 only"))),
+    }
+}
+
+impl CustomOp1 for FusedElu {
+    fn name(&self) -> &'static str {
+        "fused-elu"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous_f32(storage, layout, self.name())?;
+        let y = x.iter().map(|&v| if v > 0.0 { v } else { v.exp_m1() }).collect();
+        Ok((CpuStorage::F32(y), layout.shape().clone()))
+    }
+
+    fn bwd(&self, _arg: &Tensor, res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad_res.contiguous()?.apply_op2_no_bwd(&res.contiguous()?, &FusedEluGrad)?))
+    }
+}
+
+/// grad × ELU'(x), written in terms of the output y.
+struct FusedEluGrad;
+
+impl CustomOp2 for FusedEluGrad {
+    fn name(&self) -> &'static str {
+        "fused-elu-grad"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (g, y) = (contiguous_f32(s1, l1, self.name())?, contiguous_f32(s2, l2, self.name())?);
+        let out = g.iter().zip(y).map(|(&g, &y)| if y > 0.0 { g } else { g * (y + 1.0) }).collect();
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 }
 
@@ -65,7 +111,7 @@ impl Mlp {
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(&x)?;
             if i + 1 < self.layers.len() {
-                x = x.elu(1.0)?;
+                x = x.apply_op1(FusedElu)?;
             }
         }
         Ok(x)
@@ -149,4 +195,25 @@ pub fn log_prob(actions: &Tensor, mean: &Tensor, std: &Tensor) -> Result<Tensor>
 pub fn entropy(std: &Tensor) -> Result<Tensor> {
     let k = std.dim(0)? as f64;
     std.log()?.sum_all()? + 0.5 * k * (1.0 + (2.0 * std::f64::consts::PI).ln())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_fused_elu_matches_candles_forward_and_backward() {
+        let data: Vec<f32> = (0..64).map(|i| (i as f32 - 31.5) * 0.13).collect();
+        let x = Var::from_tensor(&Tensor::from_vec(data, (8, 8), &Device::Cpu).unwrap()).unwrap();
+        let w = Tensor::from_vec((0..64).map(|i| (i as f32 * 0.7).sin()).collect::<Vec<f32>>(), (8, 8), &Device::Cpu)
+            .unwrap();
+        let fused = x.as_tensor().apply_op1(FusedElu).unwrap();
+        let reference = x.as_tensor().elu(1.0).unwrap();
+        let diff =
+            |a: &Tensor, b: &Tensor| (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(diff(&fused, &reference) < 1e-6);
+        let g1 = (fused * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let g2 = (reference * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        assert!(diff(g1.get(x.as_tensor()).unwrap(), g2.get(x.as_tensor()).unwrap()) < 1e-5);
+    }
 }
