@@ -127,9 +127,9 @@ pub fn gae(
     returns: &mut [f32],
 ) {
     let steps = rewards.len() / envs;
-    for i in 0..envs {
+    for (i, &last_value) in last_values.iter().enumerate().take(envs) {
         let mut next_advantage = 0.0f64;
-        let mut next_value = f64::from(last_values[i]);
+        let mut next_value = f64::from(last_value);
         for t in (0..steps).rev() {
             let k = t * envs + i;
             let not_done = if dones[k] { 0.0 } else { 1.0 };

@@ -146,8 +146,8 @@ impl Environment for PointMass {
     }
     fn step(&mut self, actions: &[f32]) -> Result<(), String> {
         let mut rng = self.rng();
-        for i in 0..self.x.len() {
-            let a = actions[i].clamp(-1.0, 1.0);
+        for (i, action) in actions.iter().enumerate() {
+            let a = action.clamp(-1.0, 1.0);
             self.v[i] += 0.1 * a;
             self.x[i] += 0.1 * self.v[i];
             self.rewards[i] = -self.x[i] * self.x[i] - 0.1 * self.v[i] * self.v[i];
