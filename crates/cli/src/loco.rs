@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
-use quadnav_loco::eval::evaluate;
+use quadnav_loco::eval::evaluate_all;
 use quadnav_loco::train::{TrainOptions, export_policy, train};
 
 #[derive(Subcommand)]
@@ -36,7 +36,8 @@ pub enum LocoCommand {
         /// random (bodies from the paper's ranges), go2, a1, or an MJCF/URDF file
         #[arg(long, default_value = "random")]
         robot: String,
-        /// flat, rough, slope_up, slope_down, stairs_up, stairs_down, boxes, stairs_eval, boxes_eval
+        /// flat, rough, slopes, stairs, boxes (paper Table 3's, harder than training), all, or any
+        /// terrain name (stairs_up:0.5, boxes_eval, …)
         #[arg(long, default_value = "flat")]
         terrain: String,
         #[arg(long, default_value_t = 1000)]
@@ -46,6 +47,9 @@ pub enum LocoCommand {
         /// Write the result as JSON to a file, or `-` for standard output
         #[arg(long)]
         json: Option<String>,
+        /// Write paper Table 3 with our numbers beside the paper's
+        #[arg(long)]
+        markdown: Option<PathBuf>,
     },
     /// Draw a run's learning curve (RUN/learning_curve.png) from its metrics CSV.
     Curve {
@@ -84,23 +88,35 @@ pub fn run(command: LocoCommand) -> Result<()> {
                 None => println!("nothing to do: the run in {} is already at its last iteration", out.display()),
             }
         }
-        LocoCommand::Eval { policy, robot, terrain, episodes, seed, json } => {
-            let result = evaluate(&policy, &robot, &terrain, episodes, seed)?;
-            let text = serde_json::to_string_pretty(&result)?;
+        LocoCommand::Eval { policy, robot, terrain, episodes, seed, json, markdown } => {
+            let results = evaluate_all(&policy, &robot, &terrain, episodes, seed)?;
+            let text = if results.len() == 1 {
+                serde_json::to_string_pretty(&results[0])?
+            } else {
+                serde_json::to_string_pretty(&results)?
+            };
             match json.as_deref() {
                 Some("-") => println!("{text}"),
                 Some(path) => std::fs::write(path, &text).with_context(|| format!("cannot write {path}"))?,
-                None => println!(
-                    "{} on {}: success {:.1} % over {} episodes, VTE vx {:.3} vy {:.3} m/s, wz {:.3} rad/s ({:.1} s)",
-                    result.robot,
-                    result.terrain,
-                    100.0 * result.success_rate,
-                    result.episodes,
-                    result.vte.vx,
-                    result.vte.vy,
-                    result.vte.wz,
-                    result.seconds
-                ),
+                None => {
+                    for r in &results {
+                        println!(
+                            "{} on {}: success {:.1} % over {} episodes, VTE vx {:.3} vy {:.3} m/s, wz {:.3} rad/s ({:.1} s)",
+                            r.robot,
+                            r.terrain,
+                            100.0 * r.success_rate,
+                            r.episodes,
+                            r.vte.vx,
+                            r.vte.vy,
+                            r.vte.wz,
+                            r.seconds
+                        );
+                    }
+                }
+            }
+            if let Some(path) = markdown {
+                std::fs::write(&path, quadnav_loco::eval::markdown(&results))
+                    .with_context(|| format!("cannot write {}", path.display()))?;
             }
         }
         LocoCommand::Curve { run } => {

@@ -55,6 +55,81 @@ pub fn policy_env_config(policy: &Path) -> Result<EnvConfig, LocoError> {
     Ok(EnvConfig::from_toml(checkpoint.meta("env_config")?, "the policy's env_config")?)
 }
 
+/// The evaluation terrains by their names in paper Table 3, harder than training where the paper
+/// made them harder: `stairs` (0.26 m steps, up), `boxes` (0.30 m), `rough` and `slopes` at the top
+/// training difficulty, and `flat`.
+pub const TERRAINS: [(&str, &str); 5] = [
+    ("flat", "flat"),
+    ("rough", "rough:1.0"),
+    ("slopes", "slope_up:1.0"),
+    ("stairs", "stairs_eval"),
+    ("boxes", "boxes_eval"),
+];
+
+/// A terrain name as the evaluation takes it: a Table 3 name, `all`, or any terrain name.
+pub fn terrain_names(name: &str) -> Vec<(String, String)> {
+    if name == "all" {
+        return TERRAINS.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect();
+    }
+    let spec =
+        TERRAINS.iter().find(|(a, _)| *a == name).map(|(_, b)| b.to_string()).unwrap_or_else(|| name.to_string());
+    vec![(name.to_string(), spec)]
+}
+
+/// Paper Table 3: (robot, terrain, success rate, VTE vx, vy, wz).
+pub const PAPER: [(&str, &str, f64, f64, f64, f64); 6] = [
+    ("go2", "stairs", 0.76, 0.52, 0.52, 0.70),
+    ("a1", "stairs", 0.86, 0.54, 0.52, 0.45),
+    ("go2", "boxes", 0.82, 0.51, 0.50, 0.75),
+    ("a1", "boxes", 0.71, 0.51, 0.51, 0.66),
+    ("go2", "rough", 1.00, 0.52, 0.51, 0.32),
+    ("a1", "rough", 1.00, 0.51, 0.53, 0.26),
+];
+
+/// Our results beside the paper's, as a markdown table.
+pub fn markdown(results: &[EvalResult]) -> String {
+    let mut md = String::from(
+        "| robot | terrain | episodes | SR | VTE vx | VTE vy | VTE ωz | paper SR | paper VTE vx / vy / ωz |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in results {
+        let robot = r.robot.to_ascii_lowercase();
+        let paper = PAPER.iter().find(|p| robot.contains(p.0) && p.1 == r.terrain);
+        let (sr, vte) = match paper {
+            Some(p) => (format!("{:.0} %", 100.0 * p.2), format!("{:.2} / {:.2} / {:.2}", p.3, p.4, p.5)),
+            None => ("–".into(), "–".into()),
+        };
+        md += &format!(
+            "| {} | {} | {} | {:.1} % | {:.3} | {:.3} | {:.3} | {sr} | {vte} |\n",
+            r.robot,
+            r.terrain,
+            r.episodes,
+            100.0 * r.success_rate,
+            r.vte.vx,
+            r.vte.vy,
+            r.vte.wz
+        );
+    }
+    md
+}
+
+/// Evaluates `robot` on each terrain that `terrain` names (see [`terrain_names`]).
+pub fn evaluate_all(
+    policy: &Path,
+    robot: &str,
+    terrain: &str,
+    episodes: usize,
+    seed: u64,
+) -> Result<Vec<EvalResult>, LocoError> {
+    terrain_names(terrain)
+        .into_iter()
+        .map(|(name, spec)| {
+            let mut result = evaluate(policy, robot, &spec, episodes, seed)?;
+            result.terrain = name;
+            Ok(result)
+        })
+        .collect()
+}
+
 pub fn evaluate(
     policy_path: &Path,
     robot: &str,
