@@ -51,6 +51,24 @@ pub enum LocoCommand {
         #[arg(long)]
         markdown: Option<PathBuf>,
     },
+    /// Render a chase-camera GIF of one robot following a command, with a velocity plot beside it.
+    Play {
+        #[arg(long)]
+        policy: PathBuf,
+        #[arg(long, default_value = "go2")]
+        robot: String,
+        #[arg(long, default_value = "flat")]
+        terrain: String,
+        /// vx,vy,wz
+        #[arg(long, default_value = "0.6,0,0", value_delimiter = ',', num_args = 3)]
+        command: Vec<f64>,
+        #[arg(long, default_value_t = 8.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value = "walk.gif")]
+        out: PathBuf,
+    },
     /// Draw a run's learning curve (RUN/learning_curve.png) from its metrics CSV.
     Curve {
         #[arg(long, default_value = "runs/loco")]
@@ -118,6 +136,27 @@ pub fn run(command: LocoCommand) -> Result<()> {
                 std::fs::write(&path, quadnav_loco::eval::markdown(&results))
                     .with_context(|| format!("cannot write {}", path.display()))?;
             }
+        }
+        LocoCommand::Play { policy, robot, terrain, command, seconds, seed, out } => {
+            let terrain = quadnav_loco::eval::terrain_names(&terrain).remove(0).1;
+            let report = quadnav_loco::play::play(
+                &policy,
+                &robot,
+                &terrain,
+                [command[0], command[1], command[2]],
+                seconds,
+                seed,
+                &out,
+            )?;
+            println!(
+                "wrote {} and {}{}; tracking error vx {:.3} vy {:.3} m/s, wz {:.3} rad/s",
+                report.gif.display(),
+                report.plot.display(),
+                if report.fell { " (the robot fell)" } else { "" },
+                report.tracking_error[0],
+                report.tracking_error[1],
+                report.tracking_error[2]
+            );
         }
         LocoCommand::Curve { run } => {
             println!("wrote {}", quadnav_loco::plot::learning_curve(&run)?.display());

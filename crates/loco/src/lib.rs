@@ -2,6 +2,7 @@
 //! ([`task`]), training runs and presets ([`train`]) and evaluation ([`eval`]).
 
 pub mod eval;
+pub mod play;
 pub mod plot;
 pub mod task;
 pub mod train;

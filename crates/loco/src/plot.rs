@@ -23,8 +23,9 @@ fn register_font() -> Result<(), LocoError> {
         .map_err(LocoError::Invalid)
 }
 
-/// The columns of `csv` named in `panels` against `x_column`, one panel each, into a PNG.
-pub fn plot_columns(csv: &Path, x_column: &str, panels: &[(&str, &str)], out: &Path) -> Result<(), LocoError> {
+/// Panels of columns of `csv` against `x_column` into a PNG: each panel is a title and the
+/// columns drawn in it (the first in blue, the second in red).
+pub fn plot_columns(csv: &Path, x_column: &str, panels: &[(&str, &[&str])], out: &Path) -> Result<(), LocoError> {
     register_font()?;
     let text = std::fs::read_to_string(csv).map_err(|e| LocoError::Io(csv.display().to_string(), e.to_string()))?;
     let mut lines = text.lines();
@@ -37,25 +38,30 @@ pub fn plot_columns(csv: &Path, x_column: &str, panels: &[(&str, &str)], out: &P
     let root = BitMapBackend::new(out, (1200, 300 * panels.len().div_ceil(2) as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| draw_error(e.to_string()))?;
     let areas = root.split_evenly((panels.len().div_ceil(2), 2));
-    for (area, (name, label)) in areas.iter().zip(panels) {
-        let Some(y_index) = column(name) else { continue };
-        let points: Vec<(f64, f64)> = rows
+    for (area, (label, names)) in areas.iter().zip(panels) {
+        let series: Vec<Vec<(f64, f64)>> = names
             .iter()
-            .filter_map(|r| Some((r.get(x_index)?.parse().ok()?, r.get(y_index)?.parse().ok()?)))
-            .filter(|(_, y): &(f64, f64)| y.is_finite())
+            .filter_map(|name| column(name))
+            .map(|y_index| {
+                rows.iter()
+                    .filter_map(|r| Some((r.get(x_index)?.parse().ok()?, r.get(y_index)?.parse().ok()?)))
+                    .filter(|(_, y): &(f64, f64)| y.is_finite())
+                    .collect()
+            })
             .collect();
-        if points.is_empty() {
+        let all: Vec<&(f64, f64)> = series.iter().flatten().collect();
+        if all.is_empty() {
             continue;
         }
-        let (x0, x1) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
-        let (y0, y1) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
-        let pad = ((y1 - y0) * 0.05).max(1e-6);
+        let (x0, x1) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
+        let (y0, y1) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+        let pad = ((y1 - y0) * 0.05).max(0.05);
         let mut chart = ChartBuilder::on(area)
             .caption(*label, ("sans-serif", 20))
             .margin(10)
             .x_label_area_size(30)
             .y_label_area_size(60)
-            .build_cartesian_2d(x0..x1.max(x0 + 1.0), (y0 - pad)..(y1 + pad))
+            .build_cartesian_2d(x0..x1.max(x0 + 1e-3), (y0 - pad)..(y1 + pad))
             .map_err(|e| draw_error(e.to_string()))?;
         chart
             .configure_mesh()
@@ -63,7 +69,9 @@ pub fn plot_columns(csv: &Path, x_column: &str, panels: &[(&str, &str)], out: &P
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(|e| draw_error(e.to_string()))?;
-        chart.draw_series(LineSeries::new(points, &BLUE)).map_err(|e| draw_error(e.to_string()))?;
+        for (points, color) in series.into_iter().zip([BLUE, RED]) {
+            chart.draw_series(LineSeries::new(points, &color)).map_err(|e| draw_error(e.to_string()))?;
+        }
     }
     root.present().map_err(|e| draw_error(e.to_string()))
 }
@@ -75,12 +83,12 @@ pub fn learning_curve(run: &Path) -> Result<std::path::PathBuf, LocoError> {
         &run.join(crate::train::METRICS),
         "samples",
         &[
-            ("episode_return", "episode return"),
-            ("vte_vx", "vx tracking error (m/s)"),
-            ("fell", "share of episodes ending in a fall"),
-            ("terrain_level", "mean terrain level"),
-            ("reward_tracking_lin_vel", "linear tracking reward (per s)"),
-            ("action_std", "action noise σ"),
+            ("episode return", &["episode_return"]),
+            ("vx tracking error (m/s)", &["vte_vx"]),
+            ("share of episodes ending in a fall", &["fell"]),
+            ("mean terrain level", &["terrain_level"]),
+            ("linear tracking reward (per s)", &["reward_tracking_lin_vel"]),
+            ("action noise σ", &["action_std"]),
         ],
         &out,
     )?;

@@ -13,6 +13,8 @@ use mujoco_rs::prelude::*;
 pub use mujoco_rs::prelude::{MjModel, MjtGeom, MjtJoint, MjtObjBase};
 
 pub mod math;
+#[cfg(feature = "render")]
+pub mod render;
 
 /// Simulation time step used throughout quadnav (DESIGN §1: physics at 200 Hz).
 pub const TIMESTEP: f64 = 0.005;

@@ -23,15 +23,23 @@ pub fn world() -> String {
     let (base, extent) = (-HEIGHT_RANGE, 2.0 * HEIGHT_RANGE);
     let mut s = format!(
         r#"
+  <visual>
+    <quality shadowsize="0" offsamples="0"/>
+    <headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5"/>
+  </visual>
   <asset>
     <hfield name="{TERRAIN}" nrow="{SAMPLES}" ncol="{SAMPLES}" size="{half} {half} {extent} 0.1"/>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.55 0.7 0.9" rgb2="0.95 0.97 1" width="64" height="64"/>
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.56 0.62 0.56" rgb2="0.46 0.52 0.46" width="64" height="64"/>
+    <material name="ground" texture="grid" texrepeat="8 8" texuniform="true"/>
   </asset>
   <worldbody>
     <light name="sun" pos="0 0 6" dir="0 0 -1" directional="true"/>
-    <geom name="{TERRAIN}" type="hfield" hfield="{TERRAIN}" pos="0 0 {base}" rgba="0.55 0.6 0.55 1"/>
+    <geom name="{TERRAIN}" type="hfield" hfield="{TERRAIN}" pos="0 0 {base}" material="ground"/>
 "#
     );
-    // Four slabs around the tile with their tops at z = 0.
+    // Four slabs around the tile with their tops at z = 0 (a millimetre lower, so that the
+    // renderer does not flicker between them and the tile's border).
     let (c, w) = (half + frame / 2.0, frame / 2.0);
     for (i, (x, y, sx, sy)) in
         [(c, 0.0, w, half + frame), (-c, 0.0, w, half + frame), (0.0, c, half, w), (0.0, -c, half, w)]
@@ -39,7 +47,7 @@ pub fn world() -> String {
             .enumerate()
     {
         s += &format!(
-            "    <geom name=\"frame_{i}\" type=\"box\" pos=\"{x} {y} -0.5\" size=\"{sx} {sy} 0.5\" rgba=\"0.5 0.55 0.5 1\"/>\n"
+            "    <geom name=\"frame_{i}\" type=\"box\" pos=\"{x} {y} -0.501\" size=\"{sx} {sy} 0.5\" material=\"ground\"/>\n"
         );
     }
     s += "  </worldbody>";

@@ -1,0 +1,48 @@
+//! Offscreen rendering of a simulation with MuJoCo's renderer (EGL; Mesa's software EGL where
+//! there is no GPU, installed by `scripts/setup.sh --render`).
+
+use mujoco_rs::prelude::MjvCamera;
+use mujoco_rs::renderer::MjRenderer;
+
+use crate::{PhysicsError, Sim};
+
+pub struct Renderer {
+    inner: MjRenderer,
+    pub width: u32,
+    pub height: u32,
+}
+
+fn render_error(e: impl std::fmt::Display) -> PhysicsError {
+    PhysicsError::Load(format!("rendering failed: {e} (is an EGL driver installed? run scripts/setup.sh --render)"))
+}
+
+impl Renderer {
+    /// A renderer for `sim`'s model; width and height at most the model's offscreen buffer
+    /// (MuJoCo's default 640 × 480).
+    pub fn new(sim: &Sim, width: u32, height: u32) -> Result<Self, PhysicsError> {
+        let inner =
+            MjRenderer::builder().width(width).height(height).rgb(true).build(sim.model()).map_err(render_error)?;
+        Ok(Self { inner, width, height })
+    }
+
+    /// An RGB image (rows top to bottom) from a camera that follows `body` at `distance`,
+    /// `azimuth` and `elevation` (degrees).
+    pub fn chase(
+        &mut self,
+        sim: &mut Sim,
+        body: usize,
+        distance: f64,
+        azimuth: f64,
+        elevation: f64,
+    ) -> Result<Vec<u8>, PhysicsError> {
+        let mut camera = MjvCamera::new_tracking(body);
+        camera.distance = distance;
+        camera.azimuth = azimuth;
+        camera.elevation = elevation;
+        self.inner.set_camera(camera);
+        self.inner.sync_data(&mut sim.data).map_err(render_error)?;
+        self.inner.render().map_err(render_error)?;
+        let rgb = self.inner.rgb_flat().ok_or_else(|| render_error("no RGB buffer"))?;
+        Ok(rgb.to_vec())
+    }
+}
