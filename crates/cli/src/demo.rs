@@ -3,7 +3,8 @@
 //! Until the navigation stack exists, it runs the most complete thing that works end to end:
 //! it builds the Go2 and A1 presets, the real Menagerie Go2 and A1 models (embedded in the
 //! binary) and bodies drawn from the paper's morphology ranges, drops each on flat ground with
-//! the nominal PD holding its default pose, and reports whether it stands.
+//! the nominal PD holding its default pose, and reports whether it stands; then, with the
+//! shipped locomotion policy, it evaluates it briefly on bodies it never saw and renders a walk.
 
 use std::fmt::Write;
 use std::path::Path;
@@ -19,10 +20,12 @@ pub const MENAGERIE_A1: &str = include_str!("../../../assets/robots/menagerie/un
 /// Seeds of the sampled bodies the demo shows.
 const DEMO_SEEDS: [u64; 8] = [1, 2, 3, 4, 5, 6, 7, 8];
 
+/// Where the shipped locomotion policy lives in the repository.
+pub const POLICY: &str = "assets/policies/loco.safetensors";
+
 const STILL_MISSING: &str = "\
-- terrain curriculum and the vectorized locomotion environment (issue 3)
-- PPO and the trained cross-embodiment walking policy (issue 4)
-- the locomotion evaluation of paper Table 3 with videos (issue 5)
+- a locomotion policy that walks on every body (issue 4: training on the cpu preset is under way)
+- the full locomotion evaluation of paper Table 3 on Go2, A1 and the Menagerie models (issue 5)
 - the indoor building, fisheye camera and depth sensor (issue 6)
 - NoMaD in Rust and planner training in our buildings (issues 7 and 8)
 - the closed navigation loop and paper Table 4 (issue 9)
@@ -67,6 +70,11 @@ pub fn run(out: &Path) -> Result<()> {
         println!("{:<16} {}", robot.name, if report.stands { "stands" } else { "FALLS" });
     }
 
+    let locomotion = match policy_path() {
+        Some(policy) => locomotion_section(&policy, &dir)?,
+        None => format!("No locomotion policy found at {POLICY}: train one with `quadnav loco train`.\n"),
+    };
+
     let mut md = String::new();
     writeln!(md, "# quadnav demo\n")?;
     writeln!(
@@ -79,6 +87,7 @@ pub fn run(out: &Path) -> Result<()> {
     writeln!(md, "{standing} of {} robots stand.\n", robots.len())?;
     md += &table;
     writeln!(md, "\nEach robot's MJCF is in `robots/`; open one with MuJoCo's `simulate` to look at it.\n")?;
+    writeln!(md, "## Walking\n\n{locomotion}")?;
     writeln!(md, "## Still missing\n\n{STILL_MISSING}")?;
     writeln!(md, "Made in {:.1} s by `quadnav demo`.", started.elapsed().as_secs_f64())?;
     let report_path = dir.join("report.md");
@@ -89,4 +98,40 @@ pub fn run(out: &Path) -> Result<()> {
         anyhow::bail!("{} robots fell", robots.len() - standing);
     }
     Ok(())
+}
+
+/// The shipped policy, looked up from the working directory and from the binary's place in
+/// `target/<profile>/`.
+fn policy_path() -> Option<std::path::PathBuf> {
+    let from_exe =
+        std::env::current_exe().ok().and_then(|exe| exe.parent()?.parent()?.parent().map(|root| root.join(POLICY)));
+    [Some(std::path::PathBuf::from(POLICY)), from_exe].into_iter().flatten().find(|p| p.exists())
+}
+
+/// A short evaluation on bodies the policy never saw and two rendered walks.
+fn locomotion_section(policy: &Path, dir: &Path) -> Result<String> {
+    let mut md = String::new();
+    writeln!(md, "Policy `{}`. A short evaluation (the full one is `quadnav loco eval`):\n", policy.display())?;
+    let mut results = quadnav_loco::eval::evaluate_all(policy, "random", "flat", 16, 12345)?;
+    results.extend(quadnav_loco::eval::evaluate_all(policy, "go2", "rough", 8, 12345)?);
+    md += &quadnav_loco::eval::markdown(&results);
+    for (robot, terrain, command) in [("go2", "flat", [0.6, 0.0, 0.0]), ("seed:424242", "rough:0.5", [0.5, 0.0, 0.3])] {
+        let name = robot.replace(':', "_");
+        let gif = dir.join(format!("walk_{name}.gif"));
+        match quadnav_loco::play::play(policy, robot, terrain, command, 6.0, 1, &gif) {
+            Ok(report) => {
+                println!("rendered {}", gif.display());
+                writeln!(
+                    md,
+                    "\n![{robot} on {terrain}](walk_{name}.gif) ![velocities](walk_{name}.png)\n\n{robot} on {terrain}, command {command:?}: mean tracking error vx {:.2}, vy {:.2} m/s, wz {:.2} rad/s{}.",
+                    report.tracking_error[0],
+                    report.tracking_error[1],
+                    report.tracking_error[2],
+                    if report.fell { "; it fell" } else { "" }
+                )?;
+            }
+            Err(e) => writeln!(md, "\nNo video for {robot}: {e}")?,
+        }
+    }
+    Ok(md)
 }

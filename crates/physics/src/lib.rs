@@ -132,10 +132,6 @@ impl Sim {
         self.data.model()
     }
 
-    pub fn timestep(&self) -> f64 {
-        self.data.model_opt().timestep
-    }
-
     /// Overwrites a heightfield's elevations (normalized to [0, 1], row-major from -y, as in
     /// MJCF). Collisions read them directly; nothing needs recompiling.
     pub fn set_hfield(&mut self, hfield: usize, elevations: &[f32]) {
@@ -159,10 +155,6 @@ impl Sim {
         // SAFETY: only a value changes, no counts or addresses.
         let model = unsafe { self.data.model_mut() };
         model.body_mass_mut()[body] = mass;
-    }
-
-    pub fn time(&self) -> f64 {
-        self.data.time()
     }
 
     /// Resets to the model's reference configuration (`qpos0`), zero velocity and time.
@@ -236,10 +228,6 @@ impl Sim {
     /// Generalized forces applied on top of everything else; quadnav's PD torques go here.
     pub fn qfrc_applied_mut(&mut self) -> &mut [f64] {
         self.data.qfrc_applied_mut()
-    }
-
-    pub fn qacc(&self) -> &[f64] {
-        self.data.qacc()
     }
 
     /// World position of a body's frame.

@@ -28,12 +28,6 @@ pub fn tilt(q: Quat) -> f64 {
     (-g[2]).clamp(-1.0, 1.0).acos()
 }
 
-/// Heading (rotation about world z) of the body's x axis.
-pub fn yaw(q: Quat) -> f64 {
-    let fwd = rotate(q, [1.0, 0.0, 0.0]);
-    fwd[1].atan2(fwd[0])
-}
-
 pub fn cross(a: Vec3, b: Vec3) -> Vec3 {
     [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
@@ -68,7 +62,6 @@ mod tests {
         let q = [h, 0.0, 0.0, h];
         assert!(close(rotate(q, [1.0, 0.0, 0.0]), [0.0, 1.0, 0.0]));
         assert!(close(rotate_inverse(q, [0.0, 1.0, 0.0]), [1.0, 0.0, 0.0]));
-        assert!((yaw(q) - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
         assert!(tilt(q).abs() < 1e-7);
     }
 

@@ -56,11 +56,6 @@ impl Rollout {
         self.len == self.steps
     }
 
-    /// The step being filled.
-    pub fn step_index(&self) -> usize {
-        self.len
-    }
-
     /// Records step `len`'s observations and policy outputs; rewards and dones follow in
     /// [`Rollout::finish_step`].
     pub fn push_policy(

@@ -122,11 +122,6 @@ impl RobotSim {
         self.dof_adr.map(|a| v[a])
     }
 
-    pub fn joint_acc(&self) -> [f64; 12] {
-        let a = self.sim.qacc();
-        self.dof_adr.map(|d| a[d])
-    }
-
     /// The torques the PD applied in the last step.
     pub fn torques(&self) -> &[f64; 12] {
         &self.torques
