@@ -186,6 +186,9 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
     runner.metadata.insert("seed".into(), runner.config.seed.to_string());
 
     let metrics_path = opts.out.join(METRICS);
+    if opts.resume {
+        drop_rows_after(&metrics_path, runner.iteration)?;
+    }
     let new_file = !metrics_path.exists() || !opts.resume;
     let mut metrics = std::fs::OpenOptions::new()
         .create(true)
@@ -235,6 +238,22 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
     }
     bar.finish();
     Ok(last)
+}
+
+/// Drops the metrics of iterations after the checkpoint a run resumes from: an interrupted run
+/// logged them, and the resumed run logs them again.
+fn drop_rows_after(metrics: &Path, iteration: usize) -> Result<(), LocoError> {
+    let Ok(text) = std::fs::read_to_string(metrics) else { return Ok(()) };
+    let kept: Vec<&str> = text
+        .lines()
+        .enumerate()
+        .filter(|(i, line)| {
+            *i == 0 || line.split(',').next().and_then(|v| v.parse::<usize>().ok()).is_some_and(|it| it <= iteration)
+        })
+        .map(|(_, line)| line)
+        .collect();
+    std::fs::write(metrics, kept.join("\n") + "\n")
+        .map_err(|e| LocoError::Io(metrics.display().to_string(), e.to_string()))
 }
 
 fn save(runner: &Runner<LocoTask>, path: &Path) -> Result<(), LocoError> {

@@ -30,10 +30,15 @@ fn train_resume_export_and_evaluate() {
     assert!(out.join(CHECKPOINT).exists());
     let err = train(&options(&out, 2, false)).err().unwrap().to_string();
     assert!(err.contains("--resume"), "{err}");
+    // An interrupted run may have logged iterations after its last checkpoint.
+    let mut csv = std::fs::read_to_string(out.join(METRICS)).unwrap();
+    csv += "3,stale row\n";
+    std::fs::write(out.join(METRICS), csv).unwrap();
     let log = train(&options(&out, 3, true)).unwrap().unwrap();
     assert_eq!(log.iteration, 3, "resumed at 2, ran one more");
     let rows = std::fs::read_to_string(out.join(METRICS)).unwrap().lines().count();
     assert_eq!(rows, 1 + 3, "header and one row per iteration, across the resume");
+    assert!(!std::fs::read_to_string(out.join(METRICS)).unwrap().contains("stale"));
 
     let policy = out.join("policy.safetensors");
     export_policy(&out.join(CHECKPOINT), &policy).unwrap();
