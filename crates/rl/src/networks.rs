@@ -43,7 +43,7 @@ impl CustomOp1 for FusedElu {
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let x = contiguous_f32(storage, layout, self.name())?;
-        let y = x.iter().map(|&v| if v > 0.0 { v } else { v.exp_m1() }).collect();
+        let y = x.iter().map(|&v| if v > 0.0 { v } else { v.max(-30.0).exp() - 1.0 }).collect();
         Ok((CpuStorage::F32(y), layout.shape().clone()))
     }
 
