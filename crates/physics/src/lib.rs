@@ -48,7 +48,7 @@ fn quiet_mujoco() {
 }
 
 /// Joins MuJoCo's multi-line error report into one line.
-fn one_line(message: &str) -> String {
+pub fn one_line(message: &str) -> String {
     message
         .replace("model load failed: ", "")
         .replace("Error: ", "")

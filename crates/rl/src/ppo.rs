@@ -136,7 +136,8 @@ fn rows(data: &[f32], width: usize, idx: &[usize]) -> Vec<f32> {
     out
 }
 
-fn matrix(data: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
+/// A rows × cols CPU tensor.
+pub(crate) fn matrix(data: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
     Tensor::from_vec(data, (rows, cols), &Device::Cpu)
 }
 

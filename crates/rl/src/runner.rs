@@ -4,7 +4,6 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use candle_core::{Device, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -13,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::checkpoint::{Array, Checkpoint, CheckpointError};
 use crate::networks::{ActorCritic, NetworkConfig};
 use crate::normalizer::Normalizer;
-use crate::ppo::{Adam, Ppo, PpoConfig, UpdateStats};
+use crate::ppo::{Adam, Ppo, PpoConfig, UpdateStats, matrix};
 use crate::storage::Rollout;
 use crate::{Environment, RlError};
 
@@ -72,10 +71,6 @@ fn iteration_rng(seed: u64, i: usize) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed ^ (i as u64 + 1).wrapping_mul(0xA076_1D64_78BD_642F))
 }
 
-fn matrix(data: &[f32], rows: usize, cols: usize) -> candle_core::Result<Tensor> {
-    Tensor::from_slice(data, (rows, cols), &Device::Cpu)
-}
-
 impl<E: Environment> Runner<E> {
     pub fn new(env: E, config: TrainConfig) -> Result<Self, RlError> {
         let (a, c, k) = (env.actor_size(), env.critic_size(), env.action_size());
@@ -113,9 +108,14 @@ impl<E: Environment> Runner<E> {
             self.critic_norm.update(&critic);
             self.actor_norm.apply(&mut actor);
             self.critic_norm.apply(&mut critic);
-            let mean: Vec<f32> =
-                self.ppo.policy.action_mean(&matrix(&actor, n, self.env.actor_size())?)?.flatten_all()?.to_vec1()?;
-            let values: Vec<f32> = self.ppo.policy.value(&matrix(&critic, n, self.env.critic_size())?)?.to_vec1()?;
+            let mean: Vec<f32> = self
+                .ppo
+                .policy
+                .action_mean(&matrix(actor.clone(), n, self.env.actor_size())?)?
+                .flatten_all()?
+                .to_vec1()?;
+            let values: Vec<f32> =
+                self.ppo.policy.value(&matrix(critic.clone(), n, self.env.critic_size())?)?.to_vec1()?;
             let mut actions = vec![0f32; n * k];
             let mut log_probs = vec![0f32; n];
             for i in 0..n {
@@ -139,7 +139,8 @@ impl<E: Environment> Runner<E> {
         }
         let mut critic = self.env.critic_obs().to_vec();
         self.critic_norm.apply(&mut critic);
-        let last_values: Vec<f32> = self.ppo.policy.value(&matrix(&critic, n, self.env.critic_size())?)?.to_vec1()?;
+        let last_values: Vec<f32> =
+            self.ppo.policy.value(&matrix(critic.clone(), n, self.env.critic_size())?)?.to_vec1()?;
         self.rollout.compute_returns(&last_values, gamma, self.config.ppo.lambda);
         let collect_s = started.elapsed().as_secs_f64();
 

@@ -47,15 +47,11 @@ fn from_spec(mut spec: MjSpec, name: &str, origin: Origin) -> Result<Robot, Robo
 }
 
 fn load_error(e: impl std::fmt::Display) -> RobotError {
-    RobotError::Physics(quadnav_physics::PhysicsError::Load(one_line(&e.to_string())))
+    RobotError::Physics(quadnav_physics::PhysicsError::Load(quadnav_physics::one_line(&e.to_string())))
 }
 
 fn has_free_joint(spec: &MjSpec) -> bool {
     spec.joint_iter().any(|j| j.type_() == mujoco_rs::prelude::MjtJoint::mjJNT_FREE)
-}
-
-fn one_line(message: &str) -> String {
-    message.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join("; ")
 }
 
 /// A generated robot from its morphology, validated against the paper's ranges.
