@@ -36,6 +36,17 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 3)]
         iterations: usize,
     },
+    /// One NoMaD plan (encoders, distance, 10 denoising steps for 8 samples) from 96 × 96 frames:
+    /// the median over runs, and its parts.
+    Planner {
+        #[arg(long)]
+        json: bool,
+        /// NoMaD weights (the default: the reference weights in the test fixtures)
+        #[arg(long, default_value = "crates/planner/tests/fixtures/nomad_weights_f16.safetensors")]
+        weights: std::path::PathBuf,
+        #[arg(long, default_value_t = 10)]
+        runs: usize,
+    },
     /// MuJoCo steps of 5 ms per second on one core, PD control on flat ground, for the Go2 and
     /// A1 presets, 32 sampled bodies and Menagerie's Go2 and A1 files.
     Physics {
@@ -121,6 +132,35 @@ pub fn run(command: BenchCommand) -> Result<()> {
             });
             println!("{}", serde_json::to_string_pretty(&report)?);
         }
+        BenchCommand::Planner { json: _, weights, runs } => {
+            let model = quadnav_planner::Nomad::load(&weights)?;
+            let mut rng = ChaCha8Rng::seed_from_u64(0);
+            let size = model.config.image_size as u32;
+            let mut frame = || image::RgbImage::from_fn(size, size, |_, _| image::Rgb(rng.random::<[u8; 3]>()));
+            let context: Vec<_> = (0..=model.config.context).map(|_| frame()).collect();
+            let goal = frame();
+            let obs = quadnav_planner::images::stack(&context, size as usize)?.unsqueeze(0)?;
+            let goal_tensor = quadnav_planner::images::to_tensor(&goal, size as usize)?.unsqueeze(0)?;
+            let samples = 8;
+            let encoding = model.encode(&obs, &goal_tensor, &[false])?;
+            let cond = encoding.broadcast_as((samples, encoding.dim(1)?))?.contiguous()?;
+            let noisy =
+                candle_core::Tensor::randn(0f32, 1.0, (samples, model.config.horizon, 2), &candle_core::Device::Cpu)?;
+            let steps = candle_core::Tensor::full(5u32, samples, &candle_core::Device::Cpu)?;
+            let mut plan_rng = ChaCha8Rng::seed_from_u64(1);
+            let plan_ms =
+                median_ms(runs, || Ok(model.plan(&context, Some(&goal), samples, &mut plan_rng).map(|_| ())?))?;
+            let encode_ms = median_ms(runs, || Ok(model.encode(&obs, &goal_tensor, &[false]).map(|_| ())?))?;
+            let step_ms = median_ms(runs, || Ok(model.predict_noise(&noisy, &steps, &cond).map(|_| ())?))?;
+            let report = json!({
+                "ms_per_plan": plan_ms,
+                "ms_encoders": encode_ms,
+                "ms_per_denoising_step": step_ms,
+                "samples": samples,
+                "threads": rayon::current_num_threads(),
+            });
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        }
         BenchCommand::Physics { json: _, steps } => {
             let go2 = steps_per_second(&resolve("go2")?, steps)?;
             let a1 = steps_per_second(&resolve("a1")?, steps)?;
@@ -141,6 +181,19 @@ pub fn run(command: BenchCommand) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The median wall time of `runs` calls (after one warm-up), in milliseconds.
+fn median_ms(runs: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    f()?;
+    let mut times = Vec::with_capacity(runs.max(1));
+    for _ in 0..runs.max(1) {
+        let start = Instant::now();
+        f()?;
+        times.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(times[times.len() / 2])
 }
 
 /// GFLOP/s of a 2048 × 2048 f32 matrix product in candle, best of five.

@@ -11,7 +11,8 @@ use quadnav_loco::train::{TrainOptions, export_policy, train};
 pub enum LocoCommand {
     /// Train the cross-embodiment policy with PPO (resumable: interrupt and pass --resume).
     Train {
-        /// cpu (a 2-core machine, about two hours) or paper (4096 environments, 10,000 iterations)
+        /// cpu (a 2-core machine, about an hour), cpu-tune (its second stage, with --init-from) or
+        /// paper (4096 environments, 10,000 iterations)
         #[arg(long, default_value = "cpu")]
         preset: String,
         /// An environment config (TOML, see configs/env.toml) instead of the preset's
@@ -28,6 +29,10 @@ pub enum LocoCommand {
         /// Continue the run in OUT from its last checkpoint, exactly where it stopped
         #[arg(long)]
         resume: bool,
+        /// Start a new run in OUT from another run's checkpoint (policy and normalizers; σ is
+        /// reset to the preset's), e.g. `--preset cpu-tune --init-from runs/cpu/checkpoint.safetensors`
+        #[arg(long, conflicts_with = "resume")]
+        init_from: Option<PathBuf>,
     },
     /// Success rate and velocity tracking error of a policy on a robot and terrain.
     Eval {
@@ -85,7 +90,7 @@ pub enum LocoCommand {
 
 pub fn run(command: LocoCommand) -> Result<()> {
     match command {
-        LocoCommand::Train { preset, env_config, envs, iterations, seed, out, resume } => {
+        LocoCommand::Train { preset, env_config, envs, iterations, seed, out, resume, init_from } => {
             let command = std::env::args().collect::<Vec<_>>().join(" ");
             let opts = TrainOptions {
                 preset,
@@ -95,6 +100,7 @@ pub fn run(command: LocoCommand) -> Result<()> {
                 seed,
                 out: out.clone(),
                 resume,
+                init_from,
                 progress: true,
                 command,
             };
@@ -108,14 +114,10 @@ pub fn run(command: LocoCommand) -> Result<()> {
         }
         LocoCommand::Eval { policy, robot, terrain, episodes, seed, json, markdown } => {
             let results = evaluate_all(&policy, &robot, &terrain, episodes, seed)?;
-            let text = if results.len() == 1 {
-                serde_json::to_string_pretty(&results[0])?
-            } else {
-                serde_json::to_string_pretty(&results)?
-            };
+            let value =
+                if results.len() == 1 { serde_json::to_value(&results[0])? } else { serde_json::to_value(&results)? };
             match json.as_deref() {
-                Some("-") => println!("{text}"),
-                Some(path) => std::fs::write(path, &text).with_context(|| format!("cannot write {path}"))?,
+                Some(dest) => crate::write_json(dest, &value)?,
                 None => {
                     for r in &results {
                         println!(

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod demo;
 mod loco;
+mod planner;
 mod robot;
 
 #[derive(Parser)]
@@ -42,11 +43,27 @@ enum Command {
         #[command(subcommand)]
         command: loco::LocoCommand,
     },
+    /// Plan waypoints with NoMaD; verify and convert its weights.
+    Planner {
+        #[command(subcommand)]
+        command: planner::PlannerCommand,
+    },
     /// Measure speed; prints JSON.
     Bench {
         #[command(subcommand)]
         command: bench::BenchCommand,
     },
+}
+
+/// Writes pretty JSON to a file, or to standard output for `-`.
+pub fn write_json(dest: &str, value: &serde_json::Value) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    if dest == "-" {
+        println!("{text}");
+        Ok(())
+    } else {
+        std::fs::write(dest, text).map_err(|e| anyhow::anyhow!("cannot write {dest}: {e}"))
+    }
 }
 
 fn main() -> ExitCode {
@@ -55,6 +72,7 @@ fn main() -> ExitCode {
         Command::Demo { out } => demo::run(&out),
         Command::Robot { command } => robot::run(command),
         Command::Loco { command } => loco::run(command),
+        Command::Planner { command } => planner::run(command),
         Command::Bench { command } => bench::run(command),
     };
     match result {

@@ -51,7 +51,20 @@ pub fn preset(name: &str) -> Result<Preset, LocoError> {
             let train = TrainConfig { iterations: 1500, checkpoint_every: 10, ..TrainConfig::default() };
             Ok(Preset { env, train })
         }
-        other => Err(LocoError::Invalid(format!("unknown preset '{other}': expected cpu or paper"))),
+        "cpu-tune" => {
+            // The second stage after `cpu`, started with --init-from: σ reset from ~1.05 to 0.5
+            // and a smaller entropy bonus, so the mean action has to walk by itself (the
+            // first stage's mean stood where its noise walked), and a learning rate that
+            // starts where the adaptive schedule had settled instead of at 1e-3, which would
+            // throw the pretrained policy away in the first steps.
+            let Preset { env, mut train } = preset("cpu")?;
+            train.iterations = 600;
+            train.network.init_std = 0.5;
+            train.ppo.entropy_coef = 0.0025;
+            train.ppo.learning_rate = 1e-4;
+            Ok(Preset { env, train })
+        }
+        other => Err(LocoError::Invalid(format!("unknown preset '{other}': expected cpu, cpu-tune or paper"))),
     }
 }
 
@@ -63,6 +76,8 @@ pub struct TrainOptions {
     pub seed: Option<u64>,
     pub out: PathBuf,
     pub resume: bool,
+    /// Start a new run from this checkpoint's policy and normalizers (see `Runner::init_from`).
+    pub init_from: Option<PathBuf>,
     pub progress: bool,
     /// The command line, recorded in every checkpoint.
     pub command: String,
@@ -177,7 +192,14 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
             .map_err(|e| LocoError::Io("run.toml".into(), e.to_string()))?;
         let task = LocoTask::new(env.clone())?;
         task.env.warm_body_pool()?;
-        let mut runner = Runner::new(task, train)?;
+        let mut runner = match &opts.init_from {
+            Some(path) => {
+                let mut runner = Runner::init_from(task, train, &Checkpoint::load(path)?)?;
+                runner.metadata.insert("init_from".into(), path.display().to_string());
+                runner
+            }
+            None => Runner::new(task, train)?,
+        };
         runner.metadata.insert("env_config".into(), env.to_toml());
         runner
     };

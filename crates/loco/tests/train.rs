@@ -16,6 +16,7 @@ fn options(out: &std::path::Path, iterations: usize, resume: bool) -> TrainOptio
         seed: Some(3),
         out: out.to_path_buf(),
         resume,
+        init_from: None,
         progress: false,
         command: "test".into(),
     }
@@ -39,6 +40,19 @@ fn train_resume_export_and_evaluate() {
     let rows = std::fs::read_to_string(out.join(METRICS)).unwrap().lines().count();
     assert_eq!(rows, 1 + 3, "header and one row per iteration, across the resume");
     assert!(!std::fs::read_to_string(out.join(METRICS)).unwrap().contains("stale"));
+
+    let tuned_out = out.join("tuned");
+    let tuned = TrainOptions {
+        preset: "cpu-tune".into(),
+        iterations: Some(1),
+        out: tuned_out.clone(),
+        init_from: Some(out.join(CHECKPOINT)),
+        ..options(&out, 1, false)
+    };
+    let log = train(&tuned).unwrap().unwrap();
+    assert_eq!(log.iteration, 1, "a fine-tune counts its own iterations");
+    assert!((log.update.action_std - 0.5).abs() < 0.01, "σ restarts at cpu-tune's 0.5: {}", log.update.action_std);
+    assert!(Policy::load(&tuned_out.join(CHECKPOINT), None).unwrap().metadata["init_from"].ends_with(CHECKPOINT));
 
     let policy = out.join("policy.safetensors");
     export_policy(&out.join(CHECKPOINT), &policy).unwrap();

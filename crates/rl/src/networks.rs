@@ -123,6 +123,11 @@ fn inverse_softplus(std: f64) -> f64 {
     std.exp_m1().ln()
 }
 
+/// The raw parameter for σ = `std`.
+fn std_param_for(std: f64) -> f32 {
+    inverse_softplus(std - MIN_STD) as f32
+}
+
 /// Floor on σ: softplus is positive but can underflow.
 pub const MIN_STD: f64 = 1e-3;
 
@@ -150,8 +155,7 @@ impl ActorCritic {
         let vars = VarMap::new();
         let actor = Mlp::new(&vars, "actor", actor_input, &config.actor_hidden, actions, &mut rng)?;
         let critic = Mlp::new(&vars, "critic", critic_input, &config.critic_hidden, 1, &mut rng)?;
-        let init = inverse_softplus(config.init_std - MIN_STD) as f32;
-        new_var(&vars, "std_param", vec![init; actions], &[actions])?;
+        new_var(&vars, "std_param", vec![std_param_for(config.init_std); actions], &[actions])?;
         let std_param = vars.data().lock().expect("the var map is not poisoned")["std_param"].clone();
         Ok(Self { vars, actor, critic, std_param, actor_input, critic_input, actions })
     }
@@ -162,6 +166,11 @@ impl ActorCritic {
         // softplus(p) = log(1 + e^p), written stably as max(p, 0) + log(1 + e^-|p|).
         let stable = (p.relu()? + (p.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
         stable + MIN_STD
+    }
+
+    /// Sets σ to `std` in every action dimension (a fine-tune restarting exploration).
+    pub fn set_std(&self, std: f64) -> Result<()> {
+        self.std_param.set(&Tensor::from_vec(vec![std_param_for(std); self.actions], self.actions, &Device::Cpu)?)
     }
 
     pub fn action_mean(&self, actor_obs: &Tensor) -> Result<Tensor> {

@@ -209,15 +209,34 @@ impl<E: Environment> Runner<E> {
         runner.ppo.adam = Adam { step: parse("adam_step")? as u64, m: moments("m")?, v: moments("v")? };
         runner.ppo.learning_rate = parse("learning_rate")?;
         runner.iteration = parse("iteration")? as usize;
-        for (prefix, norm) in [("actor_norm", &mut runner.actor_norm), ("critic_norm", &mut runner.critic_norm)] {
-            norm.mean = checkpoint.f64(&format!("{prefix}.mean"))?.to_vec();
-            norm.var = checkpoint.f64(&format!("{prefix}.var"))?.to_vec();
-            norm.count = parse(&format!("{prefix}.count"))?;
-        }
+        runner.load_normalizers(checkpoint)?;
         let snapshot = checkpoint
             .bytes("env.snapshot")
             .ok_or_else(|| CheckpointError::Mismatch("the checkpoint has no environment state".into()))?;
         runner.env.restore(snapshot).map_err(RlError::Env)?;
         Ok(runner)
+    }
+
+    /// Starts a new run on `env` from the policy and normalizers of another run's checkpoint (a
+    /// fine-tune): fresh optimizer, environments and iteration count, and σ reset to the
+    /// config's `init_std`, so a policy that learned to lean on its exploration noise has to
+    /// produce the motion with its mean.
+    pub fn init_from(env: E, config: TrainConfig, checkpoint: &Checkpoint) -> Result<Self, RlError> {
+        crate::check_layout(checkpoint, &env.layout())?;
+        let mut runner = Self::new(env, config)?;
+        crate::load_policy_params(&runner.ppo.policy, checkpoint)?;
+        runner.ppo.policy.set_std(runner.config.network.init_std)?;
+        runner.load_normalizers(checkpoint)?;
+        Ok(runner)
+    }
+
+    fn load_normalizers(&mut self, checkpoint: &Checkpoint) -> Result<(), CheckpointError> {
+        for (prefix, norm) in [("actor_norm", &mut self.actor_norm), ("critic_norm", &mut self.critic_norm)] {
+            norm.mean = checkpoint.f64(&format!("{prefix}.mean"))?.to_vec();
+            norm.var = checkpoint.f64(&format!("{prefix}.var"))?.to_vec();
+            let count = checkpoint.meta(&format!("{prefix}.count"))?;
+            norm.count = count.parse().map_err(|e| CheckpointError::Mismatch(format!("bad {prefix}.count: {e}")))?;
+        }
+        Ok(())
     }
 }

@@ -252,6 +252,33 @@ fn resuming_continues_exactly() {
 }
 
 #[test]
+fn a_fine_tune_starts_from_the_policy_with_its_noise_reset() {
+    let mut source = Runner::new(PointMass::new(16, 5), small_config(5)).unwrap();
+    source.iterate().unwrap();
+    let dir = std::env::temp_dir().join(format!("quadnav-init-from-{}", std::process::id()));
+    let path = dir.join("ckpt.safetensors");
+    source.checkpoint().unwrap().save_atomic(&path).unwrap();
+    let mut config = small_config(6);
+    config.network.init_std = 0.4;
+    let tuned = Runner::init_from(PointMass::new(16, 6), config, &Checkpoint::load(&path).unwrap()).unwrap();
+    assert_eq!(tuned.iteration, 0);
+    assert_eq!(tuned.actor_norm, source.actor_norm);
+    let std: Vec<f32> = tuned.ppo.policy.std().unwrap().to_vec1().unwrap();
+    assert!(std.iter().all(|s| (s - 0.4).abs() < 1e-5), "{std:?}");
+    let without_std = |r: &Runner<PointMass>| -> Vec<f32> {
+        r.ppo
+            .policy
+            .named_vars()
+            .iter()
+            .filter(|(name, _)| name != "std_param")
+            .flat_map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap())
+            .collect()
+    };
+    assert_eq!(without_std(&source), without_std(&tuned));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn a_checkpoint_round_trips_into_a_policy_and_a_mismatched_layout_is_refused() {
     let mut runner = Runner::new(PointMass::new(8, 3), small_config(3)).unwrap();
     runner.iterate().unwrap();

@@ -1,0 +1,106 @@
+//! Depthwise 2-D convolution (one k × k filter per channel) as a dedicated CPU kernel. candle
+//! runs a grouped convolution as one convolution per group: for EfficientNet-B0's depthwise
+//! layers that is hundreds of tiny im2col + matrix products per layer, most of a plan's time.
+
+use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
+
+/// "Same" padding as TensorFlow computes it (EfficientNet's convention): the output is
+/// ceil(input / stride), and an odd total padding puts the extra row and column at the end.
+pub fn same_padding(input: usize, kernel: usize, stride: usize) -> (usize, usize) {
+    let output = input.div_ceil(stride);
+    let total = ((output - 1) * stride + kernel).saturating_sub(input);
+    (total / 2, total - total / 2)
+}
+
+struct Depthwise {
+    stride: usize,
+    kernel: usize,
+}
+
+fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, what: &str) -> Result<&'a [f32]> {
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg(format!("depthwise conv: non-contiguous {what}")))?;
+    match storage {
+        CpuStorage::F32(v) => Ok(&v[start..end]),
+        _ => Err(candle_core::Error::Msg(format!("depthwise conv: {what} must be f32"))),
+    }
+}
+
+impl CustomOp2 for Depthwise {
+    fn name(&self) -> &'static str {
+        "depthwise-conv2d"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (b, c, h, w) = l1.shape().dims4()?;
+        let (x, weights) = (f32_slice(s1, l1, "input")?, f32_slice(s2, l2, "weight")?);
+        let (k, s) = (self.kernel, self.stride);
+        if weights.len() != c * k * k {
+            candle_core::bail!("depthwise conv: weight has {} values, expected {c}×1×{k}×{k}", weights.len());
+        }
+        let (pad_top, _) = same_padding(h, k, s);
+        let (pad_left, _) = same_padding(w, k, s);
+        let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
+        let mut out = vec![0f32; b * c * oh * ow];
+        out.par_chunks_mut(oh * ow).enumerate().for_each(|(plane, y)| {
+            let channel = plane % c;
+            let x = &x[plane * h * w..(plane + 1) * h * w];
+            let filter = &weights[channel * k * k..(channel + 1) * k * k];
+            for oy in 0..oh {
+                let row = &mut y[oy * ow..(oy + 1) * ow];
+                for ky in 0..k {
+                    let Some(iy) = (oy * s + ky).checked_sub(pad_top).filter(|&iy| iy < h) else { continue };
+                    let input = &x[iy * w..(iy + 1) * w];
+                    for kx in 0..k {
+                        let f = filter[ky * k + kx];
+                        // The output columns whose input column lies inside the image.
+                        let first = pad_left.saturating_sub(kx).div_ceil(s);
+                        let last = ((w + pad_left).saturating_sub(kx)).div_ceil(s).min(ow);
+                        for ox in first..last {
+                            row[ox] += f * input[ox * s + kx - pad_left];
+                        }
+                    }
+                }
+            }
+        });
+        Ok((CpuStorage::F32(out), Shape::from((b, c, oh, ow))))
+    }
+}
+
+/// Depthwise convolution of `x` (B × C × H × W) with `weight` (C × 1 × k × k), "same" padding.
+pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, stride: usize) -> Result<Tensor> {
+    let kernel = weight.dim(3)?;
+    x.contiguous()?.apply_op2_no_bwd(&weight.contiguous()?, &Depthwise { stride, kernel })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    /// The same convolution through candle's generic grouped path.
+    fn reference(x: &Tensor, weight: &Tensor, stride: usize) -> Tensor {
+        let (_, c, h, w) = x.dims4().unwrap();
+        let k = weight.dim(3).unwrap();
+        let (top, bottom) = same_padding(h, k, stride);
+        let (left, right) = same_padding(w, k, stride);
+        let padded = x.pad_with_zeros(2, top, bottom).unwrap().pad_with_zeros(3, left, right).unwrap();
+        padded.conv2d(weight, 0, stride, 1, c).unwrap()
+    }
+
+    #[test]
+    fn matches_the_grouped_convolution_for_every_kernel_and_stride() {
+        let dev = Device::Cpu;
+        for (k, s, size) in [(3, 1, 9), (3, 2, 10), (5, 1, 7), (5, 2, 12), (5, 2, 3), (3, 2, 3)] {
+            let x = Tensor::randn(0f32, 1.0, (2, 3, size, size + 1), &dev).unwrap();
+            let wt = Tensor::randn(0f32, 1.0, (3, 1, k, k), &dev).unwrap();
+            let ours = depthwise_conv2d(&x, &wt, s).unwrap();
+            let theirs = reference(&x, &wt, s);
+            assert_eq!(ours.dims(), theirs.dims(), "k {k} s {s} size {size}");
+            let diff = (ours - theirs).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!(diff < 1e-4, "k {k} s {s} size {size}: {diff}");
+        }
+    }
+}

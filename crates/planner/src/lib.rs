@@ -1,0 +1,25 @@
+//! The embodiment-agnostic visual planner: NoMaD in Rust, compatible with the authors' weights.
+
+pub mod depthwise;
+pub mod efficientnet;
+pub mod images;
+pub mod nomad;
+pub mod plan;
+pub mod scheduler;
+pub mod transformer;
+pub mod unet;
+pub mod verify;
+
+pub use nomad::{Nomad, NomadConfig};
+
+#[derive(Debug, thiserror::Error)]
+pub enum PlannerError {
+    #[error("weights: {0}")]
+    Weights(String),
+    #[error("image: {0}")]
+    Image(String),
+    #[error("reference: {0}")]
+    Reference(String),
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}

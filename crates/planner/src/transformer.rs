@@ -1,0 +1,53 @@
+//! PyTorch's `nn.TransformerEncoderLayer` with `norm_first=True`, `batch_first=True` and GELU, with
+//! its parameter names (`self_attn.in_proj_weight`, `linear1`, `norm1`, …).
+
+use candle_core::{D, Result, Tensor};
+use candle_nn::{LayerNorm, Linear, Module, VarBuilder};
+
+pub struct EncoderLayer {
+    in_proj: Linear,
+    out_proj: Linear,
+    linear1: Linear,
+    linear2: Linear,
+    norm1: LayerNorm,
+    norm2: LayerNorm,
+    heads: usize,
+}
+
+impl EncoderLayer {
+    pub fn new(width: usize, heads: usize, feedforward: usize, vb: VarBuilder) -> Result<Self> {
+        let attn = vb.pp("self_attn");
+        let in_proj =
+            Linear::new(attn.get((3 * width, width), "in_proj_weight")?, Some(attn.get(3 * width, "in_proj_bias")?));
+        Ok(Self {
+            in_proj,
+            out_proj: candle_nn::linear(width, width, attn.pp("out_proj"))?,
+            linear1: candle_nn::linear(width, feedforward, vb.pp("linear1"))?,
+            linear2: candle_nn::linear(feedforward, width, vb.pp("linear2"))?,
+            norm1: candle_nn::layer_norm(width, 1e-5, vb.pp("norm1"))?,
+            norm2: candle_nn::layer_norm(width, 1e-5, vb.pp("norm2"))?,
+            heads,
+        })
+    }
+
+    /// `x`: B × T × width. `key_bias`: B × T, added to the attention logits of each key (0 to
+    /// attend, −∞ to ignore: PyTorch's `src_key_padding_mask`).
+    pub fn forward(&self, x: &Tensor, key_bias: Option<&Tensor>) -> Result<Tensor> {
+        let (b, t, width) = x.dims3()?;
+        let head = width / self.heads;
+        let qkv = self.in_proj.forward(&self.norm1.forward(x)?)?;
+        let split = |i: usize| -> Result<Tensor> {
+            qkv.narrow(D::Minus1, i * width, width)?.reshape((b, t, self.heads, head))?.transpose(1, 2)?.contiguous()
+        };
+        let (q, k, v) = (split(0)?, split(1)?, split(2)?);
+        let mut logits = (q.matmul(&k.t()?)? / (head as f64).sqrt())?;
+        if let Some(bias) = key_bias {
+            logits = logits.broadcast_add(&bias.reshape((b, 1, 1, t))?)?;
+        }
+        let attention = candle_nn::ops::softmax_last_dim(&logits)?.matmul(&v)?;
+        let attention = attention.transpose(1, 2)?.reshape((b, t, width))?;
+        let x = (x + self.out_proj.forward(&attention)?)?;
+        let feedforward = self.linear2.forward(&self.linear1.forward(&self.norm2.forward(&x)?)?.gelu_erf()?)?;
+        x + feedforward
+    }
+}

@@ -1,0 +1,200 @@
+//! Diffusion Policy's `ConditionalUnet1D` (Chi et al. 2023) with its parameter names: residual
+//! blocks of Conv1d → GroupNorm → Mish, FiLM-style additive conditioning on the diffusion-step
+//! embedding and a global condition, two downsamplings and two upsamplings.
+
+use candle_core::{D, Result, Tensor};
+use candle_nn::{Conv1d, Conv1dConfig, ConvTranspose1dConfig, GroupNorm, Linear, Module, VarBuilder};
+
+#[derive(Clone, Debug)]
+pub struct UnetConfig {
+    pub input_dim: usize,
+    pub global_cond_dim: usize,
+    pub step_embed_dim: usize,
+    pub down_dims: Vec<usize>,
+    pub kernel: usize,
+    pub groups: usize,
+}
+
+impl Default for UnetConfig {
+    /// NoMaD's: 2-d waypoint deltas conditioned on the 256-d vision encoding.
+    fn default() -> Self {
+        Self {
+            input_dim: 2,
+            global_cond_dim: 256,
+            step_embed_dim: 256,
+            down_dims: vec![64, 128, 256],
+            kernel: 3,
+            groups: 8,
+        }
+    }
+}
+
+/// x · tanh(softplus(x)), with softplus written stably.
+pub fn mish(x: &Tensor) -> Result<Tensor> {
+    let softplus = (x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
+    x * softplus.tanh()?
+}
+
+/// Conv1d → GroupNorm → Mish (`block.0`, `block.1`).
+struct ConvBlock {
+    conv: Conv1d,
+    norm: GroupNorm,
+}
+
+impl ConvBlock {
+    fn new(inputs: usize, outputs: usize, c: &UnetConfig, vb: VarBuilder) -> Result<Self> {
+        let config = Conv1dConfig { padding: c.kernel / 2, ..Default::default() };
+        Ok(Self {
+            conv: candle_nn::conv1d(inputs, outputs, c.kernel, config, vb.pp("block.0"))?,
+            norm: candle_nn::group_norm(c.groups, outputs, 1e-5, vb.pp("block.1"))?,
+        })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        mish(&self.norm.forward(&self.conv.forward(x)?)?)
+    }
+}
+
+struct ResidualBlock {
+    blocks: [ConvBlock; 2],
+    cond: Linear,
+    residual: Option<Conv1d>,
+}
+
+impl ResidualBlock {
+    fn new(inputs: usize, outputs: usize, cond_dim: usize, c: &UnetConfig, vb: VarBuilder) -> Result<Self> {
+        let residual = if inputs != outputs {
+            Some(candle_nn::conv1d(inputs, outputs, 1, Default::default(), vb.pp("residual_conv"))?)
+        } else {
+            None
+        };
+        Ok(Self {
+            blocks: [
+                ConvBlock::new(inputs, outputs, c, vb.pp("blocks.0"))?,
+                ConvBlock::new(outputs, outputs, c, vb.pp("blocks.1"))?,
+            ],
+            cond: candle_nn::linear(cond_dim, outputs, vb.pp("cond_encoder.1"))?,
+            residual,
+        })
+    }
+
+    /// `x`: B × C × T; `cond`: B × cond_dim.
+    fn forward(&self, x: &Tensor, cond: &Tensor) -> Result<Tensor> {
+        let embed = self.cond.forward(&mish(cond)?)?.unsqueeze(D::Minus1)?;
+        let h = self.blocks[1].forward(&self.blocks[0].forward(x)?.broadcast_add(&embed)?)?;
+        match &self.residual {
+            Some(conv) => h + conv.forward(x)?,
+            None => h + x,
+        }
+    }
+}
+
+/// One resolution level: two residual blocks and an optional resampling convolution.
+struct Level {
+    first: ResidualBlock,
+    second: ResidualBlock,
+    resample: Option<Box<dyn Module + Send + Sync>>,
+}
+
+pub struct ConditionalUnet1d {
+    step_embed_dim: usize,
+    step_linear1: Linear,
+    step_linear2: Linear,
+    down: Vec<Level>,
+    mid: [ResidualBlock; 2],
+    up: Vec<Level>,
+    final_block: ConvBlock,
+    final_conv: Conv1d,
+}
+
+impl ConditionalUnet1d {
+    pub fn new(c: &UnetConfig, vb: VarBuilder) -> Result<Self> {
+        let dsed = c.step_embed_dim;
+        let cond_dim = dsed + c.global_cond_dim;
+        let mut dims = vec![c.input_dim];
+        dims.extend(&c.down_dims);
+        let pairs: Vec<(usize, usize)> = dims.windows(2).map(|w| (w[0], w[1])).collect();
+        let mut down = Vec::new();
+        for (i, &(inputs, outputs)) in pairs.iter().enumerate() {
+            let vb = vb.pp(format!("down_modules.{i}"));
+            let resample: Option<Box<dyn Module + Send + Sync>> = if i + 1 < pairs.len() {
+                let config = Conv1dConfig { padding: 1, stride: 2, ..Default::default() };
+                Some(Box::new(candle_nn::conv1d(outputs, outputs, 3, config, vb.pp("2.conv"))?))
+            } else {
+                None
+            };
+            down.push(Level {
+                first: ResidualBlock::new(inputs, outputs, cond_dim, c, vb.pp("0"))?,
+                second: ResidualBlock::new(outputs, outputs, cond_dim, c, vb.pp("1"))?,
+                resample,
+            });
+        }
+        let deepest = *c.down_dims.last().expect("at least one level");
+        let mid = [
+            ResidualBlock::new(deepest, deepest, cond_dim, c, vb.pp("mid_modules.0"))?,
+            ResidualBlock::new(deepest, deepest, cond_dim, c, vb.pp("mid_modules.1"))?,
+        ];
+        let mut up = Vec::new();
+        for (i, &(inputs, outputs)) in pairs[1..].iter().rev().enumerate() {
+            let vb = vb.pp(format!("up_modules.{i}"));
+            let config = ConvTranspose1dConfig { padding: 1, stride: 2, ..Default::default() };
+            let upsample = candle_nn::conv_transpose1d(inputs, inputs, 4, config, vb.pp("2.conv"))?;
+            up.push(Level {
+                first: ResidualBlock::new(outputs * 2, inputs, cond_dim, c, vb.pp("0"))?,
+                second: ResidualBlock::new(inputs, inputs, cond_dim, c, vb.pp("1"))?,
+                resample: Some(Box::new(upsample)),
+            });
+        }
+        let start = c.down_dims[0];
+        Ok(Self {
+            step_embed_dim: dsed,
+            step_linear1: candle_nn::linear(dsed, dsed * 4, vb.pp("diffusion_step_encoder.1"))?,
+            step_linear2: candle_nn::linear(dsed * 4, dsed, vb.pp("diffusion_step_encoder.3"))?,
+            down,
+            mid,
+            up,
+            final_block: ConvBlock::new(start, start, c, vb.pp("final_conv.0"))?,
+            final_conv: candle_nn::conv1d(start, c.input_dim, 1, Default::default(), vb.pp("final_conv.1"))?,
+        })
+    }
+
+    /// Sinusoidal embedding of the diffusion steps (B) as Diffusion Policy's `SinusoidalPosEmb`.
+    fn step_embedding(&self, steps: &Tensor) -> Result<Tensor> {
+        let half = self.step_embed_dim / 2;
+        let scale = (10000f64).ln() / (half as f64 - 1.0);
+        let freqs: Vec<f32> = (0..half).map(|i| (-(i as f64) * scale).exp() as f32).collect();
+        let freqs = Tensor::from_vec(freqs, (1, half), steps.device())?;
+        let angles = steps.to_dtype(candle_core::DType::F32)?.unsqueeze(1)?.broadcast_mul(&freqs)?;
+        Tensor::cat(&[angles.sin()?, angles.cos()?], 1)
+    }
+
+    /// Predicted noise for `sample` (B × horizon × input_dim) at diffusion steps `steps` (B),
+    /// conditioned on `global_cond` (B × global_cond_dim).
+    pub fn forward(&self, sample: &Tensor, steps: &Tensor, global_cond: &Tensor) -> Result<Tensor> {
+        let embed = self.step_embedding(steps)?;
+        let embed = self.step_linear2.forward(&mish(&self.step_linear1.forward(&embed)?)?)?;
+        let cond = Tensor::cat(&[&embed, global_cond], 1)?;
+        let mut x = sample.transpose(1, 2)?.contiguous()?;
+        let mut skips = Vec::new();
+        for level in &self.down {
+            x = level.second.forward(&level.first.forward(&x, &cond)?, &cond)?;
+            skips.push(x.clone());
+            if let Some(resample) = &level.resample {
+                x = resample.forward(&x)?;
+            }
+        }
+        for block in &self.mid {
+            x = block.forward(&x, &cond)?;
+        }
+        for level in &self.up {
+            let skip = skips.pop().expect("one skip per level");
+            x = Tensor::cat(&[&x, &skip], 1)?;
+            x = level.second.forward(&level.first.forward(&x, &cond)?, &cond)?;
+            if let Some(resample) = &level.resample {
+                x = resample.forward(&x)?;
+            }
+        }
+        let x = self.final_conv.forward(&self.final_block.forward(&x)?)?;
+        x.transpose(1, 2)?.contiguous()
+    }
+}

@@ -1,0 +1,67 @@
+//! NoMaD against outputs of the official implementation (tests/fixtures/README.md).
+
+use std::path::{Path, PathBuf};
+
+use quadnav_planner::nomad::read_weights;
+use quadnav_planner::verify::verify;
+use quadnav_planner::{Nomad, PlannerError};
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
+}
+
+#[test]
+fn reproduces_every_reference_output() {
+    let model = Nomad::load(&fixture("nomad_weights_f16.safetensors")).unwrap();
+    let result = verify(&model, &fixture("nomad_io.safetensors")).unwrap();
+    for (name, error) in &result.outputs {
+        assert!(*error < 1e-4, "{name}: relative error {error:e}");
+    }
+    for name in
+        ["vision_encoding", "vision_encoding_no_mask", "distance", "unet_noise_pred_t4", "denoise_final", "actions"]
+    {
+        assert!(result.outputs.contains_key(name), "{name} was checked");
+    }
+}
+
+#[test]
+fn reads_pytorch_files_as_the_safetensors_hold_them() {
+    let pth = read_weights(&fixture("nomad_subset.pth")).unwrap();
+    let all = read_weights(&fixture("nomad_weights_f16.safetensors")).unwrap();
+    assert!(pth.contains_key("dist_pred_net.network.0.weight"));
+    for (name, tensor) in &pth {
+        let diff = (tensor - &all[name]).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert_eq!(diff, 0.0, "{name}");
+    }
+}
+
+#[test]
+fn refuses_missing_or_misshapen_tensors_by_name() {
+    let dir = std::env::temp_dir().join(format!("quadnav-planner-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut tensors = read_weights(&fixture("nomad_weights_f16.safetensors")).unwrap();
+    tensors.remove("vision_encoder.compress_goal_enc.bias");
+    let missing = dir.join("missing.safetensors");
+    candle_core::safetensors::save(&tensors, &missing).unwrap();
+    let err = Nomad::load(&missing).err().unwrap().to_string();
+    assert!(err.contains("vision_encoder.compress_goal_enc.bias"), "{err}");
+
+    let name = "noise_pred_net.final_conv.1.weight";
+    tensors.insert(
+        name.into(),
+        candle_core::Tensor::zeros((3, 64, 1), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap(),
+    );
+    tensors.insert(
+        "vision_encoder.compress_goal_enc.bias".into(),
+        candle_core::Tensor::zeros(256, candle_core::DType::F32, &candle_core::Device::Cpu).unwrap(),
+    );
+    let misshapen = dir.join("misshapen.safetensors");
+    candle_core::safetensors::save(&tensors, &misshapen).unwrap();
+    let err = Nomad::load(&misshapen).err().unwrap().to_string();
+    assert!(err.contains(name) && err.contains("shape"), "{err}");
+
+    let garbage = dir.join("garbage.pth");
+    std::fs::write(&garbage, b"not a pickle").unwrap();
+    assert!(matches!(Nomad::load(&garbage), Err(PlannerError::Weights(_))));
+    std::fs::remove_dir_all(&dir).ok();
+}
