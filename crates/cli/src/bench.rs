@@ -143,15 +143,14 @@ pub fn run(command: BenchCommand) -> Result<()> {
             let goal_tensor = quadnav_planner::images::to_tensor(&goal, size as usize)?.unsqueeze(0)?;
             let samples = 8;
             let encoding = model.encode(&obs, &goal_tensor, &[false])?;
-            let cond = encoding.broadcast_as((samples, encoding.dim(1)?))?.contiguous()?;
             let noisy =
                 candle_core::Tensor::randn(0f32, 1.0, (samples, model.config.horizon, 2), &candle_core::Device::Cpu)?;
-            let steps = candle_core::Tensor::full(5u32, samples, &candle_core::Device::Cpu)?;
+            let steps = candle_core::Tensor::full(5u32, 1, &candle_core::Device::Cpu)?;
             let mut plan_rng = ChaCha8Rng::seed_from_u64(1);
             let plan_ms =
                 median_ms(runs, || Ok(model.plan(&context, Some(&goal), samples, &mut plan_rng).map(|_| ())?))?;
             let encode_ms = median_ms(runs, || Ok(model.encode(&obs, &goal_tensor, &[false]).map(|_| ())?))?;
-            let step_ms = median_ms(runs, || Ok(model.predict_noise(&noisy, &steps, &cond).map(|_| ())?))?;
+            let step_ms = median_ms(runs, || Ok(model.predict_noise(&noisy, &steps, &encoding).map(|_| ())?))?;
             let report = json!({
                 "ms_per_plan": plan_ms,
                 "ms_encoders": encode_ms,

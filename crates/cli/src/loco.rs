@@ -33,6 +33,9 @@ pub enum LocoCommand {
         /// reset to the preset's), e.g. `--preset cpu-tune --init-from runs/cpu/checkpoint.safetensors`
         #[arg(long, conflicts_with = "resume")]
         init_from: Option<PathBuf>,
+        /// Initial action σ instead of the preset's (with --init-from, the σ it restarts with)
+        #[arg(long, conflicts_with = "resume")]
+        action_std: Option<f64>,
     },
     /// Success rate and velocity tracking error of a policy on a robot and terrain.
     Eval {
@@ -90,7 +93,7 @@ pub enum LocoCommand {
 
 pub fn run(command: LocoCommand) -> Result<()> {
     match command {
-        LocoCommand::Train { preset, env_config, envs, iterations, seed, out, resume, init_from } => {
+        LocoCommand::Train { preset, env_config, envs, iterations, seed, out, resume, init_from, action_std } => {
             let command = std::env::args().collect::<Vec<_>>().join(" ");
             let opts = TrainOptions {
                 preset,
@@ -101,6 +104,7 @@ pub fn run(command: LocoCommand) -> Result<()> {
                 out: out.clone(),
                 resume,
                 init_from,
+                action_std,
                 progress: true,
                 command,
             };

@@ -78,6 +78,8 @@ pub struct TrainOptions {
     pub resume: bool,
     /// Start a new run from this checkpoint's policy and normalizers (see `Runner::init_from`).
     pub init_from: Option<PathBuf>,
+    /// The initial action σ instead of the preset's (with `init_from`: the σ it restarts with).
+    pub action_std: Option<f64>,
     pub progress: bool,
     /// The command line, recorded in every checkpoint.
     pub command: String,
@@ -182,6 +184,12 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
         if let Some(seed) = opts.seed {
             env.seed = seed;
             train.seed = seed;
+        }
+        if let Some(std) = opts.action_std {
+            if !(std > 0.0 && std.is_finite()) {
+                return Err(LocoError::Invalid(format!("--action-std must be positive, got {std}")));
+            }
+            train.network.init_std = std;
         }
         let run_toml = format!(
             "# quadnav loco train\n[env]\n{}\n[train]\n{}",

@@ -17,6 +17,7 @@ fn options(out: &std::path::Path, iterations: usize, resume: bool) -> TrainOptio
         out: out.to_path_buf(),
         resume,
         init_from: None,
+        action_std: None,
         progress: false,
         command: "test".into(),
     }

@@ -44,27 +44,39 @@ impl CustomOp2 for Depthwise {
         let (pad_left, _) = same_padding(w, k, s);
         let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
         let mut out = vec![0f32; b * c * oh * ow];
-        out.par_chunks_mut(oh * ow).enumerate().for_each(|(plane, y)| {
-            let channel = plane % c;
-            let x = &x[plane * h * w..(plane + 1) * h * w];
-            let filter = &weights[channel * k * k..(channel + 1) * k * k];
-            for oy in 0..oh {
-                let row = &mut y[oy * ow..(oy + 1) * ow];
-                for ky in 0..k {
-                    let Some(iy) = (oy * s + ky).checked_sub(pad_top).filter(|&iy| iy < h) else { continue };
-                    let input = &x[iy * w..(iy + 1) * w];
-                    for kx in 0..k {
-                        let f = filter[ky * k + kx];
-                        // The output columns whose input column lies inside the image.
-                        let first = pad_left.saturating_sub(kx).div_ceil(s);
-                        let last = ((w + pad_left).saturating_sub(kx)).div_ceil(s).min(ow);
-                        for ox in first..last {
-                            row[ox] += f * input[ox * s + kx - pad_left];
+        // Each plane is copied once into a zero-padded buffer, so the inner loops run without
+        // bounds checks and, at stride 1, vectorize.
+        let (ph, pw) = ((oh - 1) * s + k, (ow - 1) * s + k);
+        out.par_chunks_mut(oh * ow).enumerate().for_each_init(
+            || vec![0f32; ph * pw],
+            |padded, (plane, y)| {
+                let channel = plane % c;
+                let x = &x[plane * h * w..(plane + 1) * h * w];
+                for (row, input) in x.chunks(w).enumerate().take(ph.saturating_sub(pad_top)) {
+                    let cols = w.min(pw - pad_left);
+                    padded[(row + pad_top) * pw + pad_left..][..cols].copy_from_slice(&input[..cols]);
+                }
+                let filter = &weights[channel * k * k..(channel + 1) * k * k];
+                for oy in 0..oh {
+                    let row = &mut y[oy * ow..(oy + 1) * ow];
+                    for ky in 0..k {
+                        let input = &padded[(oy * s + ky) * pw..(oy * s + ky + 1) * pw];
+                        for kx in 0..k {
+                            let f = filter[ky * k + kx];
+                            if s == 1 {
+                                for (o, &v) in row.iter_mut().zip(&input[kx..kx + ow]) {
+                                    *o += f * v;
+                                }
+                            } else {
+                                for (ox, o) in row.iter_mut().enumerate() {
+                                    *o += f * input[ox * s + kx];
+                                }
+                            }
                         }
                     }
                 }
-            }
-        });
+            },
+        );
         Ok((CpuStorage::F32(out), Shape::from((b, c, oh, ow))))
     }
 }

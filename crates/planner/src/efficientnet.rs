@@ -4,9 +4,10 @@
 //! encoder is the average-pooled 1280-d output of the head convolution.
 
 use candle_core::{D, Result, Tensor};
-use candle_nn::{GroupNorm, Module, VarBuilder};
+use candle_nn::{Module, VarBuilder};
 
 use crate::depthwise::{depthwise_conv2d, same_padding};
+use crate::norm::{Activation, GroupNormAct};
 
 /// One stage of B0: (repeats, kernel, stride, expansion, input channels, output channels).
 const STAGES: [(usize, usize, usize, usize, usize, usize); 7] = [
@@ -28,8 +29,8 @@ const SE_RATIO: f64 = 0.25;
 /// The output feature size.
 pub const FEATURES: usize = HEAD;
 
-fn norm(channels: usize, vb: VarBuilder) -> Result<GroupNorm> {
-    candle_nn::group_norm(channels / CHANNELS_PER_GROUP, channels, NORM_EPS, vb)
+fn norm(channels: usize, activation: Activation, vb: VarBuilder) -> Result<GroupNormAct> {
+    GroupNormAct::new(channels / CHANNELS_PER_GROUP, channels, NORM_EPS, activation, vb)
 }
 
 /// A 1 × 1 convolution as a matrix product over pixels (no im2col copy).
@@ -68,14 +69,14 @@ impl Pointwise {
 
 /// Mobile inverted bottleneck block with squeeze-and-excitation.
 struct MbConv {
-    expand: Option<(Pointwise, GroupNorm)>,
+    expand: Option<(Pointwise, GroupNormAct)>,
     depthwise: Tensor,
     stride: usize,
-    norm1: GroupNorm,
+    norm1: GroupNormAct,
     se_reduce: Pointwise,
     se_expand: Pointwise,
     project: Pointwise,
-    norm2: GroupNorm,
+    norm2: GroupNormAct,
     residual: bool,
 }
 
@@ -90,7 +91,10 @@ impl MbConv {
     ) -> Result<Self> {
         let hidden = inputs * expansion;
         let expand = if expansion != 1 {
-            Some((Pointwise::new(inputs, hidden, false, vb.pp("_expand_conv"))?, norm(hidden, vb.pp("_bn0"))?))
+            Some((
+                Pointwise::new(inputs, hidden, false, vb.pp("_expand_conv"))?,
+                norm(hidden, Activation::Silu, vb.pp("_bn0"))?,
+            ))
         } else {
             None
         };
@@ -99,11 +103,11 @@ impl MbConv {
             expand,
             depthwise: vb.get((hidden, 1, kernel, kernel), "_depthwise_conv.weight")?,
             stride,
-            norm1: norm(hidden, vb.pp("_bn1"))?,
+            norm1: norm(hidden, Activation::Silu, vb.pp("_bn1"))?,
             se_reduce: Pointwise::new(hidden, squeezed, true, vb.pp("_se_reduce"))?,
             se_expand: Pointwise::new(squeezed, hidden, true, vb.pp("_se_expand"))?,
             project: Pointwise::new(hidden, outputs, false, vb.pp("_project_conv"))?,
-            norm2: norm(outputs, vb.pp("_bn2"))?,
+            norm2: norm(outputs, Activation::Identity, vb.pp("_bn2"))?,
             residual: stride == 1 && inputs == outputs,
         })
     }
@@ -111,9 +115,9 @@ impl MbConv {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         if let Some((conv, norm)) = &self.expand {
-            h = norm.forward(&conv.forward(&h)?)?.silu()?;
+            h = norm.forward(&conv.forward(&h)?)?;
         }
-        h = self.norm1.forward(&depthwise_conv2d(&h, &self.depthwise, self.stride)?)?.silu()?;
+        h = self.norm1.forward(&depthwise_conv2d(&h, &self.depthwise, self.stride)?)?;
         let squeezed = h.mean((2, 3))?;
         let gate = candle_nn::ops::sigmoid(
             &self.se_expand.forward_vector(&self.se_reduce.forward_vector(&squeezed)?.silu()?)?,
@@ -126,10 +130,10 @@ impl MbConv {
 
 pub struct EfficientNet {
     stem: Tensor,
-    stem_norm: GroupNorm,
+    stem_norm: GroupNormAct,
     blocks: Vec<MbConv>,
     head: Pointwise,
-    head_norm: GroupNorm,
+    head_norm: GroupNormAct,
 }
 
 impl EfficientNet {
@@ -152,10 +156,10 @@ impl EfficientNet {
         }
         Ok(Self {
             stem: vb.get((STEM, in_channels, 3, 3), "_conv_stem.weight")?,
-            stem_norm: norm(STEM, vb.pp("_bn0"))?,
+            stem_norm: norm(STEM, Activation::Silu, vb.pp("_bn0"))?,
             blocks,
             head: Pointwise::new(STAGES[6].5, HEAD, false, vb.pp("_conv_head"))?,
-            head_norm: norm(HEAD, vb.pp("_bn1"))?,
+            head_norm: norm(HEAD, Activation::Silu, vb.pp("_bn1"))?,
         })
     }
 
@@ -165,10 +169,10 @@ impl EfficientNet {
         let (top, bottom) = same_padding(h, 3, 2);
         let (left, right) = same_padding(w, 3, 2);
         let padded = x.pad_with_zeros(2, top, bottom)?.pad_with_zeros(3, left, right)?;
-        let mut x = self.stem_norm.forward(&padded.conv2d(&self.stem, 0, 2, 1, 1)?)?.silu()?;
+        let mut x = self.stem_norm.forward(&padded.conv2d(&self.stem, 0, 2, 1, 1)?)?;
         for block in &self.blocks {
             x = block.forward(&x)?;
         }
-        self.head_norm.forward(&self.head.forward(&x)?)?.silu()?.mean((2, 3))
+        self.head_norm.forward(&self.head.forward(&x)?)?.mean((2, 3))
     }
 }

@@ -4,6 +4,7 @@ pub mod depthwise;
 pub mod efficientnet;
 pub mod images;
 pub mod nomad;
+pub mod norm;
 pub mod plan;
 pub mod scheduler;
 pub mod transformer;

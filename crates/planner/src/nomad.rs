@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use candle_core::{D, DType, Device, Result, Tensor};
+use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{Linear, Module, VarBuilder};
 
 use crate::PlannerError;
@@ -172,7 +172,7 @@ impl Nomad {
     }
 
     /// The noise-prediction network: `sample` B × horizon × 2 at diffusion steps `steps` (B, u32),
-    /// conditioned on encodings `cond` (B × encoding).
+    /// conditioned on encodings `cond` (B × encoding); `steps` and `cond` may have one row for all.
     pub fn predict_noise(&self, sample: &Tensor, steps: &Tensor, cond: &Tensor) -> Result<Tensor> {
         self.noise_net.forward(sample, steps, cond)
     }
@@ -187,12 +187,11 @@ impl Nomad {
         mut noise: impl FnMut(usize) -> Result<Tensor>,
         mut after_step: impl FnMut(&Tensor),
     ) -> Result<Tensor> {
-        let k = initial.dim(0)?;
-        let cond = cond.broadcast_as((k, cond.dim(D::Minus1)?))?.contiguous()?;
         let mut x = initial.clone();
         for (i, t) in self.scheduler.timesteps().enumerate() {
-            let steps = Tensor::full(t as u32, k, x.device())?;
-            let predicted = self.predict_noise(&x, &steps, &cond)?;
+            // One row of step and condition for all samples: the conditioning runs once.
+            let steps = Tensor::full(t as u32, 1, x.device())?;
+            let predicted = self.predict_noise(&x, &steps, cond)?;
             let draw = if t > 0 { Some(noise(i)?) } else { None };
             x = self.scheduler.step(&predicted, t, &x, draw.as_ref())?;
             after_step(&x);

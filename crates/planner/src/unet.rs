@@ -3,7 +3,9 @@
 //! embedding and a global condition, two downsamplings and two upsamplings.
 
 use candle_core::{D, Result, Tensor};
-use candle_nn::{Conv1d, Conv1dConfig, ConvTranspose1dConfig, GroupNorm, Linear, Module, VarBuilder};
+use candle_nn::{Conv1d, Conv1dConfig, ConvTranspose1dConfig, Linear, Module, VarBuilder};
+
+use crate::norm::{Activation, GroupNormAct, mish};
 
 #[derive(Clone, Debug)]
 pub struct UnetConfig {
@@ -29,16 +31,10 @@ impl Default for UnetConfig {
     }
 }
 
-/// x · tanh(softplus(x)), with softplus written stably.
-pub fn mish(x: &Tensor) -> Result<Tensor> {
-    let softplus = (x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
-    x * softplus.tanh()?
-}
-
 /// Conv1d → GroupNorm → Mish (`block.0`, `block.1`).
 struct ConvBlock {
     conv: Conv1d,
-    norm: GroupNorm,
+    norm: GroupNormAct,
 }
 
 impl ConvBlock {
@@ -46,12 +42,12 @@ impl ConvBlock {
         let config = Conv1dConfig { padding: c.kernel / 2, ..Default::default() };
         Ok(Self {
             conv: candle_nn::conv1d(inputs, outputs, c.kernel, config, vb.pp("block.0"))?,
-            norm: candle_nn::group_norm(c.groups, outputs, 1e-5, vb.pp("block.1"))?,
+            norm: GroupNormAct::new(c.groups, outputs, 1e-5, Activation::Mish, vb.pp("block.1"))?,
         })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        mish(&self.norm.forward(&self.conv.forward(x)?)?)
+        self.norm.forward(&self.conv.forward(x)?)
     }
 }
 
@@ -169,7 +165,8 @@ impl ConditionalUnet1d {
     }
 
     /// Predicted noise for `sample` (B × horizon × input_dim) at diffusion steps `steps` (B),
-    /// conditioned on `global_cond` (B × global_cond_dim).
+    /// conditioned on `global_cond` (B × global_cond_dim). `steps` and `global_cond` may also
+    /// have one row for all samples (as in a plan), which computes the conditioning once.
     pub fn forward(&self, sample: &Tensor, steps: &Tensor, global_cond: &Tensor) -> Result<Tensor> {
         let embed = self.step_embedding(steps)?;
         let embed = self.step_linear2.forward(&mish(&self.step_linear1.forward(&embed)?)?)?;
