@@ -47,6 +47,14 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 10)]
         runs: usize,
     },
+    /// The robot's senses in the default building, on one core: a 96 × 96 170° fisheye frame
+    /// (five 48-pixel pinhole renders resampled) and a 16 × 10 depth scan.
+    Camera {
+        #[arg(long)]
+        json: bool,
+        #[arg(long, default_value_t = 50)]
+        frames: usize,
+    },
     /// MuJoCo steps of 5 ms per second on one core, PD control on flat ground, for the Go2 and
     /// A1 presets, 32 sampled bodies and Menagerie's Go2 and A1 files.
     Physics {
@@ -158,6 +166,27 @@ pub fn run(command: BenchCommand) -> Result<()> {
                 "samples": samples,
                 "threads": rayon::current_num_threads(),
             });
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        }
+        BenchCommand::Camera { json: _, frames } => {
+            let building = quadnav_world::Building::generate(0, quadnav_world::BuildingConfig::default());
+            let start = building.goals[0].clone();
+            let mut scene = quadnav_world::Scene::new(building, &resolve("go2")?, Default::default())?;
+            let mut camera = quadnav_world::sensors::Fisheye::paper(scene.robot.sim())?;
+            let mut yaw = start.yaw;
+            let fisheye_ms = median_ms(frames, || {
+                yaw += 0.05;
+                scene.place(start.pos, yaw);
+                let pose = scene.camera_pose();
+                camera.render(scene.robot.sim_mut(), pose)?;
+                Ok(())
+            })?;
+            let depth_ms = median_ms(frames, || {
+                let pose = scene.camera_pose();
+                quadnav_world::sensors::depth_scan(scene.robot.sim_mut(), pose);
+                Ok(())
+            })?;
+            let report = json!({ "fisheye_ms_per_frame": fisheye_ms, "depth_ms_per_scan": depth_ms, "threads": 1 });
             println!("{}", serde_json::to_string_pretty(&report)?);
         }
         BenchCommand::Physics { json: _, steps } => {

@@ -67,8 +67,8 @@ pub enum LocoCommand {
         robot: String,
         #[arg(long, default_value = "flat")]
         terrain: String,
-        /// vx,vy,wz
-        #[arg(long, default_value = "0.6,0,0", value_delimiter = ',', num_args = 3)]
+        /// vx,vy,wz (m/s, m/s, rad/s)
+        #[arg(long, default_value = "0.6,0,0", value_delimiter = ',', allow_hyphen_values = true)]
         command: Vec<f64>,
         #[arg(long, default_value_t = 8.0)]
         seconds: f64,
@@ -144,16 +144,11 @@ pub fn run(command: LocoCommand) -> Result<()> {
             }
         }
         LocoCommand::Play { policy, robot, terrain, command, seconds, seed, out } => {
+            let [vx, vy, wz] = command[..] else {
+                anyhow::bail!("--command takes three numbers, vx,vy,wz; got {}", command.len());
+            };
             let terrain = quadnav_loco::eval::terrain_names(&terrain).remove(0).1;
-            let report = quadnav_loco::play::play(
-                &policy,
-                &robot,
-                &terrain,
-                [command[0], command[1], command[2]],
-                seconds,
-                seed,
-                &out,
-            )?;
+            let report = quadnav_loco::play::play(&policy, &robot, &terrain, [vx, vy, wz], seconds, seed, &out)?;
             println!(
                 "wrote {} and {}{}; tracking error vx {:.3} vy {:.3} m/s, wz {:.3} rad/s",
                 report.gif.display(),

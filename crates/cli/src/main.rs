@@ -10,6 +10,7 @@ mod demo;
 mod loco;
 mod planner;
 mod robot;
+mod world;
 
 #[derive(Parser)]
 #[command(
@@ -48,6 +49,11 @@ enum Command {
         #[command(subcommand)]
         command: planner::PlannerCommand,
     },
+    /// The indoor building: maps, goal images.
+    World {
+        #[command(subcommand)]
+        command: world::WorldCommand,
+    },
     /// Measure speed; prints JSON.
     Bench {
         #[command(subcommand)]
@@ -66,13 +72,35 @@ pub fn write_json(dest: &str, value: &serde_json::Value) -> anyhow::Result<()> {
     }
 }
 
+/// candle looks its thread count up on every matrix product and, unless RAYON_NUM_THREADS is
+/// set, reads it from /proc each time: about a third of a NoMaD encoder pass on 2 cores
+/// (docs/planner.md). Setting the variable from inside needs `unsafe` (other threads may read
+/// the environment), so a process without it runs itself again with it set.
+fn rerun_with_thread_count() -> Option<ExitCode> {
+    if std::env::var_os("RAYON_NUM_THREADS").is_some() {
+        return None;
+    }
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let exe = std::env::current_exe().ok()?;
+    let status = std::process::Command::new(exe)
+        .args(std::env::args_os().skip(1))
+        .env("RAYON_NUM_THREADS", threads.to_string())
+        .status()
+        .ok()?;
+    Some(ExitCode::from(status.code().map_or(1, |c| c.clamp(0, 255) as u8)))
+}
+
 fn main() -> ExitCode {
+    if let Some(code) = rerun_with_thread_count() {
+        return code;
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo { out } => demo::run(&out),
         Command::Robot { command } => robot::run(command),
         Command::Loco { command } => loco::run(command),
         Command::Planner { command } => planner::run(command),
+        Command::World { command } => world::run(command),
         Command::Bench { command } => bench::run(command),
     };
     match result {

@@ -245,6 +245,10 @@ impl Sim {
         self.data.xanchor()[joint]
     }
 
+    pub fn site_pos(&self, site: usize) -> [f64; 3] {
+        self.data.site_xpos()[site]
+    }
+
     pub fn geom_pos(&self, geom: usize) -> [f64; 3] {
         self.data.geom_xpos()[geom]
     }
@@ -269,6 +273,20 @@ impl Sim {
     }
 
     /// Adds `dv` to the linear velocity of a free joint whose velocity starts at `dof` (a push).
+    /// Distances (m) along rays from `origin` in `directions` (unit vectors) to the first geom of
+    /// a group in `groups` (MuJoCo's geom groups 0–5), or `None` past `max_range`.
+    pub fn ray_distances(
+        &mut self,
+        origin: [f64; 3],
+        directions: &[[f64; 3]],
+        groups: [bool; 6],
+        max_range: f64,
+    ) -> Vec<Option<f64>> {
+        let mask = groups.map(u8::from);
+        let (hits, distances) = self.data.multi_ray(&origin, directions, Some(&mask), true, None, max_range, None);
+        hits.iter().zip(distances).map(|(hit, d)| hit.filter(|_| d >= 0.0 && d <= max_range).map(|_| d)).collect()
+    }
+
     pub fn add_velocity(&mut self, dof: usize, dv: [f64; 3]) {
         let v = self.data.qvel_mut();
         for k in 0..3 {

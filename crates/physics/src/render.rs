@@ -45,4 +45,31 @@ impl Renderer {
         let rgb = self.inner.rgb_flat().ok_or_else(|| render_error("no RGB buffer"))?;
         Ok(rgb.to_vec())
     }
+
+    /// An RGB image (rows top to bottom) seen from `eye` looking along azimuth and elevation
+    /// (degrees; MuJoCo's free camera: forward = (cos e cos a, cos e sin a, sin e), image up =
+    /// (−sin e cos a, −sin e sin a, cos e)), with the model's `visual/global/fovy`.
+    pub fn view(
+        &mut self,
+        sim: &mut Sim,
+        eye: [f64; 3],
+        azimuth: f64,
+        elevation: f64,
+    ) -> Result<Vec<u8>, PhysicsError> {
+        let (a, e) = (azimuth.to_radians(), elevation.to_radians());
+        let forward = [e.cos() * a.cos(), e.cos() * a.sin(), e.sin()];
+        let mut camera = MjvCamera::new_free(sim.model());
+        // The camera sits `distance` behind `lookat`: a short distance keeps it at `eye`.
+        let distance = 0.05;
+        camera.lookat =
+            [eye[0] + distance * forward[0], eye[1] + distance * forward[1], eye[2] + distance * forward[2]];
+        camera.distance = distance;
+        camera.azimuth = azimuth;
+        camera.elevation = elevation;
+        self.inner.set_camera(camera);
+        self.inner.sync_data(&mut sim.data).map_err(render_error)?;
+        self.inner.render().map_err(render_error)?;
+        let rgb = self.inner.rgb_flat().ok_or_else(|| render_error("no RGB buffer"))?;
+        Ok(rgb.to_vec())
+    }
 }

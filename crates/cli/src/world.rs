@@ -1,0 +1,41 @@
+//! `quadnav world …`: the building the navigation stack runs in.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Subcommand;
+use quadnav_robots::external::resolve;
+use quadnav_world::{Building, BuildingConfig};
+
+#[derive(Subcommand)]
+pub enum WorldCommand {
+    /// Write the building's map.png, the camera image at each goal (goal_0.png … goal_5.png) and
+    /// goals.json with the goals' names and poses.
+    Render {
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The robot whose camera takes the goal images (its height sets the camera's)
+        #[arg(long, default_value = "go2")]
+        robot: String,
+        #[arg(long, default_value = "out/world")]
+        out: PathBuf,
+    },
+}
+
+pub fn run(command: WorldCommand) -> Result<()> {
+    match command {
+        WorldCommand::Render { seed, robot, out } => {
+            let building = Building::generate(seed, BuildingConfig::default());
+            quadnav_world::scene::render_goals(&building, &resolve(&robot)?, &out)?;
+            println!(
+                "wrote map.png, goal_0.png … goal_{}.png and goals.json to {} ({} × {} m, {} rooms)",
+                building.goals.len() - 1,
+                out.display(),
+                building.config.width,
+                building.config.depth,
+                building.rooms()
+            );
+            Ok(())
+        }
+    }
+}

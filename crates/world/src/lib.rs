@@ -1,0 +1,13 @@
+//! The indoor world the navigation stack runs in: a procedural hospital-like building, its
+//! occupancy grid and map, and the robot's camera, depth scan and collision accounting in it.
+
+pub mod layout;
+pub mod map;
+pub mod mjcf;
+pub mod occupancy;
+pub mod scene;
+pub mod sensors;
+
+pub use layout::{Building, BuildingConfig};
+pub use occupancy::OccupancyGrid;
+pub use scene::{Scene, WorldError};

@@ -1,0 +1,162 @@
+//! The building's occupancy grid: for start sampling, reachability, expert paths and stuck
+//! detection.
+
+use std::collections::VecDeque;
+
+use crate::layout::Building;
+
+#[derive(Clone, Debug)]
+pub struct OccupancyGrid {
+    /// Cell size (m).
+    pub resolution: f64,
+    pub cols: usize,
+    pub rows: usize,
+    /// Row-major, row 0 at y = 0.
+    pub occupied: Vec<bool>,
+}
+
+/// 8-connected moves and their lengths in cells.
+const MOVES: [(isize, isize, f64); 8] = [
+    (1, 0, 1.0),
+    (-1, 0, 1.0),
+    (0, 1, 1.0),
+    (0, -1, 1.0),
+    (1, 1, std::f64::consts::SQRT_2),
+    (1, -1, std::f64::consts::SQRT_2),
+    (-1, 1, std::f64::consts::SQRT_2),
+    (-1, -1, std::f64::consts::SQRT_2),
+];
+
+impl OccupancyGrid {
+    /// Every cell whose centre lies inside a wall or a piece of furniture's footprint.
+    pub fn new(building: &Building, resolution: f64) -> Self {
+        let cols = (building.config.width / resolution).ceil() as usize;
+        let rows = (building.config.depth / resolution).ceil() as usize;
+        let mut occupied = vec![false; cols * rows];
+        // The cells whose centres ((i + ½) · resolution) lie inside [lo, hi].
+        let span = |lo: f64, hi: f64, n: usize| {
+            let first = (lo / resolution - 0.5).ceil().max(0.0) as usize;
+            let last = ((hi / resolution - 0.5).floor() + 1.0).clamp(0.0, n as f64) as usize;
+            first..last.max(first)
+        };
+        for solid in &building.solids {
+            let [x0, y0, x1, y1] = solid.footprint();
+            for r in span(y0, y1, rows) {
+                for c in span(x0, x1, cols) {
+                    occupied[r * cols + c] = true;
+                }
+            }
+        }
+        Self { resolution, cols, rows, occupied }
+    }
+
+    /// The cell holding a point, if it is inside the grid.
+    pub fn cell(&self, x: f64, y: f64) -> Option<usize> {
+        let (c, r) = ((x / self.resolution).floor(), (y / self.resolution).floor());
+        if c < 0.0 || r < 0.0 || c as usize >= self.cols || r as usize >= self.rows {
+            return None;
+        }
+        Some(r as usize * self.cols + c as usize)
+    }
+
+    pub fn centre(&self, cell: usize) -> [f64; 2] {
+        [((cell % self.cols) as f64 + 0.5) * self.resolution, ((cell / self.cols) as f64 + 0.5) * self.resolution]
+    }
+
+    pub fn is_free(&self, x: f64, y: f64) -> bool {
+        self.cell(x, y).is_some_and(|c| !self.occupied[c])
+    }
+
+    /// The grid with every obstacle grown by `radius` (m): free cells are where a body of that
+    /// radius fits.
+    pub fn inflated(&self, radius: f64) -> Self {
+        let reach = (radius / self.resolution).ceil() as isize;
+        let mut occupied = self.occupied.clone();
+        for (cell, _) in self.occupied.iter().enumerate().filter(|(_, o)| **o) {
+            let (c, r) = ((cell % self.cols) as isize, (cell / self.cols) as isize);
+            for dr in -reach..=reach {
+                for dc in -reach..=reach {
+                    if dr * dr + dc * dc > reach * reach {
+                        continue;
+                    }
+                    let (rr, cc) = (r + dr, c + dc);
+                    if rr >= 0 && cc >= 0 && (rr as usize) < self.rows && (cc as usize) < self.cols {
+                        occupied[rr as usize * self.cols + cc as usize] = true;
+                    }
+                }
+            }
+        }
+        Self { occupied, ..self.clone() }
+    }
+
+    /// Path lengths (m) from a point to every free cell (8-connected, Dijkstra); `INFINITY`
+    /// where unreachable.
+    pub fn distances_from(&self, x: f64, y: f64) -> Vec<f64> {
+        let mut dist = vec![f64::INFINITY; self.occupied.len()];
+        let Some(start) = self.cell(x, y).filter(|&c| !self.occupied[c]) else { return dist };
+        dist[start] = 0.0;
+        // Label-correcting: a cell goes back on the queue whenever a shorter way to it is found.
+        let mut queue: VecDeque<usize> = VecDeque::from([start]);
+        while let Some(cell) = queue.pop_front() {
+            let (c, r) = ((cell % self.cols) as isize, (cell / self.cols) as isize);
+            for (dc, dr, len) in MOVES {
+                let (cc, rr) = (c + dc, r + dr);
+                if cc < 0 || rr < 0 || cc as usize >= self.cols || rr as usize >= self.rows {
+                    continue;
+                }
+                let next = rr as usize * self.cols + cc as usize;
+                // No corner cutting: a diagonal needs both sides free.
+                if self.occupied[next]
+                    || (dc != 0
+                        && dr != 0
+                        && (self.occupied[r as usize * self.cols + cc as usize]
+                            || self.occupied[rr as usize * self.cols + c as usize]))
+                {
+                    continue;
+                }
+                let d = dist[cell] + len * self.resolution;
+                if d + 1e-9 < dist[next] {
+                    dist[next] = d;
+                    queue.push_back(next);
+                }
+            }
+        }
+        dist
+    }
+
+    /// A shortest free path (cell centres, m) between two points, if there is one.
+    pub fn path(&self, from: [f64; 2], to: [f64; 2]) -> Option<Vec<[f64; 2]>> {
+        let dist = self.distances_from(to[0], to[1]);
+        let mut cell = self.cell(from[0], from[1])?;
+        if !dist[cell].is_finite() {
+            return None;
+        }
+        let mut path = vec![self.centre(cell)];
+        while dist[cell] > 0.0 {
+            let (c, r) = ((cell % self.cols) as isize, (cell / self.cols) as isize);
+            let next = MOVES
+                .iter()
+                .filter_map(|&(dc, dr, _)| {
+                    let (cc, rr) = (c + dc, r + dr);
+                    (cc >= 0 && rr >= 0 && (cc as usize) < self.cols && (rr as usize) < self.rows)
+                        .then(|| rr as usize * self.cols + cc as usize)
+                })
+                .min_by(|&a, &b| dist[a].total_cmp(&dist[b]))?;
+            if dist[next] >= dist[cell] {
+                return None;
+            }
+            cell = next;
+            path.push(self.centre(cell));
+        }
+        Some(path)
+    }
+}
+
+impl OccupancyGrid {
+    /// The free cells connected to `anchor` (m): where episodes may start, so that every goal in
+    /// the same component is reachable from every start.
+    pub fn connected_cells(&self, anchor: [f64; 2]) -> Vec<usize> {
+        let dist = self.distances_from(anchor[0], anchor[1]);
+        (0..dist.len()).filter(|&c| dist[c].is_finite()).collect()
+    }
+}

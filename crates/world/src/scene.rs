@@ -1,0 +1,96 @@
+//! A robot in the building: one MuJoCo model, the robot's camera pose, and what `quadnav world
+//! render` writes.
+
+use std::path::Path;
+
+use quadnav_physics::MjtObjBase;
+use quadnav_robots::{Robot, RobotError, RobotSim};
+
+use crate::layout::Building;
+use crate::map::Map;
+use crate::mjcf::{PREFIX, RenderSettings, world_mjcf};
+use crate::occupancy::OccupancyGrid;
+use crate::sensors::{CameraPose, Fisheye};
+
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    #[error(transparent)]
+    Physics(#[from] quadnav_physics::PhysicsError),
+    #[error("{0}")]
+    Io(String),
+}
+
+pub struct Scene {
+    pub building: Building,
+    pub robot: RobotSim,
+    camera_site: Option<usize>,
+    /// Used where the robot's file has no camera site: ahead of the trunk's origin (m).
+    camera_offset: f64,
+    /// The floor geoms (not obstacles for collision counting).
+    pub floor_geoms: Vec<usize>,
+}
+
+fn yaw_of(q: [f64; 4]) -> f64 {
+    let [w, x, y, z] = q;
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
+impl Scene {
+    pub fn new(building: Building, robot: &Robot, render: RenderSettings) -> Result<Self, WorldError> {
+        let model = robot.compile(&world_mjcf(&building, render))?;
+        let camera_site = robot.camera_site.as_deref().and_then(|name| model.id(MjtObjBase::mjOBJ_SITE, name));
+        let floor_geoms = (0..model.raw().ffi().ngeom as usize)
+            .filter(|&g| {
+                model.name(MjtObjBase::mjOBJ_GEOM, g).is_some_and(|n| n.starts_with(&format!("{PREFIX}floor")))
+            })
+            .collect();
+        let sim = RobotSim::new(robot, &model)?;
+        Ok(Self { building, robot: sim, camera_site, camera_offset: 0.25, floor_geoms })
+    }
+
+    /// Puts the robot standing at `xy` facing `yaw`.
+    pub fn place(&mut self, xy: [f64; 2], yaw: f64) {
+        self.robot.reset_standing(xy, yaw, 0.0);
+    }
+
+    /// The camera at the front of the trunk (the robot's camera site, which its own height
+    /// sets), level, facing the trunk's heading.
+    pub fn camera_pose(&self) -> CameraPose {
+        let yaw = yaw_of(self.robot.base_quat());
+        let eye = match self.camera_site {
+            Some(site) => self.robot.sim().site_pos(site),
+            None => {
+                let b = self.robot.base_pos();
+                [b[0] + self.camera_offset * yaw.cos(), b[1] + self.camera_offset * yaw.sin(), b[2]]
+            }
+        };
+        CameraPose { eye, yaw }
+    }
+}
+
+/// `map.png`, `goal_<i>.png` (the fisheye image at each goal, as the robot sees it) and
+/// `goals.json` in `dir`.
+pub fn render_goals(building: &Building, robot: &Robot, dir: &Path) -> Result<(), WorldError> {
+    let io = |e: &dyn std::fmt::Display| WorldError::Io(format!("{}: {e}", dir.display()));
+    std::fs::create_dir_all(dir).map_err(|e| io(&e))?;
+    let grid = OccupancyGrid::new(building, 0.1);
+    Map::new(building, &grid).image.save(dir.join("map.png")).map_err(|e| io(&e))?;
+    let mut scene = Scene::new(building.clone(), robot, RenderSettings::default())?;
+    let mut camera = Fisheye::paper(scene.robot.sim())?;
+    for (i, goal) in building.goals.iter().enumerate() {
+        scene.place(goal.pos, goal.yaw);
+        let pose = scene.camera_pose();
+        let image = camera.render(scene.robot.sim_mut(), pose)?;
+        image.save(dir.join(format!("goal_{i}.png"))).map_err(|e| io(&e))?;
+    }
+    let goals = serde_json::json!({
+        "seed": building.seed,
+        "size_m": [building.config.width, building.config.depth],
+        "rooms": building.rooms(),
+        "goals": building.goals,
+    });
+    std::fs::write(dir.join("goals.json"), serde_json::to_string_pretty(&goals).expect("JSON")).map_err(|e| io(&e))?;
+    Ok(())
+}

@@ -1,0 +1,126 @@
+//! The building, its grid, the camera, the depth scan and collision counting.
+
+use quadnav_robots::external::resolve;
+use quadnav_world::mjcf::{RenderSettings, world_mjcf};
+use quadnav_world::sensors::{CollisionCounter, Fisheye, MAX_RANGE, depth_scan, fisheye_ray};
+use quadnav_world::{Building, BuildingConfig, OccupancyGrid, Scene};
+
+fn building(seed: u64) -> Building {
+    Building::generate(seed, BuildingConfig::default())
+}
+
+#[test]
+fn the_default_building_is_large_with_ten_rooms_and_six_reachable_goals() {
+    for seed in 0..5 {
+        let b = building(seed);
+        assert!(b.config.width >= 40.0 && b.config.depth >= 30.0);
+        assert!(b.rooms() >= 10, "seed {seed}: {} rooms", b.rooms());
+        assert_eq!(b.goals.len(), 6);
+        // Free for a body of 0.3 m radius (the largest sampled trunk's half width plus legs).
+        let grid = OccupancyGrid::new(&b, 0.1).inflated(0.3);
+        let starts = grid.connected_cells(b.goals[0].pos);
+        let free = grid.occupied.iter().filter(|o| !**o).count();
+        assert!(
+            starts.len() as f64 > 0.9 * free as f64,
+            "seed {seed}: {} of {free} free cells connected",
+            starts.len()
+        );
+        let dist = grid.distances_from(b.goals[0].pos[0], b.goals[0].pos[1]);
+        let mut longest: f64 = 0.0;
+        for goal in &b.goals {
+            let d = dist[grid.cell(goal.pos[0], goal.pos[1]).unwrap()];
+            assert!(d.is_finite(), "seed {seed}: {} unreachable", goal.name);
+            longest = longest.max(d);
+        }
+        assert!(longest > 30.0, "seed {seed}: the farthest goal is only {longest:.1} m away");
+        let path = grid.path(b.goals[0].pos, b.goals[1].pos).unwrap();
+        assert!(path.iter().all(|p| grid.is_free(p[0], p[1])));
+    }
+}
+
+#[test]
+fn a_seed_makes_the_same_building_and_another_seed_another() {
+    let settings = RenderSettings::default();
+    assert_eq!(world_mjcf(&building(3), settings), world_mjcf(&building(3), settings));
+    assert_ne!(world_mjcf(&building(3), settings), world_mjcf(&building(4), settings));
+}
+
+#[test]
+fn the_fisheye_maps_ahead_to_the_centre_and_85_degrees_to_the_rim() {
+    let ahead = fisheye_ray(96, 170.0, 48.0, 48.0).unwrap();
+    assert!((ahead[0] - 1.0).abs() < 1e-9);
+    // The rim on the right: 85° off the axis, toward −y (the robot's right).
+    let side = fisheye_ray(96, 170.0, 96.0, 48.0).unwrap();
+    let angle = side[0].acos().to_degrees();
+    assert!((angle - 85.0).abs() < 1e-6 && side[1] < 0.0, "{angle} {side:?}");
+    assert!(fisheye_ray(96, 170.0, 95.0, 2.0).is_none(), "corners are outside the circle");
+}
+
+fn mean_difference(a: &image::RgbImage, b: &image::RgbImage) -> f64 {
+    a.as_raw().iter().zip(b.as_raw()).map(|(x, y)| (f64::from(*x) - f64::from(*y)).abs()).sum::<f64>()
+        / a.as_raw().len() as f64
+}
+
+#[test]
+fn goal_images_differ_and_nearby_views_are_alike() {
+    let b = building(0);
+    let goals = b.goals.clone();
+    let mut scene = Scene::new(b, &resolve("go2").unwrap(), RenderSettings::default()).unwrap();
+    let mut camera = Fisheye::paper(scene.robot.sim()).unwrap();
+    let mut images = Vec::new();
+    for goal in &goals {
+        scene.place(goal.pos, goal.yaw);
+        let pose = scene.camera_pose();
+        images.push(camera.render(scene.robot.sim_mut(), pose).unwrap());
+    }
+    for i in 0..images.len() {
+        for j in i + 1..images.len() {
+            let d = mean_difference(&images[i], &images[j]);
+            assert!(d > 8.0, "goals {i} and {j} look alike: mean difference {d:.1}");
+        }
+    }
+    scene.place([goals[1].pos[0] + 0.05, goals[1].pos[1]], goals[1].yaw + 0.02);
+    let pose = scene.camera_pose();
+    let nearby = camera.render(scene.robot.sim_mut(), pose).unwrap();
+    let d = mean_difference(&nearby, &images[1]);
+    assert!(d < 4.0, "5 cm and 1° away the view changed by {d:.1}");
+}
+
+#[test]
+fn the_depth_scan_sees_walls_at_their_distance() {
+    let b = building(0);
+    let lobby = b.areas[0].rect;
+    let mut scene = Scene::new(b, &resolve("go2").unwrap(), RenderSettings::default()).unwrap();
+    // Facing the lobby's west wall (x = 0) from 2 m away, in a stretch with no furniture.
+    scene.place([2.0, (lobby[1] + lobby[3]) / 2.0 + 0.5], std::f64::consts::PI);
+    let pose = scene.camera_pose();
+    let scan = depth_scan(scene.robot.sim_mut(), pose);
+    assert_eq!(scan.len(), 160);
+    // The middle columns of the row nearest the horizon look straight at the wall.
+    let straight = scan[4 * 16 + 7].min(scan[4 * 16 + 8]);
+    let expected = pose.eye[0] - 0.1;
+    assert!((f64::from(straight) - expected).abs() < 0.15, "{straight} vs {expected}");
+    assert!(scan.iter().all(|&d| d > 0.0 && f64::from(d) <= MAX_RANGE));
+}
+
+#[test]
+fn a_scripted_bump_into_a_wall_counts_once() {
+    let b = building(0);
+    let lobby = b.areas[0].rect;
+    let robot = resolve("go2").unwrap();
+    let mut scene = Scene::new(b, &robot, RenderSettings::default()).unwrap();
+    let y = (lobby[1] + lobby[3]) / 2.0 + 0.5;
+    scene.place([0.6, y], std::f64::consts::PI);
+    let feet = *scene.robot.foot_geoms();
+    let mut counter = CollisionCounter::new(scene.robot.sim(), &feet, &scene.floor_geoms);
+    let pose = *scene.robot.default_pose();
+    for step in 0..400 {
+        if step < 100 {
+            // Shove the trunk toward the wall (−x) a little every step.
+            scene.robot.push([-0.05, 0.0, 0.0]);
+        }
+        scene.robot.step(&pose).unwrap();
+        counter.update(scene.robot.sim());
+    }
+    assert_eq!(counter.count, 1, "hits: {:?}", counter.hits);
+}
