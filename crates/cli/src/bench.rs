@@ -36,8 +36,9 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 3)]
         iterations: usize,
     },
-    /// One NoMaD plan (encoders, distance, 10 denoising steps for 8 samples) from 96 × 96 frames:
-    /// the median over runs, and its parts.
+    /// One NoMaD plan (encoders, distance, 10 denoising steps for 8 samples) from 96 × 96 frames,
+    /// from scratch and streaming (one new frame per plan, as in the navigation loop): medians
+    /// over runs, and the two parts of a plan from scratch.
     Planner {
         #[arg(long)]
         json: bool,
@@ -153,16 +154,24 @@ pub fn run(command: BenchCommand) -> Result<()> {
             let encoding = model.encode(&obs, &goal_tensor, &[false])?;
             let noisy =
                 candle_core::Tensor::randn(0f32, 1.0, (samples, model.config.horizon, 2), &candle_core::Device::Cpu)?;
-            let steps = candle_core::Tensor::full(5u32, 1, &candle_core::Device::Cpu)?;
             let mut plan_rng = ChaCha8Rng::seed_from_u64(1);
             let plan_ms =
                 median_ms(runs, || Ok(model.plan(&context, Some(&goal), samples, &mut plan_rng).map(|_| ())?))?;
+            // As in the navigation loop: one new frame per plan, the older frames' tokens kept.
+            let mut streaming = quadnav_planner::plan::StreamingPlanner::new(&model);
+            let streaming_ms = median_ms(runs, || {
+                streaming.push(&frame())?;
+                Ok(streaming.plan(Some(&goal), samples, &mut plan_rng).map(|_| ())?)
+            })?;
             let encode_ms = median_ms(runs, || Ok(model.encode(&obs, &goal_tensor, &[false]).map(|_| ())?))?;
-            let step_ms = median_ms(runs, || Ok(model.predict_noise(&noisy, &steps, &encoding).map(|_| ())?))?;
+            let draws: Vec<_> = (1..model.scheduler.steps()).map(|_| noisy.clone()).collect();
+            let denoise_ms =
+                median_ms(runs, || Ok(model.denoise_in_parallel(&encoding, &noisy, &draws).map(|_| ())?))?;
             let report = json!({
                 "ms_per_plan": plan_ms,
+                "ms_per_plan_streaming": streaming_ms,
                 "ms_encoders": encode_ms,
-                "ms_per_denoising_step": step_ms,
+                "ms_denoising": denoise_ms,
                 "samples": samples,
                 "threads": rayon::current_num_threads(),
             });

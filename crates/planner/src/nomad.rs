@@ -136,13 +136,32 @@ impl Nomad {
             candle_core::bail!("encode: expected B×{}×H×W context and {b} masks, got {channels} channels", 3 * frames);
         }
         let current = context.narrow(1, 3 * self.config.context, 3)?;
-        let goal_features = self.goal_encoder.forward(&Tensor::cat(&[&current, goal], 1)?)?;
-        let goal_token = self.compress_goal.forward(&goal_features)?.unsqueeze(1)?;
-        // All frames through the encoder as one batch, frame-major as the official code does.
-        let stacked = Tensor::cat(&(0..frames).map(|f| context.narrow(1, 3 * f, 3)).collect::<Result<Vec<_>>>()?, 0)?;
-        let obs_tokens = self.compress_obs.forward(&self.obs_encoder.forward(&stacked)?)?;
-        let obs_tokens = obs_tokens.reshape((frames, b, self.config.encoding))?.transpose(0, 1)?;
-        let tokens = Tensor::cat(&[&obs_tokens, &goal_token], 1)?.broadcast_add(&self.positional)?;
+        // One job per frame and one for the goal, spread over the cores.
+        let frame_images = (0..frames).map(|f| context.narrow(1, 3 * f, 3)).collect::<Result<Vec<_>>>()?;
+        let (obs_tokens, goal_token) = self.tokens(&frame_images, &current, goal)?;
+        self.encode_tokens(&Tensor::stack(&obs_tokens, 1)?, &goal_token, goal_masked)
+    }
+
+    /// Observation tokens (B × encoding each) of `frames` (B × 3 × H × W each) and the goal token
+    /// of `current` stacked with `goal`, computed in parallel (one job per image batch).
+    pub fn tokens(&self, frames: &[Tensor], current: &Tensor, goal: &Tensor) -> Result<(Vec<Tensor>, Tensor)> {
+        type Job<'a> = Box<dyn FnOnce() -> Result<Tensor> + Send + 'a>;
+        let obs_goal = Tensor::cat(&[current, goal], 1)?;
+        let mut jobs: Vec<Job> = frames
+            .iter()
+            .map(|frame| Box::new(move || self.compress_obs.forward(&self.obs_encoder.forward(frame)?)) as Job)
+            .collect();
+        jobs.push(Box::new(|| self.compress_goal.forward(&self.goal_encoder.forward(&obs_goal)?)));
+        let mut tokens = crate::plan::spread(jobs)?;
+        let goal_token = tokens.pop().expect("the goal job");
+        Ok((tokens, goal_token))
+    }
+
+    /// The transformer over observation tokens (B × frames × encoding, oldest first) and the goal
+    /// token (B × encoding), with goal masking, to the context encoding (B × encoding).
+    pub fn encode_tokens(&self, obs_tokens: &Tensor, goal_token: &Tensor, goal_masked: &[bool]) -> Result<Tensor> {
+        let (b, frames, _) = obs_tokens.dims3()?;
+        let tokens = Tensor::cat(&[obs_tokens, &goal_token.unsqueeze(1)?], 1)?.broadcast_add(&self.positional)?;
         let tokens_count = frames + 1;
         let mut key_bias = vec![0f32; b * tokens_count];
         let mut mean_weights = vec![1f32; b * tokens_count];
@@ -156,12 +175,12 @@ impl Nomad {
             }
         }
         let any_masked = goal_masked.iter().any(|&m| m);
-        let key_bias = Tensor::from_vec(key_bias, (b, tokens_count), context.device())?;
+        let key_bias = Tensor::from_vec(key_bias, (b, tokens_count), obs_tokens.device())?;
         let mut x = tokens.contiguous()?;
         for layer in &self.layers {
             x = layer.forward(&x, any_masked.then_some(&key_bias))?;
         }
-        let weights = Tensor::from_vec(mean_weights, (b, tokens_count, 1), context.device())?;
+        let weights = Tensor::from_vec(mean_weights, (b, tokens_count, 1), obs_tokens.device())?;
         x.broadcast_mul(&weights)?.mean(1)
     }
 

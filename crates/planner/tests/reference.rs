@@ -65,3 +65,35 @@ fn refuses_missing_or_misshapen_tensors_by_name() {
     assert!(matches!(Nomad::load(&garbage), Err(PlannerError::Weights(_))));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+fn picture(seed: u8) -> image::RgbImage {
+    image::RgbImage::from_fn(120, 90, |x, y| {
+        image::Rgb([(x as u8).wrapping_mul(seed), (y as u8).wrapping_add(seed), seed.wrapping_mul(37)])
+    })
+}
+
+#[test]
+fn streaming_plans_equal_plans_from_scratch_and_exploring_has_no_distance() {
+    use quadnav_planner::plan::StreamingPlanner;
+    use rand::SeedableRng;
+    let model = Nomad::load(&fixture("nomad_weights_f16.safetensors")).unwrap();
+    let frames: Vec<_> = (1..=6).map(picture).collect();
+    let goal = picture(40);
+    let mut streaming = StreamingPlanner::new(&model);
+    for frame in &frames {
+        streaming.push(frame).unwrap();
+        // Plans along the way compute and keep the tokens of the frames seen so far.
+        streaming.plan(None, 2, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1)).unwrap();
+    }
+    let streamed = streaming.plan(Some(&goal), 4, &mut rand_chacha::ChaCha8Rng::seed_from_u64(9)).unwrap();
+    let fresh = model.plan(&frames[2..], Some(&goal), 4, &mut rand_chacha::ChaCha8Rng::seed_from_u64(9)).unwrap();
+    assert_eq!(streamed.waypoints.len(), 4);
+    assert_eq!(streamed.waypoints[0].len(), 8);
+    let (a, b) = (streamed.distance.unwrap(), fresh.distance.unwrap());
+    assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "distance {a} vs {b}");
+    for (s, f) in streamed.waypoints.iter().flatten().zip(fresh.waypoints.iter().flatten()) {
+        assert!((s[0] - f[0]).abs() < 1e-3 && (s[1] - f[1]).abs() < 1e-3, "{s:?} vs {f:?}");
+    }
+    let exploring = model.plan(&frames[..1], None, 3, &mut rand_chacha::ChaCha8Rng::seed_from_u64(2)).unwrap();
+    assert!(exploring.distance.is_none() && exploring.waypoints.len() == 3);
+}

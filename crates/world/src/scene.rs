@@ -70,13 +70,21 @@ impl Scene {
     }
 }
 
-/// `map.png`, `goal_<i>.png` (the fisheye image at each goal, as the robot sees it) and
-/// `goals.json` in `dir`.
+/// `map.png` (with the shortest routes from the reception to the other goals),
+/// `goal_<i>.png` (the fisheye image at each goal, as the robot sees it) and `goals.json` in `dir`.
 pub fn render_goals(building: &Building, robot: &Robot, dir: &Path) -> Result<(), WorldError> {
     let io = |e: &dyn std::fmt::Display| WorldError::Io(format!("{}: {e}", dir.display()));
     std::fs::create_dir_all(dir).map_err(|e| io(&e))?;
     let grid = OccupancyGrid::new(building, 0.1);
-    Map::new(building, &grid).image.save(dir.join("map.png")).map_err(|e| io(&e))?;
+    let mut map = Map::new(building, &grid);
+    // The shortest routes from the reception to the other goals, for a body of 0.3 m radius.
+    let clearance = grid.inflated(0.3);
+    for (i, goal) in building.goals.iter().enumerate().skip(1) {
+        if let Some(path) = clearance.path(building.goals[0].pos, goal.pos) {
+            map.draw_path(&path, i);
+        }
+    }
+    map.image.save(dir.join("map.png")).map_err(|e| io(&e))?;
     let mut scene = Scene::new(building.clone(), robot, RenderSettings::default())?;
     let mut camera = Fisheye::paper(scene.robot.sim())?;
     for (i, goal) in building.goals.iter().enumerate() {

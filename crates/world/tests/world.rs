@@ -124,3 +124,19 @@ fn a_scripted_bump_into_a_wall_counts_once() {
     }
     assert_eq!(counter.count, 1, "hits: {:?}", counter.hits);
 }
+
+#[test]
+fn any_robot_joins_the_building_with_its_camera_at_its_own_height() {
+    let b = building(1);
+    let goal = b.goals[2].clone();
+    let mut heights = Vec::new();
+    for name in ["go2", "a1", "seed:11", "seed:12"] {
+        let mut scene = Scene::new(b.clone(), &resolve(name).unwrap(), RenderSettings::default()).unwrap();
+        scene.place(goal.pos, goal.yaw);
+        let pose = scene.camera_pose();
+        assert!((pose.yaw - goal.yaw).abs() < 1e-6, "{name}");
+        heights.push(pose.eye[2]);
+    }
+    let spread = heights.iter().cloned().fold(f64::MIN, f64::max) - heights.iter().cloned().fold(f64::MAX, f64::min);
+    assert!(spread > 0.03, "camera heights {heights:?}");
+}
