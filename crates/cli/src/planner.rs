@@ -41,6 +41,19 @@ pub enum PlannerCommand {
         #[arg(long, default_value = "-")]
         json: String,
     },
+    /// Collect planner training data: expert walks through seeded buildings, fisheye frames at
+    /// 4 Hz from camera heights of sampled bodies, in NoMaD's dataset layout (resumable).
+    Collect {
+        #[arg(long, default_value_t = 10)]
+        buildings: usize,
+        /// The first building's seed (the others follow); keep evaluation buildings apart
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 20)]
+        trajectories: usize,
+        #[arg(long, default_value = "runs/planner-data")]
+        out: PathBuf,
+    },
     /// Convert a PyTorch state dict (nomad.pth) to safetensors, checking that it loads.
     Convert {
         input: PathBuf,
@@ -64,6 +77,24 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             let model = Nomad::load(&weights)?;
             let result = verify(&model, &reference)?;
             write_json(&json, &serde_json::to_value(&result)?)
+        }
+        PlannerCommand::Collect { buildings, seed, trajectories, out } => {
+            let config = quadnav_nav::dataset::CollectConfig {
+                buildings,
+                seed,
+                trajectories_per_building: trajectories,
+                ..Default::default()
+            };
+            let summary = quadnav_nav::dataset::collect(&config, &out, true)?;
+            println!(
+                "{} trajectories in {} ({} collected now, {} frames, {:.0} s)",
+                summary.trajectories,
+                out.display(),
+                summary.new_trajectories,
+                summary.frames,
+                summary.seconds
+            );
+            Ok(())
         }
         PlannerCommand::Convert { input, output, f16 } => {
             Nomad::load(&input)?;

@@ -39,11 +39,7 @@ impl Renderer {
         camera.distance = distance;
         camera.azimuth = azimuth;
         camera.elevation = elevation;
-        self.inner.set_camera(camera);
-        self.inner.sync_data(&mut sim.data).map_err(render_error)?;
-        self.inner.render().map_err(render_error)?;
-        let rgb = self.inner.rgb_flat().ok_or_else(|| render_error("no RGB buffer"))?;
-        Ok(rgb.to_vec())
+        self.capture(sim, camera)
     }
 
     /// An RGB image (rows top to bottom) seen from `eye` looking along azimuth and elevation
@@ -66,6 +62,10 @@ impl Renderer {
         camera.distance = distance;
         camera.azimuth = azimuth;
         camera.elevation = elevation;
+        self.capture(sim, camera)
+    }
+
+    fn capture(&mut self, sim: &mut Sim, camera: MjvCamera) -> Result<Vec<u8>, PhysicsError> {
         self.inner.set_camera(camera);
         self.inner.sync_data(&mut sim.data).map_err(render_error)?;
         self.inner.render().map_err(render_error)?;

@@ -220,11 +220,17 @@ fn ppo_learns_to_bring_a_point_mass_home() {
 }
 
 fn params(runner: &Runner<PointMass>) -> Vec<f32> {
+    params_except(runner, "")
+}
+
+/// Every parameter but the variable named `skip`, flattened.
+fn params_except(runner: &Runner<PointMass>, skip: &str) -> Vec<f32> {
     runner
         .ppo
         .policy
         .named_vars()
         .iter()
+        .filter(|(name, _)| name != skip)
         .flat_map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap())
         .collect()
 }
@@ -265,16 +271,7 @@ fn a_fine_tune_starts_from_the_policy_with_its_noise_reset() {
     assert_eq!(tuned.actor_norm, source.actor_norm);
     let std: Vec<f32> = tuned.ppo.policy.std().unwrap().to_vec1().unwrap();
     assert!(std.iter().all(|s| (s - 0.4).abs() < 1e-5), "{std:?}");
-    let without_std = |r: &Runner<PointMass>| -> Vec<f32> {
-        r.ppo
-            .policy
-            .named_vars()
-            .iter()
-            .filter(|(name, _)| name != "std_param")
-            .flat_map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap())
-            .collect()
-    };
-    assert_eq!(without_std(&source), without_std(&tuned));
+    assert_eq!(params_except(&source, "std_param"), params_except(&tuned, "std_param"));
     std::fs::remove_dir_all(&dir).ok();
 }
 

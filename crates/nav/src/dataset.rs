@@ -1,0 +1,208 @@
+//! Planner training data from our buildings, in NoMaD's dataset layout:
+//! `DIR/<dataset>/<trajectory>/{0,1,…}.jpg` with `traj_data.pkl` (positions and yaws, what the
+//! authors' loaders read) and `traj_data.json` (the same, for us), and
+//! `DIR/data_splits/<dataset>/{train,test}/traj_names.txt`. Collection is resumable (a
+//! trajectory whose `traj_data.pkl` exists is kept) and runs on all cores.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use quadnav_robots::external::sampled;
+use quadnav_world::mjcf::RenderSettings;
+use quadnav_world::sensors::Fisheye;
+use quadnav_world::{Building, BuildingConfig, OccupancyGrid, Scene};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::NavError;
+use crate::expert::route;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct CollectConfig {
+    /// Buildings `seed`, `seed + 1`, … (keep them apart from the evaluation buildings' seeds).
+    pub buildings: usize,
+    pub seed: u64,
+    pub trajectories_per_building: usize,
+    /// Walking speed (m/s) and NoMaD's frame rate (Hz): one frame every speed / rate metres.
+    pub speed: f64,
+    pub frame_rate: f64,
+    /// Clearance kept from walls and furniture (m).
+    pub clearance: f64,
+    pub min_route_m: f64,
+    /// Standard deviation of the wandering heading noise (rad).
+    pub heading_noise: f64,
+    /// Share of trajectories in the test split.
+    pub test_fraction: f64,
+    pub dataset: String,
+}
+
+impl Default for CollectConfig {
+    fn default() -> Self {
+        Self {
+            buildings: 10,
+            seed: 0,
+            trajectories_per_building: 20,
+            speed: 0.5,
+            frame_rate: 4.0,
+            clearance: 0.4,
+            min_route_m: 6.0,
+            heading_noise: 0.12,
+            test_fraction: 0.1,
+            dataset: "quadnav_sim".into(),
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct CollectSummary {
+    pub trajectories: usize,
+    /// Collected now (the others were already there).
+    pub new_trajectories: usize,
+    pub frames: usize,
+    pub seconds: f64,
+}
+
+#[derive(Serialize)]
+struct TrajData<'a> {
+    position: &'a [[f64; 2]],
+    yaw: &'a [f64],
+    building_seed: u64,
+    robot_seed: u64,
+    camera_height_m: f64,
+}
+
+fn trajectory_name(building_seed: u64, index: usize) -> String {
+    format!("b{building_seed:05}_t{index:03}")
+}
+
+/// Collects one trajectory into `dir`; returns its frame count.
+fn collect_one(
+    config: &CollectConfig,
+    building: &Building,
+    grid: &OccupancyGrid,
+    index: usize,
+    dir: &Path,
+) -> Result<usize, NavError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(building.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index as u64);
+    let robot_seed: u64 = rng.random();
+    let robot = sampled(robot_seed)?;
+    let starts = grid.connected_cells(building.goals[0].pos);
+    let spacing = config.speed / config.frame_rate;
+    let expert = (0..100)
+        .find_map(|_| {
+            let start = grid.centre(starts[rng.random_range(0..starts.len())]);
+            let goal = grid.centre(starts[rng.random_range(0..starts.len())]);
+            route(grid, start, goal, spacing, config.heading_noise, &mut rng)
+                .filter(|r| r.positions.len() as f64 * spacing >= config.min_route_m)
+        })
+        .ok_or_else(|| {
+            NavError::Invalid(format!("no route of {} m in building {}", config.min_route_m, building.seed))
+        })?;
+    let mut scene = Scene::new(building.clone(), &robot, RenderSettings::default())?;
+    let mut camera = Fisheye::paper(scene.robot.sim())?;
+    let io = |e: &dyn std::fmt::Display| NavError::Io(format!("{}: {e}", dir.display()));
+    std::fs::create_dir_all(dir).map_err(|e| io(&e))?;
+    let mut height = 0.0;
+    for (k, (&p, &yaw)) in expert.positions.iter().zip(&expert.yaws).enumerate() {
+        scene.place(p, yaw);
+        let pose = scene.camera_pose();
+        height = pose.eye[2];
+        camera.render(scene.robot.sim_mut(), pose)?.save(dir.join(format!("{k}.jpg"))).map_err(|e| io(&e))?;
+    }
+    let data = TrajData {
+        position: &expert.positions,
+        yaw: &expert.yaws,
+        building_seed: building.seed,
+        robot_seed,
+        camera_height_m: height,
+    };
+    std::fs::write(dir.join("traj_data.json"), serde_json::to_string(&data).expect("JSON")).map_err(|e| io(&e))?;
+    // Written last and atomically: its presence marks the trajectory complete.
+    let tmp = dir.join("traj_data.pkl.tmp");
+    std::fs::write(&tmp, crate::pickle::traj_data(&expert.positions, &expert.yaws)).map_err(|e| io(&e))?;
+    std::fs::rename(&tmp, dir.join("traj_data.pkl")).map_err(|e| io(&e))?;
+    Ok(expert.positions.len())
+}
+
+pub fn collect(config: &CollectConfig, out: &Path, progress: bool) -> Result<CollectSummary, NavError> {
+    let started = std::time::Instant::now();
+    let root = out.join(&config.dataset);
+    let jobs: Vec<(u64, usize)> = (0..config.buildings)
+        .flat_map(|b| (0..config.trajectories_per_building).map(move |t| (config.seed + b as u64, t)))
+        .collect();
+    let todo: Vec<(u64, usize)> = jobs
+        .iter()
+        .copied()
+        .filter(|&(b, t)| !root.join(trajectory_name(b, t)).join("traj_data.pkl").exists())
+        .collect();
+    let bar = if progress { indicatif::ProgressBar::new(todo.len() as u64) } else { indicatif::ProgressBar::hidden() };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} trajectories | {msg} | {eta} left")
+            .expect("a valid template"),
+    );
+    let next = AtomicUsize::new(0);
+    let frames = AtomicUsize::new(0);
+    let failure: Mutex<Option<NavError>> = Mutex::new(None);
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| {
+                // Buildings are generated once per thread and seed.
+                let mut cached: Option<(Building, OccupancyGrid)> = None;
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(seed, t)) = todo.get(i) else { break };
+                    if failure.lock().expect("not poisoned").is_some() {
+                        break;
+                    }
+                    if cached.as_ref().is_none_or(|(b, _)| b.seed != seed) {
+                        let building = Building::generate(seed, BuildingConfig::default());
+                        let grid = OccupancyGrid::new(&building, 0.1).inflated(config.clearance);
+                        cached = Some((building, grid));
+                    }
+                    let (building, grid) = cached.as_ref().expect("just set");
+                    match collect_one(config, building, grid, t, &root.join(trajectory_name(seed, t))) {
+                        Ok(n) => {
+                            let total = frames.fetch_add(n, Ordering::Relaxed) + n;
+                            bar.set_message(format!("{total} frames"));
+                            bar.inc(1);
+                        }
+                        Err(e) => *failure.lock().expect("not poisoned") = Some(e),
+                    }
+                }
+            });
+        }
+    });
+    bar.finish_and_clear();
+    if let Some(e) = failure.into_inner().expect("not poisoned") {
+        return Err(e);
+    }
+    write_splits(config, out, &jobs)?;
+    Ok(CollectSummary {
+        trajectories: jobs.len(),
+        new_trajectories: todo.len(),
+        frames: frames.into_inner(),
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Train/test split by trajectory (every k-th to test), as NoMaD's `data_splits` folders.
+fn write_splits(config: &CollectConfig, out: &Path, jobs: &[(u64, usize)]) -> Result<(), NavError> {
+    let every = (1.0 / config.test_fraction.clamp(1e-6, 1.0)).round().max(1.0) as usize;
+    let names: Vec<String> = jobs.iter().map(|&(b, t)| trajectory_name(b, t)).collect();
+    for (split, keep) in [("train", false), ("test", true)] {
+        let dir: PathBuf = out.join("data_splits").join(&config.dataset).join(split);
+        std::fs::create_dir_all(&dir).map_err(|e| NavError::Io(format!("{}: {e}", dir.display())))?;
+        let list: Vec<&str> = names
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| (i % every == every - 1) == keep)
+            .map(|(_, n)| n.as_str())
+            .collect();
+        std::fs::write(dir.join("traj_names.txt"), list.join("\n") + "\n")
+            .map_err(|e| NavError::Io(format!("{}: {e}", dir.display())))?;
+    }
+    Ok(())
+}

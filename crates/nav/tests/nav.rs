@@ -1,0 +1,76 @@
+//! Expert routes and planner data collection.
+
+use quadnav_nav::dataset::{CollectConfig, collect};
+use quadnav_nav::expert::{resample, route};
+use quadnav_nav::pickle::traj_data;
+use quadnav_world::{Building, BuildingConfig, OccupancyGrid};
+use rand::SeedableRng;
+
+#[test]
+fn expert_routes_stay_clear_and_reach_the_goal_at_an_even_spacing() {
+    let building = Building::generate(7, BuildingConfig::default());
+    let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    for goal in &building.goals[1..] {
+        let r = route(&grid, building.goals[0].pos, goal.pos, 0.125, 0.1, &mut rng).unwrap();
+        assert!(r.positions.iter().all(|p| grid.is_free(p[0], p[1])), "to {}", goal.name);
+        for pair in r.positions.windows(2) {
+            let d = (pair[1][0] - pair[0][0]).hypot(pair[1][1] - pair[0][1]);
+            assert!(d <= 0.125 + 1e-9, "a step of {d} m");
+        }
+        let end = r.positions.last().unwrap();
+        assert!((end[0] - goal.pos[0]).hypot(end[1] - goal.pos[1]) < 0.15, "ends {end:?}, goal {:?}", goal.pos);
+        // The heading follows the direction of travel within the noise's bounds.
+        for (i, pair) in r.positions.windows(2).enumerate() {
+            let travel = (pair[1][1] - pair[0][1]).atan2(pair[1][0] - pair[0][0]);
+            let off =
+                (r.yaws[i] - travel + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+            assert!(off.abs() <= 0.2 + 1e-9, "heading off by {off}");
+        }
+    }
+    assert_eq!(resample(&[[0.0, 0.0], [1.0, 0.0]], 0.25).len(), 5);
+}
+
+#[test]
+fn traj_data_pickles_as_numpy_arrays() {
+    // Checked once with Python: pickle.load gives {"position": ndarray (1, 2) float64,
+    // "yaw": ndarray (1,) float64} with these values (numpy 2.3).
+    let bytes = traj_data(&[[1.5, -2.0]], &[0.25]);
+    assert_eq!(&bytes[..3], &[0x80, 3, b'}']);
+    assert_eq!(*bytes.last().unwrap(), b'.');
+    let text = String::from_utf8_lossy(&bytes);
+    assert!(
+        text.contains("numpy.core.multiarray\n_reconstruct\n") && text.contains("position") && text.contains("yaw")
+    );
+    let raw: Vec<u8> = [1.5f64, -2.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+    assert!(bytes.windows(raw.len()).any(|w| w == raw.as_slice()), "the positions' raw float64 bytes");
+}
+
+#[test]
+fn collection_writes_nomad_layout_and_resumes() {
+    let out = std::env::temp_dir().join(format!("quadnav-collect-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let config = CollectConfig {
+        buildings: 1,
+        seed: 500,
+        trajectories_per_building: 2,
+        speed: 2.0,
+        test_fraction: 0.5,
+        ..Default::default()
+    };
+    let first = collect(&config, &out, false).unwrap();
+    assert_eq!((first.trajectories, first.new_trajectories), (2, 2));
+    let trajectory = out.join("quadnav_sim/b00500_t001");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(trajectory.join("traj_data.json")).unwrap()).unwrap();
+    let frames = json["position"].as_array().unwrap().len();
+    assert!(frames > 5);
+    assert!(trajectory.join("0.jpg").exists() && trajectory.join(format!("{}.jpg", frames - 1)).exists());
+    assert!(trajectory.join("traj_data.pkl").exists());
+    let train = std::fs::read_to_string(out.join("data_splits/quadnav_sim/train/traj_names.txt")).unwrap();
+    let test = std::fs::read_to_string(out.join("data_splits/quadnav_sim/test/traj_names.txt")).unwrap();
+    assert_eq!((train.trim(), test.trim()), ("b00500_t000", "b00500_t001"));
+    let again = collect(&config, &out, false).unwrap();
+    assert_eq!(again.new_trajectories, 0, "complete trajectories are kept");
+    std::fs::remove_dir_all(&out).ok();
+}
