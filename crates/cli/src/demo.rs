@@ -1,10 +1,10 @@
 //! `quadnav demo`: the main job on embedded defaults.
 //!
-//! Until the navigation stack exists, it runs the most complete thing that works end to end:
-//! it builds the Go2 and A1 presets, the real Menagerie Go2 and A1 models (embedded in the
-//! binary) and bodies drawn from the paper's morphology ranges, drops each on flat ground with
-//! the nominal PD holding its default pose, and reports whether it stands; then, with the
-//! shipped locomotion policy, it evaluates it briefly on bodies it never saw and renders a walk.
+//! Until the navigation loop exists, it shows each part that works end to end: it builds the Go2
+//! and A1 presets, the real Menagerie Go2 and A1 models (embedded in the binary) and bodies drawn
+//! from the paper's morphology ranges and checks that each stands; evaluates the shipped
+//! locomotion policy briefly on bodies it never saw and renders walks; renders the default
+//! building with its goal images; and checks NoMaD against the official implementation.
 
 use std::fmt::Write;
 use std::path::Path;
@@ -23,11 +23,13 @@ const DEMO_SEEDS: [u64; 8] = [1, 2, 3, 4, 5, 6, 7, 8];
 /// Where the shipped locomotion policy lives in the repository.
 pub const POLICY: &str = "assets/policies/loco.safetensors";
 
+/// The NoMaD reference (official outputs of random weights) in the test fixtures.
+const NOMAD_WEIGHTS: &str = "crates/planner/tests/fixtures/nomad_weights_f16.safetensors";
+const NOMAD_REFERENCE: &str = "crates/planner/tests/fixtures/nomad_io.safetensors";
+
 const STILL_MISSING: &str = "\
-- a locomotion policy that walks on every body (issue 4: training on the cpu preset is under way)
-- the full locomotion evaluation of paper Table 3 on Go2, A1 and the Menagerie models (issue 5)
-- the indoor building, fisheye camera and depth sensor (issue 6)
-- NoMaD in Rust and planner training in our buildings (issues 7 and 8)
+- the full locomotion evaluation of paper Table 3 meeting its targets on stairs and boxes (issue 5)
+- planner training on images from our buildings (issue 8)
 - the closed navigation loop and paper Table 4 (issue 9)
 ";
 
@@ -75,6 +77,9 @@ pub fn run(out: &Path) -> Result<()> {
         None => format!("No locomotion policy found at {POLICY}: train one with `quadnav loco train`.\n"),
     };
 
+    let world = world_section(&dir)?;
+    let planner = planner_section()?;
+
     let mut md = String::new();
     writeln!(md, "# quadnav demo\n")?;
     writeln!(
@@ -88,6 +93,8 @@ pub fn run(out: &Path) -> Result<()> {
     md += &table;
     writeln!(md, "\nEach robot's MJCF is in `robots/`; open one with MuJoCo's `simulate` to look at it.\n")?;
     writeln!(md, "## Walking\n\n{locomotion}")?;
+    writeln!(md, "## The building\n\n{world}")?;
+    writeln!(md, "## The planner\n\n{planner}")?;
     writeln!(md, "## Still missing\n\n{STILL_MISSING}")?;
     writeln!(md, "Made in {:.1} s by `quadnav demo`.", started.elapsed().as_secs_f64())?;
     let report_path = dir.join("report.md");
@@ -100,12 +107,68 @@ pub fn run(out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The shipped policy, looked up from the working directory and from the binary's place in
-/// `target/<profile>/`.
-fn policy_path() -> Option<std::path::PathBuf> {
+/// A file of the repository, looked up from the working directory and from the binary's place
+/// in `target/<profile>/`.
+fn repo_file(relative: &str) -> Option<std::path::PathBuf> {
     let from_exe =
-        std::env::current_exe().ok().and_then(|exe| exe.parent()?.parent()?.parent().map(|root| root.join(POLICY)));
-    [Some(std::path::PathBuf::from(POLICY)), from_exe].into_iter().flatten().find(|p| p.exists())
+        std::env::current_exe().ok().and_then(|exe| exe.parent()?.parent()?.parent().map(|root| root.join(relative)));
+    [Some(std::path::PathBuf::from(relative)), from_exe].into_iter().flatten().find(|p| p.exists())
+}
+
+fn policy_path() -> Option<std::path::PathBuf> {
+    repo_file(POLICY)
+}
+
+/// The default building's map and what the Go2's fisheye camera sees at each goal.
+fn world_section(dir: &Path) -> Result<String> {
+    let building = quadnav_world::Building::generate(0, quadnav_world::BuildingConfig::default());
+    let world_dir = dir.join("world");
+    quadnav_world::scene::render_goals(&building, &resolve("go2")?, &world_dir)?;
+    println!("rendered the building and its goals into {}", world_dir.display());
+    let mut md = format!(
+        "The default building (seed 0): {} × {} m, {} rooms, six goals; the lines are the shortest routes \
+         from the reception for a body of 0.3 m radius (`quadnav world render`).\n\n![map](world/map.png)\n\n",
+        building.config.width,
+        building.config.depth,
+        building.rooms()
+    );
+    md += "What a Go2's 170° fisheye camera sees at each goal:\n\n";
+    for (i, goal) in building.goals.iter().enumerate() {
+        md += &format!("![{}](world/goal_{i}.png) ", goal.name);
+    }
+    md += "\n\n";
+    md += &building.goals.iter().enumerate().map(|(i, g)| format!("{i}: {}", g.name)).collect::<Vec<_>>().join(", ");
+    md += "\n";
+    Ok(md)
+}
+
+/// NoMaD against the official implementation's outputs, and one plan's timing.
+fn planner_section() -> Result<String> {
+    let (Some(weights), Some(reference)) = (repo_file(NOMAD_WEIGHTS), repo_file(NOMAD_REFERENCE)) else {
+        return Ok(format!("The NoMaD reference files ({NOMAD_WEIGHTS}) are not here.\n"));
+    };
+    let model = quadnav_planner::Nomad::load(&weights)?;
+    let check = quadnav_planner::verify::verify(&model, &reference)?;
+    let frames: Vec<image::RgbImage> =
+        (0..4).map(|i| image::RgbImage::from_pixel(96, 96, image::Rgb([40 * i, 90, 160]))).collect();
+    let started = Instant::now();
+    let plan = model.plan(
+        &frames,
+        Some(&frames[0]),
+        8,
+        &mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0),
+    )?;
+    let ms = started.elapsed().as_secs_f64() * 1e3;
+    println!("NoMaD reproduces the official outputs to a relative error of {:.1e}", check.max_rel_error);
+    Ok(format!(
+        "NoMaD in Rust (EfficientNet-B0 encoders, goal-masked transformer, distance head, diffusion policy) \
+         loaded the reference weights made by the official implementation and reproduced all {} of its \
+         recorded outputs to a largest relative error of {:.1e} (`quadnav planner verify`). One plan of {} \
+         waypoint sets took {ms:.0} ms here. Trained weights for our buildings come with issue 8.\n",
+        check.outputs.len(),
+        check.max_rel_error,
+        plan.waypoints.len()
+    ))
 }
 
 /// A short evaluation on bodies the policy never saw and two rendered walks.

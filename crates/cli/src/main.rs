@@ -82,11 +82,13 @@ fn rerun_with_thread_count() -> Option<ExitCode> {
     }
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let exe = std::env::current_exe().ok()?;
-    let status = std::process::Command::new(exe)
-        .args(std::env::args_os().skip(1))
-        .env("RAYON_NUM_THREADS", threads.to_string())
-        .status()
-        .ok()?;
+    let mut args = std::env::args_os();
+    let mut command = std::process::Command::new(exe);
+    // The name it was called by, so that recorded command lines read as typed.
+    if let Some(name) = args.next() {
+        std::os::unix::process::CommandExt::arg0(&mut command, name);
+    }
+    let status = command.args(args).env("RAYON_NUM_THREADS", threads.to_string()).status().ok()?;
     Some(ExitCode::from(status.code().map_or(1, |c| c.clamp(0, 255) as u8)))
 }
 

@@ -95,3 +95,27 @@ fn a_sampled_robot_round_trips_through_its_mjcf_file() {
         assert!((x - y).abs() < 1e-4 * y, "{key}: {x} vs {y}");
     }
 }
+
+#[test]
+fn planner_weights_that_are_missing_or_not_weights() {
+    let reference = concat!(env!("CARGO_MANIFEST_DIR"), "/../planner/tests/fixtures/nomad_io.safetensors");
+    assert_one_line_error(
+        &["planner", "verify", "--weights", "/no/such.pth", "--reference", reference],
+        "no such file",
+    );
+    let junk = temp_file("junk.safetensors", "not a weight file");
+    assert_one_line_error(&["planner", "verify", "--weights", &junk, "--reference", reference], "junk.safetensors");
+    let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/../planner/tests/fixtures/nomad_weights_f16.safetensors");
+    let image = temp_file("not_an_image.png", "text");
+    assert_one_line_error(&["planner", "run", "--weights", weights, "--context", &image], "not_an_image.png");
+}
+
+#[test]
+fn a_world_for_an_unknown_robot_and_a_command_of_two_numbers() {
+    assert_one_line_error(
+        &["world", "render", "--robot", "/no/such/robot.urdf", "--out", "/tmp/x"],
+        "/no/such/robot.urdf",
+    );
+    let policy = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/policies/loco.safetensors");
+    assert_one_line_error(&["loco", "play", "--policy", policy, "--command", "0.5,0"], "three numbers");
+}

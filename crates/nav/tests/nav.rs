@@ -34,7 +34,7 @@ fn expert_routes_stay_clear_and_reach_the_goal_at_an_even_spacing() {
 #[test]
 fn traj_data_pickles_as_numpy_arrays() {
     // Checked once with Python: pickle.load gives {"position": ndarray (1, 2) float64,
-    // "yaw": ndarray (1,) float64} with these values (numpy 2.3).
+    // "yaw": ndarray (1,) float64} with these values (numpy 2.4).
     let bytes = traj_data(&[[1.5, -2.0]], &[0.25]);
     assert_eq!(&bytes[..3], &[0x80, 3, b'}']);
     assert_eq!(*bytes.last().unwrap(), b'.');
