@@ -1,8 +1,9 @@
-//! Depthwise 2-D convolution (one k × k filter per channel) as a dedicated CPU kernel. candle
-//! runs a grouped convolution as one convolution per group: for EfficientNet-B0's depthwise
-//! layers that is hundreds of tiny im2col + matrix products per layer, most of a plan's time.
+//! Depthwise 2-D convolution (one k × k filter per channel) as a dedicated CPU kernel, with its
+//! gradients for training. candle runs a grouped convolution as one convolution per group: for
+//! EfficientNet-B0's depthwise layers that is hundreds of tiny im2col + matrix products per
+//! layer, most of a plan's time.
 
-use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 /// "Same" padding as TensorFlow computes it (EfficientNet's convention): the output is
@@ -79,12 +80,115 @@ impl CustomOp2 for Depthwise {
         );
         Ok((CpuStorage::F32(out), Shape::from((b, c, oh, ow))))
     }
+
+    fn bwd(&self, x: &Tensor, weight: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        let op = |wanted| DepthwiseGrad { stride: self.stride, kernel: self.kernel, wanted };
+        let grad_x = x.apply_op3_no_bwd(weight, &grad, &op(Wanted::Input))?;
+        let grad_w = x.apply_op3_no_bwd(weight, &grad, &op(Wanted::Weight))?;
+        Ok((Some(grad_x), Some(grad_w)))
+    }
+}
+
+#[derive(Clone, Copy)]
+enum Wanted {
+    Input,
+    Weight,
+}
+
+/// The gradients of `Depthwise` with respect to its input or its weight, from (input, weight,
+/// output gradient).
+struct DepthwiseGrad {
+    stride: usize,
+    kernel: usize,
+    wanted: Wanted,
+}
+
+impl CustomOp3 for DepthwiseGrad {
+    fn name(&self) -> &'static str {
+        "depthwise-conv2d-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (b, c, h, w) = l1.shape().dims4()?;
+        let (x, weights, grad) = (f32_slice(s1, l1, "input")?, f32_slice(s2, l2, "weight")?, f32_slice(s3, l3, "gradient")?);
+        let (k, s) = (self.kernel, self.stride);
+        let (pad_top, _) = same_padding(h, k, s);
+        let (pad_left, _) = same_padding(w, k, s);
+        let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
+        // The input position of padded coordinates, if inside the image.
+        let inside = |py: usize, px: usize| {
+            let (iy, ix) = (py.checked_sub(pad_top)?, px.checked_sub(pad_left)?);
+            (iy < h && ix < w).then_some(iy * w + ix)
+        };
+        match self.wanted {
+            Wanted::Input => {
+                let mut out = vec![0f32; b * c * h * w];
+                out.par_chunks_mut(h * w).enumerate().for_each(|(plane, gx)| {
+                    let filter = &weights[(plane % c) * k * k..(plane % c + 1) * k * k];
+                    let g = &grad[plane * oh * ow..(plane + 1) * oh * ow];
+                    for oy in 0..oh {
+                        for ox in 0..ow {
+                            let go = g[oy * ow + ox];
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    if let Some(i) = inside(oy * s + ky, ox * s + kx) {
+                                        gx[i] += filter[ky * k + kx] * go;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                });
+                Ok((CpuStorage::F32(out), Shape::from((b, c, h, w))))
+            }
+            Wanted::Weight => {
+                let per_plane: Vec<Vec<f32>> = (0..b * c)
+                    .into_par_iter()
+                    .map(|plane| {
+                        let xs = &x[plane * h * w..(plane + 1) * h * w];
+                        let g = &grad[plane * oh * ow..(plane + 1) * oh * ow];
+                        let mut gw = vec![0f32; k * k];
+                        for oy in 0..oh {
+                            for ox in 0..ow {
+                                let go = g[oy * ow + ox];
+                                for ky in 0..k {
+                                    for kx in 0..k {
+                                        if let Some(i) = inside(oy * s + ky, ox * s + kx) {
+                                            gw[ky * k + kx] += xs[i] * go;
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                        gw
+                    })
+                    .collect();
+                let mut out = vec![0f32; c * k * k];
+                for (plane, gw) in per_plane.iter().enumerate() {
+                    let channel = plane % c;
+                    for (o, v) in out[channel * k * k..(channel + 1) * k * k].iter_mut().zip(gw) {
+                        *o += v;
+                    }
+                }
+                Ok((CpuStorage::F32(out), Shape::from((c, 1, k, k))))
+            }
+        }
+    }
 }
 
 /// Depthwise convolution of `x` (B × C × H × W) with `weight` (C × 1 × k × k), "same" padding.
 pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, stride: usize) -> Result<Tensor> {
     let kernel = weight.dim(3)?;
-    x.contiguous()?.apply_op2_no_bwd(&weight.contiguous()?, &Depthwise { stride, kernel })
+    x.contiguous()?.apply_op2(&weight.contiguous()?, Depthwise { stride, kernel })
 }
 
 #[cfg(test)]
@@ -100,6 +204,25 @@ mod tests {
         let (left, right) = same_padding(w, k, stride);
         let padded = x.pad_with_zeros(2, top, bottom).unwrap().pad_with_zeros(3, left, right).unwrap();
         padded.conv2d(weight, 0, stride, 1, c).unwrap()
+    }
+
+    #[test]
+    fn gradients_match_the_grouped_convolution() {
+        let dev = Device::Cpu;
+        for (k, s, size) in [(3, 1, 7), (5, 2, 9), (3, 2, 8)] {
+            let x = candle_core::Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 3, size, size), &dev).unwrap()).unwrap();
+            let wt = candle_core::Var::from_tensor(&Tensor::randn(0f32, 1.0, (3, 1, k, k), &dev).unwrap()).unwrap();
+            // A loss that weighs every output differently.
+            let probe = Tensor::randn(0f32, 1.0, (2, 3, size.div_ceil(s), size.div_ceil(s)), &dev).unwrap();
+            let ours = (depthwise_conv2d(x.as_tensor(), wt.as_tensor(), s).unwrap() * &probe).unwrap().sum_all().unwrap();
+            let theirs = (reference(x.as_tensor(), wt.as_tensor(), s) * &probe).unwrap().sum_all().unwrap();
+            let (g1, g2) = (ours.backward().unwrap(), theirs.backward().unwrap());
+            for var in [&x, &wt] {
+                let (a, b) = (g1.get(var.as_tensor()).unwrap(), g2.get(var.as_tensor()).unwrap());
+                let diff = (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+                assert!(diff < 1e-4, "k {k} s {s}: gradient differs by {diff}");
+            }
+        }
     }
 
     #[test]

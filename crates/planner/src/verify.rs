@@ -67,7 +67,7 @@ pub fn verify(model: &Nomad, reference: &Path) -> Result<Verification, PlannerEr
     let draws = get("denoise_variance_noise")?;
     let mut after = Vec::new();
     let cond = encoding.i(0..1)?;
-    let deltas = model.denoise(&cond, &get("denoise_init")?, |i| Ok(draws.i(i)?), |x| after.push(x.clone()))?;
+    let deltas = model.denoise(&cond, &get("denoise_init")?, |i| draws.i(i), |x| after.push(x.clone()))?;
     for (i, x) in after.iter().enumerate() {
         check(&format!("denoise_after_step{i}"), x)?;
     }
