@@ -4,11 +4,11 @@ use std::f64::consts::PI;
 use std::sync::Arc;
 
 use quadnav_physics::math::{norm, projected_gravity, rotate, tilt};
-use quadnav_physics::{MjtObjBase, Model};
+use quadnav_physics::{MjtGeom, MjtObjBase, Model};
 use quadnav_robots::external::generated_in;
 use quadnav_robots::{Morphology, Origin, RANGES, Robot, RobotError, RobotSim};
 use quadnav_terrain::mjcf::{TERRAIN, elevations};
-use quadnav_terrain::{Curriculum, TerrainSpec, Tile};
+use quadnav_terrain::{Curriculum, TerrainKind, TerrainSpec, Tile};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -74,6 +74,13 @@ pub enum TerrainSource {
     Curriculum(Curriculum),
     /// Every episode gets a fresh tile of this kind and difficulty.
     Fixed(TerrainSpec),
+    /// A world of its own on flat ground at z = 0 (a building): the robot starts at `start`
+    /// facing `yaw`, and only the trunk touching a ground plane counts as a fall (touching a wall
+    /// is a collision, for whoever counts them).
+    World {
+        start: [f64; 2],
+        yaw: f64,
+    },
 }
 
 /// How an episode ended.
@@ -155,9 +162,12 @@ pub struct Shared {
 
 /// Geom ids a step needs, resolved once per compiled model.
 struct Geoms {
-    hfield: usize,
+    /// The terrain heightfield (none in a world of its own).
+    hfield: Option<usize>,
     /// Terrain and frame (world body) geoms.
     world: Vec<bool>,
+    /// World geoms the trunk falls onto: all of them on terrain, the ground planes in a world.
+    ground: Vec<bool>,
     /// Geoms of the base body: touching the ground ends the episode.
     base: Vec<bool>,
     feet: [usize; 4],
@@ -191,17 +201,29 @@ pub enum EnvError {
     Invalid(String),
 }
 
-fn bind(robot: &Robot, model: &Model) -> Result<(RobotSim, Geoms), EnvError> {
+fn bind(robot: &Robot, model: &Model, terrain: &TerrainSource) -> Result<(RobotSim, Geoms), EnvError> {
     let sim = RobotSim::new(robot, model)?;
     let raw = model.raw();
     let ngeom = raw.ffi().ngeom as usize;
     let body = raw.geom_bodyid();
-    let hfield = model
-        .id(MjtObjBase::mjOBJ_HFIELD, TERRAIN)
-        .ok_or_else(|| EnvError::Invalid("the terrain world has no heightfield".into()))?;
+    let hfield = match terrain {
+        TerrainSource::World { .. } => None,
+        _ => Some(
+            model
+                .id(MjtObjBase::mjOBJ_HFIELD, TERRAIN)
+                .ok_or_else(|| EnvError::Invalid("the terrain world has no heightfield".into()))?,
+        ),
+    };
+    let world: Vec<bool> = (0..ngeom).map(|g| body[g] == 0).collect();
+    let plane = MjtGeom::mjGEOM_PLANE as i32;
+    let ground = match terrain {
+        TerrainSource::World { .. } => (0..ngeom).map(|g| world[g] && raw.geom_type()[g] as i32 == plane).collect(),
+        _ => world.clone(),
+    };
     let geoms = Geoms {
         hfield,
-        world: (0..ngeom).map(|g| body[g] == 0).collect(),
+        ground,
+        world,
         base: (0..ngeom).map(|g| body[g] as usize == sim.base_body()).collect(),
         feet: *sim.foot_geoms(),
     };
@@ -228,7 +250,7 @@ impl LocoEnv {
             }
             RobotSource::Fixed(robot) => (None, (robot.clone(), robot.compile(&shared.world_mjcf)?)),
         };
-        let (sim, geoms) = bind(&robot, &model)?;
+        let (sim, geoms) = bind(&robot, &model, &shared.terrain)?;
         let (level, column, tile) = match &shared.terrain {
             TerrainSource::Curriculum(cur) => {
                 let column = index % cur.config.columns;
@@ -236,6 +258,7 @@ impl LocoEnv {
                 (level, column, cur.tile(level, column).clone())
             }
             TerrainSource::Fixed(spec) => (0, 0, Tile::generate(spec.kind, spec.difficulty, &mut rng)),
+            TerrainSource::World { .. } => (0, 0, Tile::generate(TerrainKind::Flat, 0.0, &mut rng)),
         };
         let base_mass = sim.sim().model().body_mass()[sim.base_body()];
         let max_steps = (c.episode_seconds / (c.decimation as f64 * quadnav_physics::TIMESTEP)).round() as usize;
@@ -288,6 +311,12 @@ impl LocoEnv {
         self.ep.command
     }
 
+    /// This body's command scale (√(leg / reference leg)): its speed range is the config's
+    /// times this.
+    pub fn command_scale(&self) -> f64 {
+        self.command_scale
+    }
+
     /// Replaces the command (the navigation stack drives the robot this way); it then holds
     /// until the next resample, which callers can push back with a long `resample_seconds`.
     pub fn set_command(&mut self, command: [f64; 3]) {
@@ -301,7 +330,7 @@ impl LocoEnv {
         };
         let (robot, model) = pool.get(slot, &shared.world_mjcf)?;
         self.robot = robot;
-        let (sim, geoms) = bind(&self.robot, &model)?;
+        let (sim, geoms) = bind(&self.robot, &model, &shared.terrain)?;
         self.sim = sim;
         self.geoms = geoms;
         self.body_slot = Some(slot);
@@ -355,6 +384,7 @@ impl LocoEnv {
             (TerrainSource::Curriculum(cur), _) => cur.tile(s.level, s.column).clone(),
             (TerrainSource::Fixed(_), Some(tile)) => tile.clone(),
             (TerrainSource::Fixed(_), None) => return Err(EnvError::Invalid("the saved state has no tile".into())),
+            (TerrainSource::World { .. }, _) => self.tile.clone(),
         };
         self.write_tile();
         self.ep = s.episode.clone();
@@ -372,8 +402,10 @@ impl LocoEnv {
     }
 
     fn write_tile(&mut self) {
-        let data = elevations(&self.tile);
-        self.sim.sim_mut().set_hfield(self.geoms.hfield, &data);
+        if let Some(hfield) = self.geoms.hfield {
+            let data = elevations(&self.tile);
+            self.sim.sim_mut().set_hfield(hfield, &data);
+        }
     }
 
     /// Starts a new episode: a new body if bodies are resampled, the tile of the current level,
@@ -396,6 +428,7 @@ impl LocoEnv {
                 self.tile = Tile::generate(spec.kind, spec.difficulty, &mut self.rng);
                 self.write_tile();
             }
+            TerrainSource::World { .. } => {}
         }
         let d = &c.domain;
         self.ep.friction = uniform(&mut self.rng, d.friction);
@@ -403,8 +436,10 @@ impl LocoEnv {
         self.ep.gain_factors = (uniform(&mut self.rng, d.gain_factor), uniform(&mut self.rng, d.gain_factor));
         self.apply_domain();
 
-        let xy = [self.rng.random_range(-0.3..0.3), self.rng.random_range(-0.3..0.3)];
-        let yaw = self.rng.random_range(-PI..PI);
+        let (xy, yaw) = match shared.terrain {
+            TerrainSource::World { start, yaw } => (start, yaw),
+            _ => ([self.rng.random_range(-0.3..0.3), self.rng.random_range(-0.3..0.3)], self.rng.random_range(-PI..PI)),
+        };
         let ground = self.tile.height_at(xy[0], xy[1]);
         self.sim.reset_standing(xy, yaw, ground + 0.02);
         self.ep.start_xy = xy;
@@ -581,7 +616,7 @@ impl LocoEnv {
 
     fn base_touches_ground(&self) -> bool {
         let g = &self.geoms;
-        self.sim.sim().contacts().any(|(a, b)| (g.world[a] && g.base[b]) || (g.world[b] && g.base[a]))
+        self.sim.sim().contacts().any(|(a, b)| (g.ground[a] && g.base[b]) || (g.ground[b] && g.base[a]))
     }
 
     /// Reads everything the rewards need from the simulation after a step.

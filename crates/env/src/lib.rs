@@ -37,6 +37,17 @@ pub struct VecEnv {
 
 impl VecEnv {
     pub fn new(config: EnvConfig) -> Result<Self, EnvError> {
+        Self::build(config, None)
+    }
+
+    /// Environments in a world of their own (`world_mjcf`, flat ground at z = 0, e.g. a building)
+    /// instead of terrain tiles, each robot starting at `start` facing `yaw`; `config.terrain` is
+    /// ignored.
+    pub fn in_world(config: EnvConfig, world_mjcf: String, start: [f64; 2], yaw: f64) -> Result<Self, EnvError> {
+        Self::build(config, Some((world_mjcf, start, yaw)))
+    }
+
+    fn build(config: EnvConfig, world: Option<(String, [f64; 2], f64)>) -> Result<Self, EnvError> {
         if config.num_envs == 0 {
             return Err(EnvError::Invalid("num_envs must be at least 1".into()));
         }
@@ -47,13 +58,20 @@ impl VecEnv {
             }
             name => RobotSource::Fixed(Arc::new(quadnav_robots::external::resolve(name)?)),
         };
-        let terrain = match config.terrain.as_str() {
-            "curriculum" => TerrainSource::Curriculum(Curriculum::new(config.curriculum.clone(), config.seed)),
-            name => TerrainSource::Fixed(
-                name.parse().map_err(|e: quadnav_terrain::UnknownTerrain| EnvError::Invalid(e.to_string()))?,
+        let (world_mjcf, terrain) = match (world, config.terrain.as_str()) {
+            (Some((mjcf, start, yaw)), _) => (mjcf, TerrainSource::World { start, yaw }),
+            (None, "curriculum") => (
+                quadnav_terrain::mjcf::world(),
+                TerrainSource::Curriculum(Curriculum::new(config.curriculum.clone(), config.seed)),
+            ),
+            (None, name) => (
+                quadnav_terrain::mjcf::world(),
+                TerrainSource::Fixed(
+                    name.parse().map_err(|e: quadnav_terrain::UnknownTerrain| EnvError::Invalid(e.to_string()))?,
+                ),
             ),
         };
-        let shared = Shared { world_mjcf: quadnav_terrain::mjcf::world(), config, robots, terrain };
+        let shared = Shared { world_mjcf, config, robots, terrain };
         let envs: Vec<LocoEnv> =
             (0..shared.config.num_envs).into_par_iter().map(|i| LocoEnv::new(i, &shared)).collect::<Result<_, _>>()?;
         let layout = ObservationLayout::new(shared.config.history, shared.config.action_scale);

@@ -1,8 +1,10 @@
 //! The navigation stack around the planner.
 
+pub mod controller;
 pub mod dataset;
 pub mod expert;
 pub mod pickle;
+pub mod walker;
 
 #[derive(Debug, thiserror::Error)]
 pub enum NavError {
@@ -12,6 +14,12 @@ pub enum NavError {
     Robot(#[from] quadnav_robots::RobotError),
     #[error(transparent)]
     Physics(#[from] quadnav_physics::PhysicsError),
+    #[error(transparent)]
+    Loco(#[from] quadnav_loco::LocoError),
+    #[error(transparent)]
+    Env(#[from] quadnav_env::EnvError),
+    #[error(transparent)]
+    Rl(#[from] quadnav_rl::RlError),
     #[error("{0}")]
     Io(String),
     #[error("{0}")]

@@ -74,3 +74,38 @@ fn collection_writes_nomad_layout_and_resumes() {
     assert_eq!(again.new_trajectories, 0, "complete trajectories are kept");
     std::fs::remove_dir_all(&out).ok();
 }
+
+#[test]
+fn the_shipped_policy_follows_an_expert_route_through_the_building() {
+    use quadnav_nav::controller::WaypointController;
+    use quadnav_nav::walker::{POLICY_DT, Walker};
+    let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
+    let building = Building::generate(2, BuildingConfig::default());
+    let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
+    let (start, goal) = (building.goals[0].pos, building.goals[1].pos);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let path = route(&grid, start, goal, 0.25, 0.0, &mut rng).unwrap();
+    let mut walker = Walker::new(&policy, "go2", &building, start, path.yaws[0], 1).unwrap();
+    let (vx_max, wz_max) = walker.speed_range();
+    let mut controller = WaypointController::new(vx_max, wz_max);
+    let remaining = |p: [f64; 3]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
+    let initial = remaining(walker.pose().0);
+    for _ in 0..(25.0 / POLICY_DT) as usize {
+        let (p, yaw) = walker.pose();
+        // Head for the route point a metre beyond the nearest one.
+        let nearest = (0..path.positions.len())
+            .min_by(|&a, &b| {
+                let d = |i: usize| (path.positions[i][0] - p[0]).hypot(path.positions[i][1] - p[1]);
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap();
+        let target = path.positions[(nearest + 4).min(path.positions.len() - 1)];
+        let (dx, dy) = (target[0] - p[0], target[1] - p[1]);
+        let local = [dx * yaw.cos() + dy * yaw.sin(), -dx * yaw.sin() + dy * yaw.cos()];
+        let command = controller.command(local, POLICY_DT);
+        assert!(walker.step(command).unwrap().is_none(), "the robot fell at {p:?}");
+    }
+    let left = remaining(walker.pose().0);
+    // Measured: 33.5 → 10.8 m (0.9 m/s).
+    assert!(initial - left > 15.0, "25 s of walking took it from {initial:.1} m to {left:.1} m of the goal");
+}

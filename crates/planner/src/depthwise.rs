@@ -81,7 +81,13 @@ impl CustomOp2 for Depthwise {
         Ok((CpuStorage::F32(out), Shape::from((b, c, oh, ow))))
     }
 
-    fn bwd(&self, x: &Tensor, weight: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let grad = grad.contiguous()?;
         let op = |wanted| DepthwiseGrad { stride: self.stride, kernel: self.kernel, wanted };
         let grad_x = x.apply_op3_no_bwd(weight, &grad, &op(Wanted::Input))?;
@@ -119,7 +125,8 @@ impl CustomOp3 for DepthwiseGrad {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let (b, c, h, w) = l1.shape().dims4()?;
-        let (x, weights, grad) = (f32_slice(s1, l1, "input")?, f32_slice(s2, l2, "weight")?, f32_slice(s3, l3, "gradient")?);
+        let (x, weights, grad) =
+            (f32_slice(s1, l1, "input")?, f32_slice(s2, l2, "weight")?, f32_slice(s3, l3, "gradient")?);
         let (k, s) = (self.kernel, self.stride);
         let (pad_top, _) = same_padding(h, k, s);
         let (pad_left, _) = same_padding(w, k, s);
@@ -210,11 +217,13 @@ mod tests {
     fn gradients_match_the_grouped_convolution() {
         let dev = Device::Cpu;
         for (k, s, size) in [(3, 1, 7), (5, 2, 9), (3, 2, 8)] {
-            let x = candle_core::Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 3, size, size), &dev).unwrap()).unwrap();
+            let x =
+                candle_core::Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 3, size, size), &dev).unwrap()).unwrap();
             let wt = candle_core::Var::from_tensor(&Tensor::randn(0f32, 1.0, (3, 1, k, k), &dev).unwrap()).unwrap();
             // A loss that weighs every output differently.
             let probe = Tensor::randn(0f32, 1.0, (2, 3, size.div_ceil(s), size.div_ceil(s)), &dev).unwrap();
-            let ours = (depthwise_conv2d(x.as_tensor(), wt.as_tensor(), s).unwrap() * &probe).unwrap().sum_all().unwrap();
+            let ours =
+                (depthwise_conv2d(x.as_tensor(), wt.as_tensor(), s).unwrap() * &probe).unwrap().sum_all().unwrap();
             let theirs = (reference(x.as_tensor(), wt.as_tensor(), s) * &probe).unwrap().sum_all().unwrap();
             let (g1, g2) = (ours.backward().unwrap(), theirs.backward().unwrap());
             for var in [&x, &wt] {
