@@ -78,6 +78,10 @@ pub fn run(out: &Path) -> Result<()> {
     };
 
     let world = world_section(&dir)?;
+    let navigation = match policy_path() {
+        Some(policy) => navigation_section(&policy, &dir)?,
+        None => String::from("No locomotion policy, so no navigation.\n"),
+    };
     let planner = planner_section()?;
 
     let mut md = String::new();
@@ -94,6 +98,7 @@ pub fn run(out: &Path) -> Result<()> {
     writeln!(md, "\nEach robot's MJCF is in `robots/`; open one with MuJoCo's `simulate` to look at it.\n")?;
     writeln!(md, "## Walking\n\n{locomotion}")?;
     writeln!(md, "## The building\n\n{world}")?;
+    writeln!(md, "## Walking through the building\n\n{navigation}")?;
     writeln!(md, "## The planner\n\n{planner}")?;
     writeln!(md, "## Still missing\n\n{STILL_MISSING}")?;
     writeln!(md, "Made in {:.1} s by `quadnav demo`.", started.elapsed().as_secs_f64())?;
@@ -140,6 +145,47 @@ fn world_section(dir: &Path) -> Result<String> {
     md += &building.goals.iter().enumerate().map(|(i, g)| format!("{i}: {}", g.name)).collect::<Vec<_>>().join(", ");
     md += "\n";
     Ok(md)
+}
+
+/// The Go2 walking from the reception to the farthest goal, steered by the expert planner
+/// (the shortest route on the occupancy grid) through the waypoint controller and the policy.
+fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
+    use quadnav_nav::episode::{expert_episode, videos_in};
+    let building = quadnav_world::Building::generate(0, quadnav_world::BuildingConfig::default());
+    let grid = quadnav_world::OccupancyGrid::new(&building, 0.1).inflated(0.4);
+    let start = &building.goals[0];
+    let dist = grid.distances_from(start.pos[0], start.pos[1]);
+    let route_m = |g: &quadnav_world::layout::Goal| grid.cell(g.pos[0], g.pos[1]).map_or(0.0, |c| dist[c]);
+    let goal = building.goals[1..]
+        .iter()
+        .filter(|g| route_m(g).is_finite())
+        .max_by(|a, b| route_m(a).total_cmp(&route_m(b)))
+        .context("no goal is reachable")?;
+    let mut walker = quadnav_nav::walker::Walker::new(policy, "go2", &building, start.pos, 0.0, 1)?;
+    let videos = videos_in(dir, "navigation");
+    let result = expert_episode(&mut walker, &grid, goal.pos, 0.5, 120.0, Some(&videos))?;
+    let mut map = quadnav_world::map::Map::new(&building, &quadnav_world::OccupancyGrid::new(&building, 0.1));
+    map.draw_path(&result.path, 1);
+    map.image.save(dir.join("navigation_map.png"))?;
+    println!(
+        "the Go2 walked from the reception toward {} in {:.0} s: {:.1} m left, {} collisions",
+        goal.name, result.seconds, result.final_distance_m, result.collisions
+    );
+    Ok(format!(
+        "The shipped policy drives a Go2 from the reception to the {} ({:.0} m by the shortest route), \
+         steered at 4 Hz by the expert planner (the shortest route on the occupancy grid; NoMaD \
+         weights trained on our buildings come with issue 8) through the waypoint controller: \
+         {} after {:.0} s of simulated time, {:.1} m from the goal, {} collisions{}{}.\n\n\
+         ![route](navigation_map.png)\n\n![fisheye](navigation_fisheye.gif) ![chase](navigation_chase.gif)\n",
+        goal.name,
+        route_m(goal),
+        if result.reached_1m { "arrived" } else { "stopped" },
+        result.seconds,
+        result.final_distance_m,
+        result.collisions,
+        if result.fell { ", it fell" } else { "" },
+        if result.stuck { ", it got stuck" } else { "" },
+    ))
 }
 
 /// NoMaD against the official implementation's outputs, and one plan's timing.

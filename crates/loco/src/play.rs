@@ -41,11 +41,7 @@ pub fn play(
     let mut env = VecEnv::new(config)?;
     let policy = Policy::load(policy_path, Some(&layout(&env)))?;
     env.envs_mut()[0].set_command(command);
-    let io = |e: std::io::Error| LocoError::Io(out.display().to_string(), e.to_string());
-    let file = std::fs::File::create(out).map_err(io)?;
-    let mut encoder = gif::Encoder::new(std::io::BufWriter::new(file), WIDTH as u16, HEIGHT as u16, &[])
-        .map_err(|e| LocoError::Io(out.display().to_string(), e.to_string()))?;
-    encoder.set_repeat(gif::Repeat::Infinite).map_err(|e| LocoError::Io(out.display().to_string(), e.to_string()))?;
+    let mut gif = GifWriter::create(out, WIDTH, HEIGHT, 50 / FRAME_EVERY)?;
     let mut renderer = Renderer::new(env.envs()[0].robot_sim().sim(), WIDTH, HEIGHT)
         .map_err(quadnav_robots::RobotError::from)
         .map_err(quadnav_env::EnvError::from)?;
@@ -68,17 +64,42 @@ pub fn play(
                 .chase(e.robot_sim_mut().sim_mut(), body, distance, 135.0, -20.0)
                 .map_err(quadnav_robots::RobotError::from)
                 .map_err(quadnav_env::EnvError::from)?;
-            let mut frame = gif::Frame::from_rgb_speed(WIDTH as u16, HEIGHT as u16, &rgb, 10);
-            frame.delay = (100 * FRAME_EVERY / 50) as u16;
-            encoder.write_frame(&frame).map_err(|e| LocoError::Io(out.display().to_string(), e.to_string()))?;
+            gif.frame(&rgb)?;
         }
     }
-    drop(encoder);
+    drop(gif);
     let plot = out.with_extension("png");
     velocity_plot(&trace, &plot)?;
     let n = trace.len().max(1) as f64;
     let err = |c: usize, a: usize| trace.iter().map(|t| (t[c] - t[a]).abs()).sum::<f64>() / n;
     Ok(PlayReport { gif: out.to_path_buf(), plot, fell, tracking_error: [err(1, 2), err(3, 4), err(5, 6)] })
+}
+
+/// An animated GIF written frame by frame (RGB, rows top to bottom), looping.
+pub struct GifWriter {
+    encoder: gif::Encoder<std::io::BufWriter<std::fs::File>>,
+    path: PathBuf,
+    width: u16,
+    height: u16,
+    delay: u16,
+}
+
+impl GifWriter {
+    pub fn create(path: &Path, width: u32, height: u32, frames_per_second: usize) -> Result<Self, LocoError> {
+        let err = |e: &dyn std::fmt::Display| LocoError::Io(path.display().to_string(), e.to_string());
+        let file = std::fs::File::create(path).map_err(|e| err(&e))?;
+        let mut encoder =
+            gif::Encoder::new(std::io::BufWriter::new(file), width as u16, height as u16, &[]).map_err(|e| err(&e))?;
+        encoder.set_repeat(gif::Repeat::Infinite).map_err(|e| err(&e))?;
+        let delay = (100 / frames_per_second.max(1)) as u16;
+        Ok(Self { encoder, path: path.to_path_buf(), width: width as u16, height: height as u16, delay })
+    }
+
+    pub fn frame(&mut self, rgb: &[u8]) -> Result<(), LocoError> {
+        let mut frame = gif::Frame::from_rgb_speed(self.width, self.height, rgb, 10);
+        frame.delay = self.delay;
+        self.encoder.write_frame(&frame).map_err(|e| LocoError::Io(self.path.display().to_string(), e.to_string()))
+    }
 }
 
 /// Commanded against actual velocity, one panel per axis; the trace is kept as CSV beside it.

@@ -2,6 +2,7 @@
 
 pub mod controller;
 pub mod dataset;
+pub mod episode;
 pub mod expert;
 pub mod pickle;
 pub mod walker;

@@ -6,8 +6,10 @@ use quadnav_env::{Ending, VecEnv};
 use quadnav_loco::eval::{eval_config, policy_env_config};
 use quadnav_loco::task::layout;
 use quadnav_rl::Policy;
+use quadnav_robots::RobotSim;
 use quadnav_world::Building;
 use quadnav_world::mjcf::{RenderSettings, world_mjcf};
+use quadnav_world::scene::yaw_of;
 
 use crate::NavError;
 
@@ -49,9 +51,20 @@ impl Walker {
 
     /// Base position (m) and heading (rad).
     pub fn pose(&self) -> ([f64; 3], f64) {
-        let sim = self.env.envs()[0].robot_sim();
-        let [w, x, y, z] = sim.base_quat();
-        (sim.base_pos(), (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z)))
+        let sim = self.robot_sim();
+        (sim.base_pos(), yaw_of(sim.base_quat()))
+    }
+
+    pub fn robot_sim(&self) -> &RobotSim {
+        self.env.envs()[0].robot_sim()
+    }
+
+    pub fn robot_sim_mut(&mut self) -> &mut RobotSim {
+        self.env.envs_mut()[0].robot_sim_mut()
+    }
+
+    pub fn robot(&self) -> &quadnav_robots::Robot {
+        self.env.envs()[0].robot()
     }
 
     /// The body's forward speed and turn rate limits: the policy's command range times its scale.

@@ -42,7 +42,7 @@ pub fn world_mjcf(building: &Building, render: RenderSettings) -> String {
     writeln!(
         s,
         r#"  <visual>
-    <global fovy="{VIEW_FOVY}" offwidth="48" offheight="48"/>
+    <global fovy="{VIEW_FOVY}" offwidth="640" offheight="480"/>
     <!-- The near plane is this fraction of the model's extent (the building's ~30 m): 1.5 cm,
          so the floor under a low camera is not clipped away. -->
     <quality shadowsize="{shadow}" offsamples="{}"/>

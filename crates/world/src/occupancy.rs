@@ -124,10 +124,38 @@ impl OccupancyGrid {
         dist
     }
 
-    /// A shortest free path (cell centres, m) between two points, if there is one.
+    /// The free cell nearest to a point, within `reach` (m): a robot that has drifted into an
+    /// inflated obstacle's margin still gets a path from where it can step back to.
+    pub fn nearest_free(&self, x: f64, y: f64, reach: f64) -> Option<usize> {
+        let cell = self.cell(x, y)?;
+        if !self.occupied[cell] {
+            return Some(cell);
+        }
+        let (c, r) = ((cell % self.cols) as isize, (cell / self.cols) as isize);
+        let n = (reach / self.resolution).ceil() as isize;
+        let mut best: Option<(isize, usize)> = None;
+        for dr in -n..=n {
+            for dc in -n..=n {
+                let (rr, cc) = (r + dr, c + dc);
+                if rr < 0 || cc < 0 || rr as usize >= self.rows || cc as usize >= self.cols {
+                    continue;
+                }
+                let candidate = rr as usize * self.cols + cc as usize;
+                let d = dr * dr + dc * dc;
+                if !self.occupied[candidate] && d <= n * n && best.is_none_or(|(bd, _)| d < bd) {
+                    best = Some((d, candidate));
+                }
+            }
+        }
+        best.map(|(_, cell)| cell)
+    }
+
+    /// A shortest free path (cell centres, m) between two points, if there is one; an end in an
+    /// obstacle's margin starts from the nearest free cell within half a metre.
     pub fn path(&self, from: [f64; 2], to: [f64; 2]) -> Option<Vec<[f64; 2]>> {
-        let dist = self.distances_from(to[0], to[1]);
-        let mut cell = self.cell(from[0], from[1])?;
+        let goal = self.centre(self.nearest_free(to[0], to[1], 0.5)?);
+        let dist = self.distances_from(goal[0], goal[1]);
+        let mut cell = self.nearest_free(from[0], from[1], 0.5)?;
         if !dist[cell].is_finite() {
             return None;
         }

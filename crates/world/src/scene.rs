@@ -25,29 +25,63 @@ pub enum WorldError {
 pub struct Scene {
     pub building: Building,
     pub robot: RobotSim,
-    camera_site: Option<usize>,
-    /// Used where the robot's file has no camera site: ahead of the trunk's origin (m).
-    camera_offset: f64,
+    camera: CameraMount,
     /// The floor geoms (not obstacles for collision counting).
     pub floor_geoms: Vec<usize>,
 }
 
-fn yaw_of(q: [f64; 4]) -> f64 {
+/// Where a robot's camera sits: its `front_camera` site (at the front of the trunk, so at the
+/// robot's own height), or, for a file without one, 0.25 m ahead of the trunk's origin.
+#[derive(Clone, Copy, Debug)]
+pub struct CameraMount {
+    site: Option<usize>,
+}
+
+/// Used where the robot's file has no camera site: ahead of the trunk's origin (m).
+const CAMERA_OFFSET: f64 = 0.25;
+
+impl CameraMount {
+    pub fn new(robot: &Robot, sim: &RobotSim) -> Self {
+        let model = sim.sim().model();
+        Self { site: robot.camera_site.as_deref().and_then(|name| model.name_to_id(MjtObjBase::mjOBJ_SITE, name)) }
+    }
+
+    /// The camera level, facing the trunk's heading.
+    pub fn pose(&self, sim: &RobotSim) -> CameraPose {
+        let yaw = yaw_of(sim.base_quat());
+        let eye = match self.site {
+            Some(site) => sim.sim().site_pos(site),
+            None => {
+                let b = sim.base_pos();
+                [b[0] + CAMERA_OFFSET * yaw.cos(), b[1] + CAMERA_OFFSET * yaw.sin(), b[2]]
+            }
+        };
+        CameraPose { eye, yaw }
+    }
+}
+
+/// The heading (rad about z) of a (w, x, y, z) quaternion.
+pub fn yaw_of(q: [f64; 4]) -> f64 {
     let [w, x, y, z] = q;
     (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
+/// The floor geoms of a model compiled with `world_mjcf`.
+pub fn floor_geoms(model: &quadnav_physics::MjModel) -> Vec<usize> {
+    (0..model.ffi().ngeom as usize)
+        .filter(|&g| {
+            model.id_to_name(MjtObjBase::mjOBJ_GEOM, g).is_some_and(|n| n.starts_with(&format!("{PREFIX}floor")))
+        })
+        .collect()
 }
 
 impl Scene {
     pub fn new(building: Building, robot: &Robot, render: RenderSettings) -> Result<Self, WorldError> {
         let model = robot.compile(&world_mjcf(&building, render))?;
-        let camera_site = robot.camera_site.as_deref().and_then(|name| model.id(MjtObjBase::mjOBJ_SITE, name));
-        let floor_geoms = (0..model.raw().ffi().ngeom as usize)
-            .filter(|&g| {
-                model.name(MjtObjBase::mjOBJ_GEOM, g).is_some_and(|n| n.starts_with(&format!("{PREFIX}floor")))
-            })
-            .collect();
+        let floor_geoms = floor_geoms(model.raw());
         let sim = RobotSim::new(robot, &model)?;
-        Ok(Self { building, robot: sim, camera_site, camera_offset: 0.25, floor_geoms })
+        let camera = CameraMount::new(robot, &sim);
+        Ok(Self { building, robot: sim, camera, floor_geoms })
     }
 
     /// Puts the robot standing at `xy` facing `yaw`.
@@ -55,18 +89,8 @@ impl Scene {
         self.robot.reset_standing(xy, yaw, 0.0);
     }
 
-    /// The camera at the front of the trunk (the robot's camera site, which its own height
-    /// sets), level, facing the trunk's heading.
     pub fn camera_pose(&self) -> CameraPose {
-        let yaw = yaw_of(self.robot.base_quat());
-        let eye = match self.camera_site {
-            Some(site) => self.robot.sim().site_pos(site),
-            None => {
-                let b = self.robot.base_pos();
-                [b[0] + self.camera_offset * yaw.cos(), b[1] + self.camera_offset * yaw.sin(), b[2]]
-            }
-        };
-        CameraPose { eye, yaw }
+        self.camera.pose(&self.robot)
     }
 }
 

@@ -1,0 +1,172 @@
+//! One navigation episode in the building: a planner choosing waypoints at 4 Hz, the waypoint
+//! controller and the locomotion policy at 50 Hz, MuJoCo at 200 Hz, with the paper's outcome
+//! measures and, if asked, videos.
+
+use std::path::{Path, PathBuf};
+
+use quadnav_loco::play::GifWriter;
+use quadnav_physics::render::Renderer;
+use quadnav_world::OccupancyGrid;
+use quadnav_world::scene::{CameraMount, floor_geoms};
+use quadnav_world::sensors::{CollisionCounter, Fisheye};
+use serde::Serialize;
+
+use crate::NavError;
+use crate::controller::WaypointController;
+use crate::walker::{POLICY_DT, Walker};
+
+/// Policy steps per planner step: 50 Hz / 12.5 = 4 Hz.
+pub const PLAN_EVERY: usize = 12;
+/// The waypoint the expert heads for: this far along its route (m).
+const LOOKAHEAD_M: f64 = 1.0;
+/// Stuck: less than this progress toward the goal (m) over the window (s).
+const STUCK_PROGRESS_M: f64 = 0.5;
+const STUCK_WINDOW_S: f64 = 20.0;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct EpisodeResult {
+    /// The paper's success: within 5 m of the goal at some point.
+    pub reached_5m: bool,
+    pub reached_1m: bool,
+    pub final_distance_m: f64,
+    pub seconds: f64,
+    pub collisions: usize,
+    pub fell: bool,
+    pub stuck: bool,
+    /// The base's track (m), one point per planner step.
+    pub path: Vec<[f64; 2]>,
+}
+
+/// Where to write the episode's videos: the robot's fisheye view (4 Hz) and a chase camera.
+pub struct Videos {
+    pub fisheye: PathBuf,
+    pub chase: PathBuf,
+}
+
+/// Drives the walker to `goal` with the expert planner (the shortest route on `grid`, replanned
+/// at every planner step) until it is within `stop_m` of the goal, falls, is stuck or runs out
+/// of `max_seconds` of simulated time.
+pub fn expert_episode(
+    walker: &mut Walker,
+    grid: &OccupancyGrid,
+    goal: [f64; 2],
+    stop_m: f64,
+    max_seconds: f64,
+    videos: Option<&Videos>,
+) -> Result<EpisodeResult, NavError> {
+    let (vx_max, wz_max) = walker.speed_range();
+    let mut controller = WaypointController::new(vx_max, wz_max);
+    let camera = CameraMount::new(walker.robot(), walker.robot_sim());
+    let feet = *walker.robot_sim().foot_geoms();
+    let floor = floor_geoms(walker.robot_sim().sim().model());
+    let mut collisions = CollisionCounter::new(walker.robot_sim().sim(), &feet, &floor);
+    let mut recording = match videos {
+        Some(v) => Some(Recording::new(walker, v)?),
+        None => None,
+    };
+    let distance = |p: [f64; 3]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
+    let mut result = EpisodeResult {
+        reached_5m: false,
+        reached_1m: false,
+        final_distance_m: distance(walker.pose().0),
+        seconds: 0.0,
+        collisions: 0,
+        fell: false,
+        stuck: false,
+        path: Vec::new(),
+    };
+    let mut waypoint = None;
+    let mut progress: Vec<f64> = Vec::new();
+    let steps = (max_seconds / POLICY_DT) as usize;
+    for step in 0..steps {
+        let (p, yaw) = walker.pose();
+        let d = distance(p);
+        result.final_distance_m = d;
+        result.reached_5m |= d <= 5.0;
+        result.reached_1m |= d <= 1.0;
+        if d <= stop_m {
+            break;
+        }
+        if step % PLAN_EVERY == 0 {
+            result.path.push([p[0], p[1]]);
+            progress.push(d);
+            let window = (STUCK_WINDOW_S / (PLAN_EVERY as f64 * POLICY_DT)) as usize;
+            if progress.len() > window && progress[progress.len() - 1 - window] - d < STUCK_PROGRESS_M {
+                result.stuck = true;
+                break;
+            }
+            waypoint = grid.path([p[0], p[1]], goal).map(|route| {
+                let ahead = ((LOOKAHEAD_M / grid.resolution) as usize).min(route.len() - 1);
+                route[ahead]
+            });
+            if let Some(r) = recording.as_mut() {
+                r.fisheye_frame(walker, &camera)?;
+            }
+        }
+        let command = match waypoint {
+            Some(w) => {
+                let (dx, dy) = (w[0] - p[0], w[1] - p[1]);
+                controller.command([dx * yaw.cos() + dy * yaw.sin(), -dx * yaw.sin() + dy * yaw.cos()], POLICY_DT)
+            }
+            None => [0.0; 3],
+        };
+        let ending = walker.step(command)?;
+        result.seconds = (step + 1) as f64 * POLICY_DT;
+        collisions.update(walker.robot_sim().sim());
+        if let Some(r) = recording.as_mut()
+            && step % CHASE_EVERY == 0
+        {
+            r.chase_frame(walker)?;
+        }
+        if ending.is_some() {
+            result.fell = true;
+            break;
+        }
+    }
+    result.collisions = collisions.count;
+    Ok(result)
+}
+
+/// Chase-camera frames every this many policy steps (10 per second).
+const CHASE_EVERY: usize = 5;
+const CHASE_SIZE: (u32, u32) = (320, 240);
+
+struct Recording {
+    fisheye: Fisheye,
+    fisheye_gif: GifWriter,
+    chase: Renderer,
+    chase_gif: GifWriter,
+}
+
+impl Recording {
+    fn new(walker: &Walker, videos: &Videos) -> Result<Self, NavError> {
+        let fisheye = Fisheye::paper(walker.robot_sim().sim())?;
+        let size = fisheye.size as u32;
+        Ok(Self {
+            fisheye_gif: GifWriter::create(&videos.fisheye, size, size, 4)?,
+            fisheye,
+            chase: Renderer::new(walker.robot_sim().sim(), CHASE_SIZE.0, CHASE_SIZE.1)?,
+            chase_gif: GifWriter::create(&videos.chase, CHASE_SIZE.0, CHASE_SIZE.1, 10)?,
+        })
+    }
+
+    fn fisheye_frame(&mut self, walker: &mut Walker, camera: &CameraMount) -> Result<(), NavError> {
+        let pose = camera.pose(walker.robot_sim());
+        let image = self.fisheye.render(walker.robot_sim_mut().sim_mut(), pose)?;
+        Ok(self.fisheye_gif.frame(image.as_raw())?)
+    }
+
+    fn chase_frame(&mut self, walker: &mut Walker) -> Result<(), NavError> {
+        let sim = walker.robot_sim_mut();
+        let body = sim.base_body();
+        // From behind: a MuJoCo camera at azimuth a looks along a.
+        let yaw = quadnav_world::scene::yaw_of(sim.base_quat());
+        let rgb = self.chase.chase(sim.sim_mut(), body, 1.6, yaw.to_degrees(), -20.0)?;
+        Ok(self.chase_gif.frame(&rgb)?)
+    }
+}
+
+/// `videos` in `dir` named after `name`.
+pub fn videos_in(dir: &Path, name: &str) -> Videos {
+    Videos { fisheye: dir.join(format!("{name}_fisheye.gif")), chase: dir.join(format!("{name}_chase.gif")) }
+}
