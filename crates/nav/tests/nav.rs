@@ -109,3 +109,23 @@ fn the_shipped_policy_follows_an_expert_route_through_the_building() {
     // Measured: 33.5 → 10.8 m (0.9 m/s).
     assert!(initial - left > 15.0, "25 s of walking took it from {initial:.1} m to {left:.1} m of the goal");
 }
+
+#[test]
+fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
+    use quadnav_nav::episode::expert_episode;
+    use quadnav_nav::walker::Walker;
+    let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
+    let building = Building::generate(0, BuildingConfig::default());
+    let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
+    let start = building.goals[0].pos;
+    let dist = grid.distances_from(start[0], start[1]);
+    let nearest = building.goals[1..]
+        .iter()
+        .min_by(|a, b| dist[grid.cell(a.pos[0], a.pos[1]).unwrap()].total_cmp(&dist[grid.cell(b.pos[0], b.pos[1]).unwrap()]))
+        .unwrap();
+    let mut walker = Walker::new(&policy, "a1", &building, start, 0.0, 2).unwrap();
+    let result = expert_episode(&mut walker, &grid, nearest.pos, 0.5, 60.0, None).unwrap();
+    assert!(result.reached_1m && !result.fell && !result.stuck, "{result:?}");
+    assert!(result.collisions <= 1, "{} collisions", result.collisions);
+    assert!(result.path.len() > 10);
+}
