@@ -14,6 +14,6 @@ for robot in go2 a1 assets/robots/menagerie/unitree_go2.xml assets/robots/menage
   name=$(basename "$robot" .xml)
   "$quadnav" loco eval --policy "$policy" --robot "$robot" --terrain all --episodes "$episodes" --seed 12345 \
     --json "$out/loco_$name.json" --markdown "$out/loco_$name.md"
-  "$quadnav" loco play --policy "$policy" --robot "$robot" --terrain rough --command 0.6,0,0.3 --seconds 8 \
+  "$quadnav" loco play --policy "$policy" --robot "$robot" --terrain rough --command 0.6,0,0.3 --seconds 4 \
     --out "$out/walk_$name.gif"
 done

@@ -30,7 +30,7 @@ const NOMAD_REFERENCE: &str = "crates/planner/tests/fixtures/nomad_io.safetensor
 const STILL_MISSING: &str = "\
 - the full locomotion evaluation of paper Table 3 meeting its targets on stairs and boxes (issue 5)
 - planner training on images from our buildings (issue 8)
-- the closed navigation loop and paper Table 4 (issue 9)
+- NoMaD in the navigation loop instead of the expert planner, and paper Table 4 (issue 9)
 ";
 
 pub fn run(out: &Path) -> Result<()> {
