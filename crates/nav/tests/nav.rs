@@ -121,7 +121,9 @@ fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
     let dist = grid.distances_from(start[0], start[1]);
     let nearest = building.goals[1..]
         .iter()
-        .min_by(|a, b| dist[grid.cell(a.pos[0], a.pos[1]).unwrap()].total_cmp(&dist[grid.cell(b.pos[0], b.pos[1]).unwrap()]))
+        .min_by(|a, b| {
+            dist[grid.cell(a.pos[0], a.pos[1]).unwrap()].total_cmp(&dist[grid.cell(b.pos[0], b.pos[1]).unwrap()])
+        })
         .unwrap();
     let mut walker = Walker::new(&policy, "a1", &building, start, 0.0, 2).unwrap();
     let result = expert_episode(&mut walker, &grid, nearest.pos, 0.5, 60.0, None).unwrap();

@@ -131,10 +131,25 @@ impl CustomOp3 for DepthwiseGrad {
         let (pad_top, _) = same_padding(h, k, s);
         let (pad_left, _) = same_padding(w, k, s);
         let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
-        // The input position of padded coordinates, if inside the image.
-        let inside = |py: usize, px: usize| {
-            let (iy, ix) = (py.checked_sub(pad_top)?, px.checked_sub(pad_left)?);
-            (iy < h && ix < w).then_some(iy * w + ix)
+        // Calls f(input index, output index, filter index) for every filter tap of a plane that
+        // lands inside the image (the gradients' common loop).
+        let taps = |mut f: Box<dyn FnMut(usize, usize, usize) + '_>| {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let (Some(iy), Some(ix)) =
+                                ((oy * s + ky).checked_sub(pad_top), (ox * s + kx).checked_sub(pad_left))
+                            else {
+                                continue;
+                            };
+                            if iy < h && ix < w {
+                                f(iy * w + ix, oy * ow + ox, ky * k + kx);
+                            }
+                        }
+                    }
+                }
+            }
         };
         match self.wanted {
             Wanted::Input => {
@@ -142,18 +157,7 @@ impl CustomOp3 for DepthwiseGrad {
                 out.par_chunks_mut(h * w).enumerate().for_each(|(plane, gx)| {
                     let filter = &weights[(plane % c) * k * k..(plane % c + 1) * k * k];
                     let g = &grad[plane * oh * ow..(plane + 1) * oh * ow];
-                    for oy in 0..oh {
-                        for ox in 0..ow {
-                            let go = g[oy * ow + ox];
-                            for ky in 0..k {
-                                for kx in 0..k {
-                                    if let Some(i) = inside(oy * s + ky, ox * s + kx) {
-                                        gx[i] += filter[ky * k + kx] * go;
-                                    }
-                                }
-                            }
-                        }
-                    }
+                    taps(Box::new(|i, o, t| gx[i] += filter[t] * g[o]));
                 });
                 Ok((CpuStorage::F32(out), Shape::from((b, c, h, w))))
             }
@@ -164,18 +168,7 @@ impl CustomOp3 for DepthwiseGrad {
                         let xs = &x[plane * h * w..(plane + 1) * h * w];
                         let g = &grad[plane * oh * ow..(plane + 1) * oh * ow];
                         let mut gw = vec![0f32; k * k];
-                        for oy in 0..oh {
-                            for ox in 0..ow {
-                                let go = g[oy * ow + ox];
-                                for ky in 0..k {
-                                    for kx in 0..k {
-                                        if let Some(i) = inside(oy * s + ky, ox * s + kx) {
-                                            gw[ky * k + kx] += xs[i] * go;
-                                        }
-                                    }
-                                }
-                            }
-                        }
+                        taps(Box::new(|i, o, t| gw[t] += xs[i] * g[o]));
                         gw
                     })
                     .collect();
