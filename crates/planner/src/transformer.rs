@@ -2,7 +2,37 @@
 //! its parameter names (`self_attn.in_proj_weight`, `linear1`, `norm1`, …).
 
 use candle_core::{D, Result, Tensor};
-use candle_nn::{LayerNorm, Linear, Module, VarBuilder};
+use candle_nn::{Linear, Module, VarBuilder};
+
+/// LayerNorm (ε 1e-5). candle's fused kernels for layer norm and softmax have no backward pass,
+/// so where gradients are wanted (the input or the parameters are tracked) the composed,
+/// differentiable forms run instead.
+struct LayerNorm {
+    weight: Tensor,
+    bias: Tensor,
+}
+
+impl LayerNorm {
+    fn new(width: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self { weight: vb.get(width, "weight")?, bias: vb.get(width, "bias")? })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if x.track_op() || self.weight.track_op() {
+            candle_nn::ops::layer_norm_slow(x, &self.weight, &self.bias, 1e-5)
+        } else {
+            candle_nn::ops::layer_norm(&x.contiguous()?, &self.weight, &self.bias, 1e-5)
+        }
+    }
+}
+
+fn softmax(logits: &Tensor) -> Result<Tensor> {
+    if logits.track_op() {
+        candle_nn::ops::softmax(logits, D::Minus1)
+    } else {
+        candle_nn::ops::softmax_last_dim(logits)
+    }
+}
 
 pub struct EncoderLayer {
     in_proj: Linear,
@@ -24,8 +54,8 @@ impl EncoderLayer {
             out_proj: candle_nn::linear(width, width, attn.pp("out_proj"))?,
             linear1: candle_nn::linear(width, feedforward, vb.pp("linear1"))?,
             linear2: candle_nn::linear(feedforward, width, vb.pp("linear2"))?,
-            norm1: candle_nn::layer_norm(width, 1e-5, vb.pp("norm1"))?,
-            norm2: candle_nn::layer_norm(width, 1e-5, vb.pp("norm2"))?,
+            norm1: LayerNorm::new(width, vb.pp("norm1"))?,
+            norm2: LayerNorm::new(width, vb.pp("norm2"))?,
             heads,
         })
     }
@@ -44,7 +74,7 @@ impl EncoderLayer {
         if let Some(bias) = key_bias {
             logits = logits.broadcast_add(&bias.reshape((b, 1, 1, t))?)?;
         }
-        let attention = candle_nn::ops::softmax_last_dim(&logits)?.matmul(&v)?;
+        let attention = softmax(&logits)?.matmul(&v)?;
         let attention = attention.transpose(1, 2)?.reshape((b, t, width))?;
         let x = (x + self.out_proj.forward(&attention)?)?;
         let feedforward = self.linear2.forward(&self.linear1.forward(&self.norm2.forward(&x)?)?.gelu_erf()?)?;

@@ -85,6 +85,39 @@ impl ResidualBlock {
     }
 }
 
+/// Diffusion Policy's `Upsample1d`: a transposed convolution (kernel 4, stride 2, padding 1)
+/// that doubles the horizon. candle's transposed convolution has no backward pass, so when
+/// gradients are wanted it runs as what it equals: the input with a zero between samples,
+/// padded by k − 1 − p, through an ordinary convolution with the kernel transposed and flipped.
+struct Upsample {
+    weight: Tensor,
+    bias: Tensor,
+}
+
+const UPSAMPLE_KERNEL: usize = 4;
+
+impl Upsample {
+    fn new(channels: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self { weight: vb.get((channels, channels, UPSAMPLE_KERNEL), "weight")?, bias: vb.get(channels, "bias")? })
+    }
+}
+
+impl Module for Upsample {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let bias = self.bias.reshape((1, (), 1))?;
+        if !(x.track_op() || self.weight.track_op()) {
+            let config = ConvTranspose1dConfig { padding: 1, stride: 2, ..Default::default() };
+            return x.conv_transpose1d(&self.weight, config.padding, 0, config.stride, 1, 1)?.broadcast_add(&bias);
+        }
+        let (b, c, t) = x.dims3()?;
+        let dilated = Tensor::stack(&[x, &x.zeros_like()?], 3)?.reshape((b, c, 2 * t))?.narrow(2, 0, 2 * t - 1)?;
+        let padded = dilated.pad_with_zeros(2, UPSAMPLE_KERNEL - 2, UPSAMPLE_KERNEL - 2)?;
+        let flip = Tensor::new(&[3u32, 2, 1, 0], x.device())?;
+        let kernel = self.weight.transpose(0, 1)?.contiguous()?.index_select(&flip, 2)?;
+        padded.conv1d(&kernel, 0, 1, 1, 1)?.broadcast_add(&bias)
+    }
+}
+
 /// One resolution level: two residual blocks and an optional resampling convolution.
 struct Level {
     first: ResidualBlock,
@@ -133,8 +166,7 @@ impl ConditionalUnet1d {
         let mut up = Vec::new();
         for (i, &(inputs, outputs)) in pairs[1..].iter().rev().enumerate() {
             let vb = vb.pp(format!("up_modules.{i}"));
-            let config = ConvTranspose1dConfig { padding: 1, stride: 2, ..Default::default() };
-            let upsample = candle_nn::conv_transpose1d(inputs, inputs, 4, config, vb.pp("2.conv"))?;
+            let upsample = Upsample::new(inputs, vb.pp("2.conv"))?;
             up.push(Level {
                 first: ResidualBlock::new(outputs * 2, inputs, cond_dim, c, vb.pp("0"))?,
                 second: ResidualBlock::new(inputs, inputs, cond_dim, c, vb.pp("1"))?,

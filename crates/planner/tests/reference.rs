@@ -97,3 +97,54 @@ fn streaming_plans_equal_plans_from_scratch_and_exploring_has_no_distance() {
     let exploring = model.plan(&frames[..1], None, 3, &mut rand_chacha::ChaCha8Rng::seed_from_u64(2)).unwrap();
     assert!(exploring.distance.is_none() && exploring.waypoints.len() == 3);
 }
+
+#[test]
+fn gradients_reach_every_parameter_of_the_forward_pass() {
+    use candle_core::{DType, Device, Tensor, Var};
+    use candle_nn::{VarBuilder, VarMap};
+    // The reference weights as trainable variables.
+    let varmap = VarMap::new();
+    {
+        let mut data = varmap.data().lock().unwrap();
+        for (name, tensor) in read_weights(&fixture("nomad_weights_f16.safetensors")).unwrap() {
+            data.insert(name, Var::from_tensor(&tensor).unwrap());
+        }
+    }
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let model = Nomad::new(quadnav_planner::NomadConfig::default(), vb).unwrap();
+    let io = candle_core::safetensors::load(fixture("nomad_io.safetensors"), &Device::Cpu).unwrap();
+    let encoding = model.encode(&io["obs_img"], &io["goal_img"], &[false, true]).unwrap();
+    let steps = Tensor::new(&[4u32, 4], &Device::Cpu).unwrap();
+    let noise = model.predict_noise(&io["unet_sample"], &steps, &encoding).unwrap();
+    // The differentiable paths (composed layer norm, softmax and GroupNorm, the transposed
+    // convolution as an ordinary one) compute what the fast ones do.
+    let close = |ours: &Tensor, name: &str| {
+        let reference = &io[name];
+        let diff = (ours - reference).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        let scale = reference.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(diff < 1e-4 * scale, "{name}: {diff} of {scale}");
+    };
+    close(&encoding, "vision_encoding");
+    close(&noise, "unet_noise_pred_t4");
+    let loss = (noise.sqr().unwrap().mean_all().unwrap()
+        + model.distance(&encoding).unwrap().sqr().unwrap().mean_all().unwrap())
+    .unwrap();
+    let grads = loss.backward().unwrap();
+    let data = varmap.data().lock().unwrap();
+    // Everything but what the forward pass never uses (the classifiers, the template layer).
+    let unused = |name: &str| name.contains("._fc.") || name.contains(".sa_layer.");
+    let mut missing = Vec::new();
+    for (name, var) in data.iter().filter(|(n, _)| !unused(n)) {
+        match grads.get(var.as_tensor()) {
+            Some(g) if g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0 => {}
+            _ => missing.push(name.clone()),
+        }
+    }
+    missing.sort();
+    assert!(
+        missing.is_empty(),
+        "no gradient for {} parameters, e.g. {:?}",
+        missing.len(),
+        &missing[..missing.len().min(8)]
+    );
+}
