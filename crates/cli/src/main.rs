@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod demo;
 mod loco;
+mod nav;
 mod planner;
 mod robot;
 mod world;
@@ -43,6 +44,11 @@ enum Command {
     Loco {
         #[command(subcommand)]
         command: loco::LocoCommand,
+    },
+    /// Navigate the building: the navigation protocol of paper Table 4.
+    Nav {
+        #[command(subcommand)]
+        command: nav::NavCommand,
     },
     /// Plan waypoints with NoMaD; verify and convert its weights.
     Planner {
@@ -101,6 +107,7 @@ fn main() -> ExitCode {
         Command::Demo { out } => demo::run(&out),
         Command::Robot { command } => robot::run(command),
         Command::Loco { command } => loco::run(command),
+        Command::Nav { command } => nav::run(command),
         Command::Planner { command } => planner::run(command),
         Command::World { command } => world::run(command),
         Command::Bench { command } => bench::run(command),

@@ -3,6 +3,7 @@
 pub mod controller;
 pub mod dataset;
 pub mod episode;
+pub mod evaluate;
 pub mod expert;
 pub mod pickle;
 pub mod walker;

@@ -131,3 +131,14 @@ fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
     assert!(result.collisions <= 1, "{} collisions", result.collisions);
     assert!(result.path.len() > 10);
 }
+
+#[test]
+fn the_navigation_protocol_reports_the_papers_measures() {
+    let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
+    let result = quadnav_nav::evaluate::evaluate_expert(&policy, "go2", 2, 1, 1000).unwrap();
+    assert_eq!(result.episodes, 2);
+    assert!(result.records.iter().all(|r| r.result.seconds <= quadnav_nav::evaluate::TIME_LIMIT_S + 0.02));
+    assert!(result.success_rate >= result.success_rate_1m && (0.0..=1.0).contains(&result.success_rate));
+    let md = quadnav_nav::evaluate::markdown(&[result]);
+    assert!(md.contains("55.4 %") && md.contains("1.46"), "the paper's row: {md}");
+}

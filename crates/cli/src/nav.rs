@@ -1,0 +1,61 @@
+//! `quadnav nav …`: the navigation stack in the building.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+use quadnav_nav::evaluate::{evaluate_expert, markdown};
+
+#[derive(Subcommand)]
+pub enum NavCommand {
+    /// The paper's navigation protocol (Table 4) with the expert planner (the shortest route on
+    /// the occupancy grid; NoMaD takes its place once trained): success within 5 m and 1 m,
+    /// collisions per episode, falls, stuck.
+    Eval {
+        #[arg(long, default_value = "assets/policies/loco.safetensors")]
+        policy: PathBuf,
+        /// random (a body from the paper's ranges per episode), go2, a1 or a robot file
+        #[arg(long, default_value = "random")]
+        robot: String,
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        /// Buildings seed, seed + 1, …
+        #[arg(long, default_value_t = 1000)]
+        seed: u64,
+        #[arg(long, default_value_t = 5)]
+        buildings: usize,
+        /// Write the result (with every episode) as JSON to a file, or `-` for standard output
+        #[arg(long)]
+        json: Option<String>,
+        #[arg(long)]
+        markdown: Option<PathBuf>,
+    },
+}
+
+pub fn run(command: NavCommand) -> Result<()> {
+    match command {
+        NavCommand::Eval { policy, robot, episodes, seed, buildings, json, markdown: md } => {
+            let result = evaluate_expert(&policy, &robot, episodes, buildings, seed)?;
+            println!(
+                "{} planner, {}: success {:.1} % (1 m: {:.1} %), {:.2} collisions per episode, {} falls, {} stuck, {} episodes in {:.0} s",
+                result.planner,
+                result.robot,
+                100.0 * result.success_rate,
+                100.0 * result.success_rate_1m,
+                result.collision_rate,
+                result.falls,
+                result.stuck,
+                result.episodes,
+                result.wall_seconds
+            );
+            if let Some(dest) = json {
+                crate::write_json(&dest, &serde_json::to_value(&result)?)?;
+            }
+            if let Some(path) = md {
+                std::fs::write(&path, markdown(std::slice::from_ref(&result)))
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+            }
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,116 @@
+//! The paper's navigation protocol (Table 4): a body drawn from the training distribution, a
+//! start drawn on the building's grid, a goal from the six locations, success within 5 m
+//! (and 1 m), failure after 5 simulated minutes, a fall or being stuck, collisions per episode.
+
+use std::path::Path;
+
+use quadnav_world::{Building, BuildingConfig, OccupancyGrid};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::NavError;
+use crate::episode::{EpisodeResult, expert_episode};
+use crate::walker::Walker;
+
+/// The paper's time limit (s).
+pub const TIME_LIMIT_S: f64 = 300.0;
+/// Paper Table 4: success rate and collisions per episode.
+pub const PAPER: (f64, f64) = (0.554, 1.46);
+
+#[derive(Clone, Debug, Serialize)]
+pub struct EpisodeRecord {
+    pub building_seed: u64,
+    pub robot: String,
+    pub goal: String,
+    pub start: [f64; 2],
+    pub result: EpisodeResult,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct NavEvaluation {
+    pub planner: String,
+    pub robot: String,
+    pub episodes: usize,
+    pub success_rate: f64,
+    pub success_rate_1m: f64,
+    pub collision_rate: f64,
+    pub falls: usize,
+    pub stuck: usize,
+    pub mean_seconds: f64,
+    pub wall_seconds: f64,
+    pub records: Vec<EpisodeRecord>,
+}
+
+/// `episodes` episodes with the expert planner in buildings `seed`, `seed + 1`, … (`buildings`
+/// of them), in parallel. `robot`: `random` (a body drawn per episode) or a robot name or file.
+pub fn evaluate_expert(
+    policy: &Path,
+    robot: &str,
+    episodes: usize,
+    buildings: usize,
+    seed: u64,
+) -> Result<NavEvaluation, NavError> {
+    let started = std::time::Instant::now();
+    let worlds: Vec<(Building, OccupancyGrid)> = (0..buildings.max(1))
+        .map(|i| {
+            let building = Building::generate(seed + i as u64, BuildingConfig::default());
+            let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
+            (building, grid)
+        })
+        .collect();
+    let records = (0..episodes)
+        .into_par_iter()
+        .map(|e| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (e as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            let (building, grid) = &worlds[e % worlds.len()];
+            let name = if robot == "random" { format!("seed:{}", rng.random::<u64>()) } else { robot.to_string() };
+            let goal = &building.goals[rng.random_range(0..building.goals.len())];
+            let starts = grid.connected_cells(goal.pos);
+            let start = grid.centre(starts[rng.random_range(0..starts.len())]);
+            let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+            let mut walker = Walker::new(policy, &name, building, start, yaw, e as u64)?;
+            let result = expert_episode(&mut walker, grid, goal.pos, 1.0, TIME_LIMIT_S, None)?;
+            Ok(EpisodeRecord { building_seed: building.seed, robot: name, goal: goal.name.clone(), start, result })
+        })
+        .collect::<Result<Vec<_>, NavError>>()?;
+    let n = records.len().max(1) as f64;
+    let count = |f: &dyn Fn(&EpisodeResult) -> bool| records.iter().filter(|r| f(&r.result)).count();
+    Ok(NavEvaluation {
+        planner: "expert".into(),
+        robot: robot.into(),
+        episodes: records.len(),
+        success_rate: count(&|r| r.reached_5m) as f64 / n,
+        success_rate_1m: count(&|r| r.reached_1m) as f64 / n,
+        collision_rate: records.iter().map(|r| r.result.collisions as f64).sum::<f64>() / n,
+        falls: count(&|r| r.fell),
+        stuck: count(&|r| r.stuck),
+        mean_seconds: records.iter().map(|r| r.result.seconds).sum::<f64>() / n,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        records,
+    })
+}
+
+/// The paper's row beside ours.
+pub fn markdown(results: &[NavEvaluation]) -> String {
+    let mut md = String::from(
+        "| planner | robot | episodes | SR (5 m) | SR (1 m) | CR | falls | stuck | mean time (s) |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in results {
+        md += &format!(
+            "| {} | {} | {} | {:.1} % | {:.1} % | {:.2} | {} | {} | {:.0} |\n",
+            r.planner,
+            r.robot,
+            r.episodes,
+            100.0 * r.success_rate,
+            100.0 * r.success_rate_1m,
+            r.collision_rate,
+            r.falls,
+            r.stuck,
+            r.mean_seconds
+        );
+    }
+    md += &format!("| paper (NoMaD) | random | 100 | {:.1} % | – | {:.2} | – | – | – |\n", 100.0 * PAPER.0, PAPER.1);
+    md
+}
