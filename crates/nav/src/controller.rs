@@ -40,6 +40,12 @@ impl WaypointController {
     }
 }
 
+/// A point of the world's floor (m) in the frame of a robot at `position` facing `yaw`.
+pub fn to_robot_frame(point: [f64; 2], position: [f64; 2], yaw: f64) -> [f64; 2] {
+    let (dx, dy) = (point[0] - position[0], point[1] - position[1]);
+    [dx * yaw.cos() + dy * yaw.sin(), -dx * yaw.sin() + dy * yaw.cos()]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -12,7 +12,7 @@ use quadnav_world::sensors::{CollisionCounter, Fisheye};
 use serde::Serialize;
 
 use crate::NavError;
-use crate::controller::WaypointController;
+use crate::controller::{WaypointController, to_robot_frame};
 use crate::walker::{POLICY_DT, Walker};
 
 /// Policy steps per planner step: 50 Hz / 12.5 = 4 Hz.
@@ -104,10 +104,7 @@ pub fn expert_episode(
             }
         }
         let command = match waypoint {
-            Some(w) => {
-                let (dx, dy) = (w[0] - p[0], w[1] - p[1]);
-                controller.command([dx * yaw.cos() + dy * yaw.sin(), -dx * yaw.sin() + dy * yaw.cos()], POLICY_DT)
-            }
+            Some(w) => controller.command(to_robot_frame(w, [p[0], p[1]], yaw), POLICY_DT),
             None => [0.0; 3],
         };
         let ending = walker.step(command)?;
@@ -160,7 +157,7 @@ impl Recording {
         let sim = walker.robot_sim_mut();
         let body = sim.base_body();
         // From behind: a MuJoCo camera at azimuth a looks along a.
-        let yaw = quadnav_world::scene::yaw_of(sim.base_quat());
+        let yaw = quadnav_physics::math::heading(sim.base_quat());
         let rgb = self.chase.chase(sim.sim_mut(), body, 1.6, yaw.to_degrees(), -20.0)?;
         Ok(self.chase_gif.frame(&rgb)?)
     }

@@ -5,11 +5,11 @@ use std::path::Path;
 use quadnav_env::{Ending, VecEnv};
 use quadnav_loco::eval::{eval_config, policy_env_config};
 use quadnav_loco::task::layout;
+use quadnav_physics::math::heading;
 use quadnav_rl::Policy;
 use quadnav_robots::RobotSim;
 use quadnav_world::Building;
 use quadnav_world::mjcf::{RenderSettings, world_mjcf};
-use quadnav_world::scene::yaw_of;
 
 use crate::NavError;
 
@@ -52,7 +52,7 @@ impl Walker {
     /// Base position (m) and heading (rad).
     pub fn pose(&self) -> ([f64; 3], f64) {
         let sim = self.robot_sim();
-        (sim.base_pos(), yaw_of(sim.base_quat()))
+        (sim.base_pos(), heading(sim.base_quat()))
     }
 
     pub fn robot_sim(&self) -> &RobotSim {

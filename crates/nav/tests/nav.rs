@@ -77,36 +77,18 @@ fn collection_writes_nomad_layout_and_resumes() {
 
 #[test]
 fn the_shipped_policy_follows_an_expert_route_through_the_building() {
-    use quadnav_nav::controller::WaypointController;
-    use quadnav_nav::walker::{POLICY_DT, Walker};
+    use quadnav_nav::episode::expert_episode;
+    use quadnav_nav::walker::Walker;
     let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
     let building = Building::generate(2, BuildingConfig::default());
     let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
     let (start, goal) = (building.goals[0].pos, building.goals[1].pos);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-    let path = route(&grid, start, goal, 0.25, 0.0, &mut rng).unwrap();
-    let mut walker = Walker::new(&policy, "go2", &building, start, path.yaws[0], 1).unwrap();
-    let (vx_max, wz_max) = walker.speed_range();
-    let mut controller = WaypointController::new(vx_max, wz_max);
-    let remaining = |p: [f64; 3]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
-    let initial = remaining(walker.pose().0);
-    for _ in 0..(25.0 / POLICY_DT) as usize {
-        let (p, yaw) = walker.pose();
-        // Head for the route point a metre beyond the nearest one.
-        let nearest = (0..path.positions.len())
-            .min_by(|&a, &b| {
-                let d = |i: usize| (path.positions[i][0] - p[0]).hypot(path.positions[i][1] - p[1]);
-                d(a).total_cmp(&d(b))
-            })
-            .unwrap();
-        let target = path.positions[(nearest + 4).min(path.positions.len() - 1)];
-        let (dx, dy) = (target[0] - p[0], target[1] - p[1]);
-        let local = [dx * yaw.cos() + dy * yaw.sin(), -dx * yaw.sin() + dy * yaw.cos()];
-        let command = controller.command(local, POLICY_DT);
-        assert!(walker.step(command).unwrap().is_none(), "the robot fell at {p:?}");
-    }
-    let left = remaining(walker.pose().0);
-    // Measured: 33.5 → 10.8 m (0.9 m/s).
+    let initial = (start[0] - goal[0]).hypot(start[1] - goal[1]);
+    let mut walker = Walker::new(&policy, "go2", &building, start, 0.0, 1).unwrap();
+    let result = expert_episode(&mut walker, &grid, goal, 0.5, 25.0, None).unwrap();
+    assert!(!result.fell, "the robot fell: {result:?}");
+    // Measured: 33.5 → 12.8 m (0.8 m/s, turning from a start facing +x).
+    let left = result.final_distance_m;
     assert!(initial - left > 15.0, "25 s of walking took it from {initial:.1} m to {left:.1} m of the goal");
 }
 

@@ -28,6 +28,12 @@ pub fn tilt(q: Quat) -> f64 {
     (-g[2]).clamp(-1.0, 1.0).acos()
 }
 
+/// The heading (rotation about the world's z axis, radians) of a (w, x, y, z) quaternion.
+pub fn heading(q: Quat) -> f64 {
+    let [w, x, y, z] = q;
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
 pub fn cross(a: Vec3, b: Vec3) -> Vec3 {
     [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }

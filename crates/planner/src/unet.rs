@@ -3,7 +3,7 @@
 //! embedding and a global condition, two downsamplings and two upsamplings.
 
 use candle_core::{D, Result, Tensor};
-use candle_nn::{Conv1d, Conv1dConfig, ConvTranspose1dConfig, Linear, Module, VarBuilder};
+use candle_nn::{Conv1d, Conv1dConfig, Linear, Module, VarBuilder};
 
 use crate::norm::{Activation, GroupNormAct, mish};
 
@@ -106,8 +106,8 @@ impl Module for Upsample {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let bias = self.bias.reshape((1, (), 1))?;
         if !(x.track_op() || self.weight.track_op()) {
-            let config = ConvTranspose1dConfig { padding: 1, stride: 2, ..Default::default() };
-            return x.conv_transpose1d(&self.weight, config.padding, 0, config.stride, 1, 1)?.broadcast_add(&bias);
+            // Padding 1, no output padding, stride 2, dilation 1, one group.
+            return x.conv_transpose1d(&self.weight, 1, 0, 2, 1, 1)?.broadcast_add(&bias);
         }
         let (b, c, t) = x.dims3()?;
         let dilated = Tensor::stack(&[x, &x.zeros_like()?], 3)?.reshape((b, c, 2 * t))?.narrow(2, 0, 2 * t - 1)?;

@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use quadnav_physics::MjtObjBase;
+use quadnav_physics::math::heading;
 use quadnav_robots::{Robot, RobotError, RobotSim};
 
 use crate::layout::Building;
@@ -48,7 +49,7 @@ impl CameraMount {
 
     /// The camera level, facing the trunk's heading.
     pub fn pose(&self, sim: &RobotSim) -> CameraPose {
-        let yaw = yaw_of(sim.base_quat());
+        let yaw = heading(sim.base_quat());
         let eye = match self.site {
             Some(site) => sim.sim().site_pos(site),
             None => {
@@ -58,12 +59,6 @@ impl CameraMount {
         };
         CameraPose { eye, yaw }
     }
-}
-
-/// The heading (rad about z) of a (w, x, y, z) quaternion.
-pub fn yaw_of(q: [f64; 4]) -> f64 {
-    let [w, x, y, z] = q;
-    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
 }
 
 /// The floor geoms of a model compiled with `world_mjcf`.

@@ -39,11 +39,7 @@ fn face_basis(a: f64, e: f64) -> [[f64; 3]; 3] {
     let (a, e) = (a.to_radians(), e.to_radians());
     let forward = [e.cos() * a.cos(), e.cos() * a.sin(), e.sin()];
     let up = [-e.sin() * a.cos(), -e.sin() * a.sin(), e.cos()];
-    let right = [
-        forward[1] * up[2] - forward[2] * up[1],
-        forward[2] * up[0] - forward[0] * up[2],
-        forward[0] * up[1] - forward[1] * up[0],
-    ];
+    let right = quadnav_physics::math::cross(forward, up);
     [forward, right, up]
 }
 
