@@ -48,6 +48,18 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 10)]
         runs: usize,
     },
+    /// NoMaD training steps (forward, backward, AdamW, EMA) on random batches: samples per
+    /// second for the authors' configuration (`full`) or the narrower one we train (`cpu`).
+    PlannerTrain {
+        #[arg(long)]
+        json: bool,
+        #[arg(long, default_value = "cpu")]
+        config: String,
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        #[arg(long, default_value_t = 5)]
+        steps: usize,
+    },
     /// The robot's senses in the default building, on one core: a 96 × 96 170° fisheye frame
     /// (five 48-pixel pinhole renders resampled) and a 16 × 10 depth scan.
     Camera {
@@ -173,6 +185,33 @@ pub fn run(command: BenchCommand) -> Result<()> {
                 "ms_encoders": encode_ms,
                 "ms_denoising": denoise_ms,
                 "samples": samples,
+                "threads": rayon::current_num_threads(),
+            });
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        }
+        BenchCommand::PlannerTrain { json: _, config, batch, steps } => {
+            let model_config = crate::planner::model_config(&config)?;
+            let train = quadnav_planner::train::TrainConfig { batch_size: batch, ..Default::default() };
+            let mut trainer = quadnav_planner::train::Trainer::new(model_config.clone(), train, None)?;
+            let cpu = &candle_core::Device::Cpu;
+            let size = model_config.image_size;
+            let frames = model_config.context + 1;
+            let batch_data = quadnav_planner::data::Batch {
+                context: candle_core::Tensor::randn(0f32, 1.0, (batch, 3 * frames, size, size), cpu)?,
+                goal: candle_core::Tensor::randn(0f32, 1.0, (batch, 3, size, size), cpu)?,
+                distance: candle_core::Tensor::ones((batch, 1), candle_core::DType::F32, cpu)?,
+                actions: candle_core::Tensor::rand(-1f32, 1.0, (batch, model_config.horizon, 2), cpu)?,
+                action_mask: candle_core::Tensor::ones(batch, candle_core::DType::F32, cpu)?,
+                goal_masked: (0..batch).map(|i| i % 2 == 0).collect(),
+            };
+            trainer.step(&batch_data)?;
+            let ms = median_ms(steps, || Ok(trainer.step(&batch_data).map(|_| ())?))?;
+            let report = json!({
+                "config": config,
+                "parameters": trainer.parameters(),
+                "batch": batch,
+                "ms_per_step": ms,
+                "samples_per_s": (batch as f64 / ms * 1000.0 * 10.0).round() / 10.0,
                 "threads": rayon::current_num_threads(),
             });
             println!("{}", serde_json::to_string_pretty(&report)?);

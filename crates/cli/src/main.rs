@@ -94,6 +94,15 @@ fn rerun_with_thread_count() -> Option<ExitCode> {
     if let Some(name) = args.next() {
         std::os::unix::process::CommandExt::arg0(&mut command, name);
     }
+    let args: Vec<std::ffi::OsString> = args.collect();
+    // candle's own worker pool spins waiting for its threads while rayon's run the planner's
+    // parallel jobs; in training, where every pass is spread over jobs, leaving the parallelism
+    // to rayon alone is 1.2 times faster (docs/planner.md).
+    let training =
+        args.windows(2).any(|w| w[0] == "planner" && w[1] == "train") || args.iter().any(|a| a == "planner-train");
+    if training && std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        command.env("CANDLE_NUM_THREADS", "1");
+    }
     let status = command.args(args).env("RAYON_NUM_THREADS", threads.to_string()).status().ok()?;
     Some(ExitCode::from(status.code().map_or(1, |c| c.clamp(0, 255) as u8)))
 }

@@ -54,6 +54,35 @@ pub enum PlannerCommand {
         #[arg(long, default_value = "runs/planner-data")]
         out: PathBuf,
     },
+    /// Train NoMaD on collected data (NoMaD's objective, AdamW with warm-up and cosine decay, an
+    /// EMA of the weights); writes metrics.csv, curves.png, checkpoint.safetensors and the EMA
+    /// weights nomad.safetensors into --out, and resumes from there with --resume.
+    Train {
+        /// A dataset in NoMaD's layout (`quadnav planner collect --out`)
+        #[arg(long)]
+        data: PathBuf,
+        /// Start from these weights (ours, or the authors' nomad.pth with --config full)
+        #[arg(long)]
+        init: Option<PathBuf>,
+        /// `cpu` (narrower, what a 2-core machine trains) or `full` (the authors')
+        #[arg(long, default_value = "cpu")]
+        config: String,
+        #[arg(long, default_value_t = 1.0)]
+        epochs: f64,
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        #[arg(long, default_value_t = 1e-4)]
+        lr: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value = "runs/planner")]
+        out: PathBuf,
+        #[arg(long)]
+        resume: bool,
+        /// Steps between checkpoints (and test-set evaluations)
+        #[arg(long, default_value_t = 100)]
+        checkpoint_every: usize,
+    },
     /// Convert a PyTorch state dict (nomad.pth) to safetensors, checking that it loads.
     Convert {
         input: PathBuf,
@@ -96,6 +125,40 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             );
             Ok(())
         }
+        PlannerCommand::Train { data, init, config, epochs, batch, lr, seed, out, resume, checkpoint_every } => {
+            let model_config = model_config(&config)?;
+            let train = quadnav_planner::train::TrainConfig {
+                batch_size: batch,
+                learning_rate: lr,
+                seed,
+                ..Default::default()
+            };
+            let mut provenance = std::collections::BTreeMap::new();
+            provenance.insert("command".to_string(), std::env::args().collect::<Vec<_>>().join(" "));
+            provenance.insert("commit".to_string(), quadnav_rl::metrics::git_commit());
+            let options = quadnav_planner::train::RunOptions {
+                data,
+                out,
+                init,
+                resume,
+                epochs,
+                checkpoint_every,
+                test_batches: 4,
+                progress: true,
+                provenance,
+            };
+            let trainer = quadnav_planner::train::run(model_config, train, &options, |dir| {
+                if let Err(e) = learning_curves(dir) {
+                    eprintln!("warning: no curves: {e}");
+                }
+            })?;
+            println!(
+                "{} steps; EMA weights in {}",
+                trainer.step,
+                options.out.join(quadnav_planner::train::WEIGHTS).display()
+            );
+            Ok(())
+        }
         PlannerCommand::Convert { input, output, f16 } => {
             Nomad::load(&input)?;
             let dtype = if f16 { candle_core::DType::F16 } else { candle_core::DType::F32 };
@@ -109,4 +172,29 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// A named model configuration: `full` (the authors') or `cpu` (the narrower one we train).
+pub fn model_config(name: &str) -> anyhow::Result<quadnav_planner::NomadConfig> {
+    match name {
+        "full" => Ok(quadnav_planner::NomadConfig::default()),
+        "cpu" => Ok(quadnav_planner::NomadConfig::cpu()),
+        other => anyhow::bail!("unknown planner configuration '{other}' (full or cpu)"),
+    }
+}
+
+/// curves.png of a planner run: the training and test losses against samples.
+fn learning_curves(dir: &std::path::Path) -> Result<()> {
+    quadnav_loco::plot::plot_columns(
+        &dir.join(quadnav_planner::train::METRICS),
+        "samples",
+        &[
+            ("noise-prediction loss", &["diffusion_loss", "test_diffusion_loss"]),
+            ("distance loss (frames²)", &["distance_loss", "test_distance_loss"]),
+            ("learning rate", &["learning_rate"]),
+            ("samples per second", &["samples_per_s"]),
+        ],
+        &dir.join("curves.png"),
+    )?;
+    Ok(())
 }

@@ -138,16 +138,6 @@ fn csv_row(log: &IterationLog, total_samples: usize) -> String {
     fields.join(",")
 }
 
-fn git_commit() -> String {
-    std::process::Command::new("git")
-        .args(["rev-parse", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown".into())
-}
-
 /// Runs (or resumes) training until the configured number of iterations, checkpointing every
 /// `checkpoint_every` iterations and at the end. Returns the last iteration's log.
 pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
@@ -212,12 +202,13 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
         runner
     };
     runner.metadata.insert("command".into(), opts.command.clone());
-    runner.metadata.insert("git_commit".into(), git_commit());
+    runner.metadata.insert("git_commit".into(), quadnav_rl::metrics::git_commit());
     runner.metadata.insert("seed".into(), runner.config.seed.to_string());
 
     let metrics_path = opts.out.join(METRICS);
     if opts.resume {
-        drop_rows_after(&metrics_path, runner.iteration)?;
+        quadnav_rl::metrics::drop_rows_after(&metrics_path, runner.iteration)
+            .map_err(|e| LocoError::Io(metrics_path.display().to_string(), e.to_string()))?;
     }
     let new_file = !metrics_path.exists() || !opts.resume;
     let mut metrics = std::fs::OpenOptions::new()
@@ -268,22 +259,6 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
     }
     bar.finish();
     Ok(last)
-}
-
-/// Drops the metrics of iterations after the checkpoint a run resumes from: an interrupted run
-/// logged them, and the resumed run logs them again.
-fn drop_rows_after(metrics: &Path, iteration: usize) -> Result<(), LocoError> {
-    let Ok(text) = std::fs::read_to_string(metrics) else { return Ok(()) };
-    let kept: Vec<&str> = text
-        .lines()
-        .enumerate()
-        .filter(|(i, line)| {
-            *i == 0 || line.split(',').next().and_then(|v| v.parse::<usize>().ok()).is_some_and(|it| it <= iteration)
-        })
-        .map(|(_, line)| line)
-        .collect();
-    std::fs::write(metrics, kept.join("\n") + "\n")
-        .map_err(|e| LocoError::Io(metrics.display().to_string(), e.to_string()))
 }
 
 fn save(runner: &Runner<LocoTask>, path: &Path) -> Result<(), LocoError> {

@@ -131,46 +131,75 @@ impl CustomOp3 for DepthwiseGrad {
         let (pad_top, _) = same_padding(h, k, s);
         let (pad_left, _) = same_padding(w, k, s);
         let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
-        // Calls f(input index, output index, filter index) for every filter tap of a plane that
-        // lands inside the image (the gradients' common loop).
-        let taps = |mut f: Box<dyn FnMut(usize, usize, usize) + '_>| {
-            for oy in 0..oh {
-                for ox in 0..ow {
-                    for ky in 0..k {
-                        for kx in 0..k {
-                            let (Some(iy), Some(ix)) =
-                                ((oy * s + ky).checked_sub(pad_top), (ox * s + kx).checked_sub(pad_left))
-                            else {
-                                continue;
-                            };
-                            if iy < h && ix < w {
-                                f(iy * w + ix, oy * ow + ox, ky * k + kx);
-                            }
-                        }
-                    }
-                }
-            }
-        };
+        // As in the forward pass, each plane works in a zero-padded buffer of ph × pw, so the
+        // inner loops are plain row operations (vectorized at stride 1).
+        let (ph, pw) = ((oh - 1) * s + k, (ow - 1) * s + k);
+        let rows = h.min(ph.saturating_sub(pad_top));
+        let cols = w.min(pw - pad_left);
         match self.wanted {
             Wanted::Input => {
                 let mut out = vec![0f32; b * c * h * w];
-                out.par_chunks_mut(h * w).enumerate().for_each(|(plane, gx)| {
-                    let filter = &weights[(plane % c) * k * k..(plane % c + 1) * k * k];
-                    let g = &grad[plane * oh * ow..(plane + 1) * oh * ow];
-                    taps(Box::new(|i, o, t| gx[i] += filter[t] * g[o]));
-                });
+                out.par_chunks_mut(h * w).enumerate().for_each_init(
+                    || vec![0f32; ph * pw],
+                    |padded, (plane, gx)| {
+                        padded.fill(0.0);
+                        let filter = &weights[(plane % c) * k * k..(plane % c + 1) * k * k];
+                        let g = &grad[plane * oh * ow..(plane + 1) * oh * ow];
+                        for (oy, g_row) in g.chunks(ow).enumerate() {
+                            for ky in 0..k {
+                                let target = &mut padded[(oy * s + ky) * pw..(oy * s + ky + 1) * pw];
+                                for kx in 0..k {
+                                    let f = filter[ky * k + kx];
+                                    if s == 1 {
+                                        for (t, &v) in target[kx..kx + ow].iter_mut().zip(g_row) {
+                                            *t += f * v;
+                                        }
+                                    } else {
+                                        for (ox, &v) in g_row.iter().enumerate() {
+                                            target[ox * s + kx] += f * v;
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                        for (row, gx_row) in gx.chunks_mut(w).enumerate().take(rows) {
+                            gx_row[..cols].copy_from_slice(&padded[(row + pad_top) * pw + pad_left..][..cols]);
+                        }
+                    },
+                );
                 Ok((CpuStorage::F32(out), Shape::from((b, c, h, w))))
             }
             Wanted::Weight => {
                 let per_plane: Vec<Vec<f32>> = (0..b * c)
                     .into_par_iter()
-                    .map(|plane| {
-                        let xs = &x[plane * h * w..(plane + 1) * h * w];
-                        let g = &grad[plane * oh * ow..(plane + 1) * oh * ow];
-                        let mut gw = vec![0f32; k * k];
-                        taps(Box::new(|i, o, t| gw[t] += xs[i] * g[o]));
-                        gw
-                    })
+                    .map_init(
+                        || vec![0f32; ph * pw],
+                        |padded, plane| {
+                            let xs = &x[plane * h * w..(plane + 1) * h * w];
+                            for (row, input) in xs.chunks(w).enumerate().take(rows) {
+                                padded[(row + pad_top) * pw + pad_left..][..cols].copy_from_slice(&input[..cols]);
+                            }
+                            let g = &grad[plane * oh * ow..(plane + 1) * oh * ow];
+                            let mut gw = vec![0f32; k * k];
+                            for (oy, g_row) in g.chunks(ow).enumerate() {
+                                for ky in 0..k {
+                                    let source = &padded[(oy * s + ky) * pw..(oy * s + ky + 1) * pw];
+                                    for kx in 0..k {
+                                        gw[ky * k + kx] += if s == 1 {
+                                            source[kx..kx + ow].iter().zip(g_row).map(|(a, b)| a * b).sum::<f32>()
+                                        } else {
+                                            g_row
+                                                .iter()
+                                                .enumerate()
+                                                .map(|(ox, &v)| source[ox * s + kx] * v)
+                                                .sum::<f32>()
+                                        };
+                                    }
+                                }
+                            }
+                            gw
+                        },
+                    )
                     .collect();
                 let mut out = vec![0f32; c * k * k];
                 for (plane, gw) in per_plane.iter().enumerate() {

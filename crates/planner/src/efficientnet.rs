@@ -1,10 +1,12 @@
 //! EfficientNet-B0 (Tan & Le 2019) as NoMaD builds it: the `efficientnet_pytorch` layout and
 //! parameter names, every BatchNorm replaced by a GroupNorm of 16 channels per group, TensorFlow
 //! "same" padding, swish, squeeze-and-excitation. The classifier (`_fc`) is never run: the
-//! encoder is the average-pooled 1280-d output of the head convolution.
+//! encoder is the average-pooled 1280-d output of the head convolution. EfficientNet's own
+//! width and depth multipliers give the narrower networks we train on a CPU.
 
 use candle_core::{D, Result, Tensor};
-use candle_nn::{Module, VarBuilder};
+use candle_nn::{Init, Module, VarBuilder};
+use serde::{Deserialize, Serialize};
 
 use crate::depthwise::{depthwise_conv2d, same_padding};
 use crate::norm::{Activation, GroupNormAct};
@@ -25,12 +27,51 @@ const HEAD: usize = 1280;
 const CHANNELS_PER_GROUP: usize = 16;
 const NORM_EPS: f64 = 1e-5;
 const SE_RATIO: f64 = 0.25;
+/// Convolution weights of a network trained from scratch (PyTorch's Kaiming-normal, fan in).
+const CONV_INIT: Init = candle_nn::init::DEFAULT_KAIMING_NORMAL;
 
-/// The output feature size.
-pub const FEATURES: usize = HEAD;
+/// Width and depth multipliers (B0: 1 and 1) and the training-only stochastic depth.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EfficientNetConfig {
+    pub width: f64,
+    pub depth: f64,
+    /// efficientnet_pytorch's `drop_connect_rate`: the last block's probability of skipping
+    /// its residual branch in training, scaled linearly from 0 at the first block.
+    pub drop_connect: f64,
+}
 
+impl EfficientNetConfig {
+    pub fn b0() -> Self {
+        Self { width: 1.0, depth: 1.0, drop_connect: 0.2 }
+    }
+
+    /// efficientnet_pytorch's `round_filters`: the scaled channel count to a multiple of 8,
+    /// never more than 10 % below the scaled value.
+    fn channels(&self, base: usize) -> usize {
+        let scaled = base as f64 * self.width;
+        let mut rounded = (((scaled + 4.0) as usize) / 8 * 8).max(8);
+        if (rounded as f64) < 0.9 * scaled {
+            rounded += 8;
+        }
+        rounded
+    }
+
+    /// `round_repeats`.
+    fn repeats(&self, base: usize) -> usize {
+        (base as f64 * self.depth).ceil() as usize
+    }
+
+    /// The output feature size.
+    pub fn features(&self) -> usize {
+        self.channels(HEAD)
+    }
+}
+
+/// 16 channels per group as NoMaD's; narrower networks take the largest group count that
+/// divides the channels (B0's channels all divide by their count).
 fn norm(channels: usize, activation: Activation, vb: VarBuilder) -> Result<GroupNormAct> {
-    GroupNormAct::new(channels / CHANNELS_PER_GROUP, channels, NORM_EPS, activation, vb)
+    let groups = (1..=(channels / CHANNELS_PER_GROUP).max(1)).rev().find(|g| channels % g == 0).unwrap_or(1);
+    GroupNormAct::new(groups, channels, NORM_EPS, activation, vb)
 }
 
 /// A 1 × 1 convolution as a matrix product over pixels (no im2col copy).
@@ -41,8 +82,8 @@ struct Pointwise {
 
 impl Pointwise {
     fn new(inputs: usize, outputs: usize, bias: bool, vb: VarBuilder) -> Result<Self> {
-        let weight = vb.get((outputs, inputs, 1, 1), "weight")?.reshape((outputs, inputs))?;
-        let bias = if bias { Some(vb.get(outputs, "bias")?) } else { None };
+        let weight = vb.get_with_hints((outputs, inputs, 1, 1), "weight", CONV_INIT)?.reshape((outputs, inputs))?;
+        let bias = if bias { Some(vb.get_with_hints(outputs, "bias", Init::Const(0.0))?) } else { None };
         Ok(Self { weight, bias })
     }
 
@@ -78,17 +119,22 @@ struct MbConv {
     project: Pointwise,
     norm2: GroupNormAct,
     residual: bool,
+    /// The probability of skipping the residual branch in training (stochastic depth).
+    drop_connect: f64,
+}
+
+/// One block's shape: kernel, stride, expansion, input and output channels.
+struct BlockShape {
+    kernel: usize,
+    stride: usize,
+    expansion: usize,
+    inputs: usize,
+    outputs: usize,
 }
 
 impl MbConv {
-    fn new(
-        kernel: usize,
-        stride: usize,
-        expansion: usize,
-        inputs: usize,
-        outputs: usize,
-        vb: VarBuilder,
-    ) -> Result<Self> {
+    fn new(shape: BlockShape, drop_connect: f64, vb: VarBuilder) -> Result<Self> {
+        let BlockShape { kernel, stride, expansion, inputs, outputs } = shape;
         let hidden = inputs * expansion;
         let expand = if expansion != 1 {
             Some((
@@ -101,7 +147,7 @@ impl MbConv {
         let squeezed = ((inputs as f64 * SE_RATIO) as usize).max(1);
         Ok(Self {
             expand,
-            depthwise: vb.get((hidden, 1, kernel, kernel), "_depthwise_conv.weight")?,
+            depthwise: vb.get_with_hints((hidden, 1, kernel, kernel), "_depthwise_conv.weight", CONV_INIT)?,
             stride,
             norm1: norm(hidden, Activation::Silu, vb.pp("_bn1"))?,
             se_reduce: Pointwise::new(hidden, squeezed, true, vb.pp("_se_reduce"))?,
@@ -109,10 +155,11 @@ impl MbConv {
             project: Pointwise::new(hidden, outputs, false, vb.pp("_project_conv"))?,
             norm2: norm(outputs, Activation::Identity, vb.pp("_bn2"))?,
             residual: stride == 1 && inputs == outputs,
+            drop_connect,
         })
     }
 
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let mut h = x.clone();
         if let Some((conv, norm)) = &self.expand {
             h = norm.forward(&conv.forward(&h)?)?;
@@ -124,7 +171,17 @@ impl MbConv {
         )?;
         h = h.broadcast_mul(&gate.unsqueeze(D::Minus1)?.unsqueeze(D::Minus1)?)?;
         h = self.norm2.forward(&self.project.forward(&h)?)?;
-        if self.residual { h + x } else { Ok(h) }
+        if !self.residual {
+            return Ok(h);
+        }
+        if train && self.drop_connect > 0.0 {
+            // Each sample keeps its branch with probability 1 − p, scaled by 1 / (1 − p).
+            let keep = 1.0 - self.drop_connect;
+            let draw = Tensor::rand(0f32, 1f32, (h.dim(0)?, 1, 1, 1), h.device())?;
+            let mask = (draw.lt(keep as f32)?.to_dtype(h.dtype())? / keep)?;
+            h = h.broadcast_mul(&mask)?;
+        }
+        h + x
     }
 }
 
@@ -139,39 +196,45 @@ pub struct EfficientNet {
 impl EfficientNet {
     /// B0 on images with `in_channels` channels, from `vb` (e.g. `vision_encoder.obs_encoder`).
     pub fn b0(in_channels: usize, vb: VarBuilder) -> Result<Self> {
+        Self::new(in_channels, &EfficientNetConfig::b0(), vb)
+    }
+
+    pub fn new(in_channels: usize, config: &EfficientNetConfig, vb: VarBuilder) -> Result<Self> {
+        let total: usize = STAGES.iter().map(|s| config.repeats(s.0)).sum();
         let mut blocks = Vec::new();
         for (repeats, kernel, stride, expansion, inputs, outputs) in STAGES {
-            for r in 0..repeats {
+            let (inputs, outputs) = (config.channels(inputs), config.channels(outputs));
+            for r in 0..config.repeats(repeats) {
                 let (stride, inputs) = if r == 0 { (stride, inputs) } else { (1, outputs) };
-                let block = MbConv::new(
-                    kernel,
-                    stride,
-                    expansion,
-                    inputs,
-                    outputs,
-                    vb.pp(format!("_blocks.{}", blocks.len())),
-                )?;
-                blocks.push(block);
+                let shape = BlockShape { kernel, stride, expansion, inputs, outputs };
+                let drop_connect = config.drop_connect * blocks.len() as f64 / total as f64;
+                blocks.push(MbConv::new(shape, drop_connect, vb.pp(format!("_blocks.{}", blocks.len())))?);
             }
         }
+        let stem = config.channels(STEM);
         Ok(Self {
-            stem: vb.get((STEM, in_channels, 3, 3), "_conv_stem.weight")?,
-            stem_norm: norm(STEM, Activation::Silu, vb.pp("_bn0"))?,
+            stem: vb.get_with_hints((stem, in_channels, 3, 3), "_conv_stem.weight", CONV_INIT)?,
+            stem_norm: norm(stem, Activation::Silu, vb.pp("_bn0"))?,
             blocks,
-            head: Pointwise::new(STAGES[6].5, HEAD, false, vb.pp("_conv_head"))?,
-            head_norm: norm(HEAD, Activation::Silu, vb.pp("_bn1"))?,
+            head: Pointwise::new(config.channels(STAGES[6].5), config.features(), false, vb.pp("_conv_head"))?,
+            head_norm: norm(config.features(), Activation::Silu, vb.pp("_bn1"))?,
         })
     }
 
-    /// B × C × H × W images to B × 1280 features.
+    /// B × C × H × W images to B × features (inference).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_t(x, false)
+    }
+
+    /// The same, with stochastic depth where `train`.
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let (_, _, h, w) = x.dims4()?;
         let (top, bottom) = same_padding(h, 3, 2);
         let (left, right) = same_padding(w, 3, 2);
         let padded = x.pad_with_zeros(2, top, bottom)?.pad_with_zeros(3, left, right)?;
         let mut x = self.stem_norm.forward(&padded.conv2d(&self.stem, 0, 2, 1, 1)?)?;
         for block in &self.blocks {
-            x = block.forward(&x)?;
+            x = block.forward(&x, train)?;
         }
         self.head_norm.forward(&self.head.forward(&x)?)?.mean((2, 3))
     }

@@ -1,5 +1,6 @@
 //! The embodiment-agnostic visual planner: NoMaD in Rust, compatible with the authors' weights.
 
+pub mod data;
 pub mod depthwise;
 pub mod efficientnet;
 pub mod images;
@@ -7,6 +8,7 @@ pub mod nomad;
 pub mod norm;
 pub mod plan;
 pub mod scheduler;
+pub mod train;
 pub mod transformer;
 pub mod unet;
 pub mod verify;
@@ -19,6 +21,8 @@ pub enum PlannerError {
     Weights(String),
     #[error("image: {0}")]
     Image(String),
+    #[error("data: {0}")]
+    Data(String),
     #[error("reference: {0}")]
     Reference(String),
     #[error(transparent)]

@@ -6,15 +6,20 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{Linear, Module, VarBuilder};
+use serde::{Deserialize, Serialize};
 
 use crate::PlannerError;
-use crate::efficientnet::{self, EfficientNet};
+use crate::efficientnet::{EfficientNet, EfficientNetConfig};
 use crate::scheduler::Ddpm;
 use crate::transformer::EncoderLayer;
 use crate::unet::{ConditionalUnet1d, UnetConfig};
 
-/// The configuration of the authors' `nomad.yaml`.
-#[derive(Clone, Debug)]
+/// The safetensors metadata key under which our weight files keep their configuration.
+pub const CONFIG_KEY: &str = "nomad_config";
+
+/// The architecture's sizes: `default()` is the authors' `nomad.yaml`, `cpu()` the narrower
+/// network of the same architecture that we train on a 2-core CPU.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NomadConfig {
     /// Past frames before the current one.
     pub context: usize,
@@ -30,6 +35,10 @@ pub struct NomadConfig {
     pub delta_min: [f32; 2],
     pub delta_max: [f32; 2],
     pub image_size: usize,
+    pub efficientnet: EfficientNetConfig,
+    pub unet_down_dims: Vec<usize>,
+    /// The transformer's training-only dropout (PyTorch's default, which NoMaD keeps).
+    pub dropout: f64,
 }
 
 impl Default for NomadConfig {
@@ -45,8 +54,42 @@ impl Default for NomadConfig {
             delta_min: [-2.5, -4.0],
             delta_max: [5.0, 4.0],
             image_size: 96,
+            efficientnet: EfficientNetConfig::b0(),
+            unet_down_dims: vec![64, 128, 256],
+            dropout: 0.1,
         }
     }
+}
+
+impl NomadConfig {
+    /// Half of B0's width and depth, 64 × 64 images, a 128-d encoding and half the U-Net's
+    /// channels: the full model's training runs at a tenth of the speed (docs/planner.md).
+    pub fn cpu() -> Self {
+        Self {
+            encoding: 128,
+            feedforward: 512,
+            efficientnet: EfficientNetConfig { width: 0.5, depth: 0.5, drop_connect: 0.2 },
+            unet_down_dims: vec![32, 64, 128],
+            image_size: 64,
+            ..Self::default()
+        }
+    }
+}
+
+/// PyTorch-style sinusoidal positions (1 × tokens × width) as NoMaD's `PositionalEncoding`
+/// computes its buffer: sine on even features, cosine on odd ones.
+fn sinusoidal_positions(tokens: usize, width: usize) -> Result<Tensor> {
+    let mut data = vec![0f32; tokens * width];
+    for t in 0..tokens {
+        for i in (0..width).step_by(2) {
+            let angle = t as f64 * (-(10000f64).ln() * i as f64 / width as f64).exp();
+            data[t * width + i] = angle.sin() as f32;
+            if i + 1 < width {
+                data[t * width + i + 1] = angle.cos() as f32;
+            }
+        }
+    }
+    Tensor::from_vec(data, (1, tokens, width), &Device::Cpu)
 }
 
 pub struct Nomad {
@@ -78,6 +121,22 @@ pub fn read_weights(path: &Path) -> std::result::Result<HashMap<String, Tensor>,
     tensors.into_iter().map(|(name, t)| Ok((name, t.to_dtype(DType::F32).map_err(bad)?))).collect()
 }
 
+/// The configuration in a safetensors file's metadata; the authors' for PyTorch files and
+/// files without one.
+pub fn weights_config(path: &Path) -> std::result::Result<NomadConfig, PlannerError> {
+    if path.extension().and_then(|e| e.to_str()) != Some("safetensors") || !path.exists() {
+        return Ok(NomadConfig::default());
+    }
+    let bytes = std::fs::read(path).map_err(|e| PlannerError::Weights(format!("{}: {e}", path.display())))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| PlannerError::Weights(format!("{}: {e}", path.display())))?;
+    match header.metadata().as_ref().and_then(|m| m.get(CONFIG_KEY)) {
+        Some(json) => serde_json::from_str(json)
+            .map_err(|e| PlannerError::Weights(format!("{}: its {CONFIG_KEY} metadata: {e}", path.display()))),
+        None => Ok(NomadConfig::default()),
+    }
+}
+
 /// A weight file's error for people: the message (which names the tensor), without the
 /// backtrace candle attaches when RUST_BACKTRACE is set.
 fn weights_error(path: &Path, error: candle_core::Error) -> PlannerError {
@@ -89,13 +148,15 @@ fn weights_error(path: &Path, error: candle_core::Error) -> PlannerError {
 }
 
 impl Nomad {
-    /// Loads a weight file (see `read_weights`); a missing or misshapen tensor is refused with
-    /// its name. Tensors the forward pass never uses (the EfficientNet classifiers, the
-    /// template `sa_layer`) are ignored.
+    /// Loads a weight file (see `read_weights`) in the configuration its metadata names (the
+    /// authors' without one); a missing or misshapen tensor is refused with its name. Tensors
+    /// the forward pass never uses (the EfficientNet classifiers, the template `sa_layer`, the
+    /// fixed positional encoding) are ignored.
     pub fn load(path: &Path) -> std::result::Result<Self, PlannerError> {
+        let config = weights_config(path)?;
         let tensors = read_weights(path)?;
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
-        Self::new(NomadConfig::default(), vb).map_err(|e| weights_error(path, e))
+        Self::new(config, vb).map_err(|e| weights_error(path, e))
     }
 
     pub fn new(config: NomadConfig, vb: VarBuilder) -> Result<Self> {
@@ -107,13 +168,14 @@ impl Nomad {
             })
             .collect::<Result<Vec<_>>>()?;
         let dist = vb.pp("dist_pred_net.network");
-        let unet = UnetConfig { global_cond_dim: e, ..UnetConfig::default() };
+        let unet = UnetConfig { global_cond_dim: e, down_dims: config.unet_down_dims.clone(), ..UnetConfig::default() };
+        let features = config.efficientnet.features();
         Ok(Self {
-            obs_encoder: EfficientNet::b0(3, vision.pp("obs_encoder"))?,
-            goal_encoder: EfficientNet::b0(6, vision.pp("goal_encoder"))?,
-            compress_obs: candle_nn::linear(efficientnet::FEATURES, e, vision.pp("compress_obs_enc"))?,
-            compress_goal: candle_nn::linear(efficientnet::FEATURES, e, vision.pp("compress_goal_enc"))?,
-            positional: vision.get((1, config.context + 2, e), "positional_encoding.pos_enc")?,
+            obs_encoder: EfficientNet::new(3, &config.efficientnet, vision.pp("obs_encoder"))?,
+            goal_encoder: EfficientNet::new(6, &config.efficientnet, vision.pp("goal_encoder"))?,
+            compress_obs: candle_nn::linear(features, e, vision.pp("compress_obs_enc"))?,
+            compress_goal: candle_nn::linear(features, e, vision.pp("compress_goal_enc"))?,
+            positional: sinusoidal_positions(config.context + 2, e)?,
             layers,
             distance_head: [
                 candle_nn::linear(e, e / 4, dist.pp("0"))?,
@@ -130,6 +192,11 @@ impl Nomad {
     /// first, ImageNet-normalized) and `goal` (B × 3 × H × W). Where `goal_masked[b]`, the goal
     /// token is hidden from attention and left out of the mean (exploration).
     pub fn encode(&self, context: &Tensor, goal: &Tensor, goal_masked: &[bool]) -> Result<Tensor> {
+        self.encode_t(context, goal, goal_masked, false)
+    }
+
+    /// `encode` with the training-only dropouts where `train`.
+    pub fn encode_t(&self, context: &Tensor, goal: &Tensor, goal_masked: &[bool], train: bool) -> Result<Tensor> {
         let (b, channels, _, _) = context.dims4()?;
         let frames = self.config.context + 1;
         if channels != 3 * frames || goal_masked.len() != b {
@@ -138,20 +205,30 @@ impl Nomad {
         let current = context.narrow(1, 3 * self.config.context, 3)?;
         // One job per frame and one for the goal, spread over the cores.
         let frame_images = (0..frames).map(|f| context.narrow(1, 3 * f, 3)).collect::<Result<Vec<_>>>()?;
-        let (obs_tokens, goal_token) = self.tokens(&frame_images, &current, goal)?;
-        self.encode_tokens(&Tensor::stack(&obs_tokens, 1)?, &goal_token, goal_masked)
+        let (obs_tokens, goal_token) = self.tokens_t(&frame_images, &current, goal, train)?;
+        self.encode_tokens_t(&Tensor::stack(&obs_tokens, 1)?, &goal_token, goal_masked, train)
     }
 
     /// Observation tokens (B × encoding each) of `frames` (B × 3 × H × W each) and the goal token
     /// of `current` stacked with `goal`, computed in parallel (one job per image batch).
     pub fn tokens(&self, frames: &[Tensor], current: &Tensor, goal: &Tensor) -> Result<(Vec<Tensor>, Tensor)> {
+        self.tokens_t(frames, current, goal, false)
+    }
+
+    fn tokens_t(
+        &self,
+        frames: &[Tensor],
+        current: &Tensor,
+        goal: &Tensor,
+        train: bool,
+    ) -> Result<(Vec<Tensor>, Tensor)> {
         type Job<'a> = Box<dyn FnOnce() -> Result<Tensor> + Send + 'a>;
         let obs_goal = Tensor::cat(&[current, goal], 1)?;
         let mut jobs: Vec<Job> = frames
             .iter()
-            .map(|frame| Box::new(move || self.compress_obs.forward(&self.obs_encoder.forward(frame)?)) as Job)
+            .map(|frame| Box::new(move || self.compress_obs.forward(&self.obs_encoder.forward_t(frame, train)?)) as Job)
             .collect();
-        jobs.push(Box::new(|| self.compress_goal.forward(&self.goal_encoder.forward(&obs_goal)?)));
+        jobs.push(Box::new(move || self.compress_goal.forward(&self.goal_encoder.forward_t(&obs_goal, train)?)));
         let mut tokens = crate::plan::spread(jobs)?;
         let goal_token = tokens.pop().expect("the goal job");
         Ok((tokens, goal_token))
@@ -160,6 +237,16 @@ impl Nomad {
     /// The transformer over observation tokens (B × frames × encoding, oldest first) and the goal
     /// token (B × encoding), with goal masking, to the context encoding (B × encoding).
     pub fn encode_tokens(&self, obs_tokens: &Tensor, goal_token: &Tensor, goal_masked: &[bool]) -> Result<Tensor> {
+        self.encode_tokens_t(obs_tokens, goal_token, goal_masked, false)
+    }
+
+    fn encode_tokens_t(
+        &self,
+        obs_tokens: &Tensor,
+        goal_token: &Tensor,
+        goal_masked: &[bool],
+        train: bool,
+    ) -> Result<Tensor> {
         let (b, frames, _) = obs_tokens.dims3()?;
         let tokens = Tensor::cat(&[obs_tokens, &goal_token.unsqueeze(1)?], 1)?.broadcast_add(&self.positional)?;
         let tokens_count = frames + 1;
@@ -178,7 +265,8 @@ impl Nomad {
         let key_bias = Tensor::from_vec(key_bias, (b, tokens_count), obs_tokens.device())?;
         let mut x = tokens.contiguous()?;
         for layer in &self.layers {
-            x = layer.forward(&x, any_masked.then_some(&key_bias))?;
+            let dropout = if train { self.config.dropout } else { 0.0 };
+            x = layer.forward(&x, any_masked.then_some(&key_bias), dropout)?;
         }
         let weights = Tensor::from_vec(mean_weights, (b, tokens_count, 1), obs_tokens.device())?;
         x.broadcast_mul(&weights)?.mean(1)

@@ -2,7 +2,7 @@
 //! its parameter names (`self_attn.in_proj_weight`, `linear1`, `norm1`, …).
 
 use candle_core::{D, Result, Tensor};
-use candle_nn::{Linear, Module, VarBuilder};
+use candle_nn::{Init, Linear, Module, VarBuilder};
 
 /// LayerNorm (ε 1e-5). candle's fused kernels for layer norm and softmax have no backward pass,
 /// so where gradients are wanted (the input or the parameters are tracked) the composed,
@@ -14,7 +14,10 @@ struct LayerNorm {
 
 impl LayerNorm {
     fn new(width: usize, vb: VarBuilder) -> Result<Self> {
-        Ok(Self { weight: vb.get(width, "weight")?, bias: vb.get(width, "bias")? })
+        Ok(Self {
+            weight: vb.get_with_hints(width, "weight", Init::Const(1.0))?,
+            bias: vb.get_with_hints(width, "bias", Init::Const(0.0))?,
+        })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -47,8 +50,12 @@ pub struct EncoderLayer {
 impl EncoderLayer {
     pub fn new(width: usize, heads: usize, feedforward: usize, vb: VarBuilder) -> Result<Self> {
         let attn = vb.pp("self_attn");
-        let in_proj =
-            Linear::new(attn.get((3 * width, width), "in_proj_weight")?, Some(attn.get(3 * width, "in_proj_bias")?));
+        // PyTorch's Xavier-uniform for the packed projection, zero biases.
+        let bound = (6.0 / (4 * width) as f64).sqrt();
+        let in_proj = Linear::new(
+            attn.get_with_hints((3 * width, width), "in_proj_weight", Init::Uniform { lo: -bound, up: bound })?,
+            Some(attn.get_with_hints(3 * width, "in_proj_bias", Init::Const(0.0))?),
+        );
         Ok(Self {
             in_proj,
             out_proj: candle_nn::linear(width, width, attn.pp("out_proj"))?,
@@ -61,8 +68,10 @@ impl EncoderLayer {
     }
 
     /// `x`: B × T × width. `key_bias`: B × T, added to the attention logits of each key (0 to
-    /// attend, −∞ to ignore: PyTorch's `src_key_padding_mask`).
-    pub fn forward(&self, x: &Tensor, key_bias: Option<&Tensor>) -> Result<Tensor> {
+    /// attend, −∞ to ignore: PyTorch's `src_key_padding_mask`). `dropout` is the training-only
+    /// dropout probability (0 at inference), in PyTorch's four places.
+    pub fn forward(&self, x: &Tensor, key_bias: Option<&Tensor>, dropout: f64) -> Result<Tensor> {
+        let drop = |t: Tensor| if dropout > 0.0 { candle_nn::ops::dropout(&t, dropout as f32) } else { Ok(t) };
         let (b, t, width) = x.dims3()?;
         let head = width / self.heads;
         let qkv = self.in_proj.forward(&self.norm1.forward(x)?)?;
@@ -74,10 +83,10 @@ impl EncoderLayer {
         if let Some(bias) = key_bias {
             logits = logits.broadcast_add(&bias.reshape((b, 1, 1, t))?)?;
         }
-        let attention = softmax(&logits)?.matmul(&v)?;
+        let attention = drop(softmax(&logits)?)?.matmul(&v)?;
         let attention = attention.transpose(1, 2)?.reshape((b, t, width))?;
-        let x = (x + self.out_proj.forward(&attention)?)?;
-        let feedforward = self.linear2.forward(&self.linear1.forward(&self.norm2.forward(&x)?)?.gelu_erf()?)?;
-        x + feedforward
+        let x = (x + drop(self.out_proj.forward(&attention)?)?)?;
+        let hidden = drop(self.linear1.forward(&self.norm2.forward(&x)?)?.gelu_erf()?)?;
+        x + drop(self.linear2.forward(&hidden)?)?
     }
 }

@@ -98,7 +98,12 @@ const UPSAMPLE_KERNEL: usize = 4;
 
 impl Upsample {
     fn new(channels: usize, vb: VarBuilder) -> Result<Self> {
-        Ok(Self { weight: vb.get((channels, channels, UPSAMPLE_KERNEL), "weight")?, bias: vb.get(channels, "bias")? })
+        let weight = vb.get_with_hints(
+            (channels, channels, UPSAMPLE_KERNEL),
+            "weight",
+            candle_nn::init::DEFAULT_KAIMING_NORMAL,
+        )?;
+        Ok(Self { weight, bias: vb.get_with_hints(channels, "bias", candle_nn::Init::Const(0.0))? })
     }
 }
 

@@ -132,7 +132,8 @@ fn gradients_reach_every_parameter_of_the_forward_pass() {
     let grads = loss.backward().unwrap();
     let data = varmap.data().lock().unwrap();
     // Everything but what the forward pass never uses (the classifiers, the template layer).
-    let unused = |name: &str| name.contains("._fc.") || name.contains(".sa_layer.");
+    let unused =
+        |name: &str| name.contains("._fc.") || name.contains(".sa_layer.") || name.contains("positional_encoding");
     let mut missing = Vec::new();
     for (name, var) in data.iter().filter(|(n, _)| !unused(n)) {
         match grads.get(var.as_tensor()) {

@@ -4,6 +4,7 @@
 //! [`Policy`] (inference from a checkpoint).
 
 pub mod checkpoint;
+pub mod metrics;
 pub mod networks;
 pub mod normalizer;
 pub mod ppo;

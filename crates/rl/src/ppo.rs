@@ -69,6 +69,18 @@ impl Adam {
         lr: f64,
         max_norm: f64,
     ) -> Result<f64> {
+        self.step_decayed(vars, grads, lr, max_norm, 0.0)
+    }
+
+    /// `step` with AdamW's decoupled weight decay: θ ← θ (1 − lr · decay) before the update.
+    pub fn step_decayed(
+        &mut self,
+        vars: &[(String, Var)],
+        grads: &candle_core::backprop::GradStore,
+        lr: f64,
+        max_norm: f64,
+        weight_decay: f64,
+    ) -> Result<f64> {
         let mut flat: Vec<Option<Vec<f32>>> = Vec::with_capacity(vars.len());
         let mut sq = 0.0f64;
         for (_, var) in vars {
@@ -93,6 +105,7 @@ impl Adam {
         let step_size = (lr / bias1) as f32;
         let inv_bias2 = (1.0 / bias2) as f32;
         let (b1, b2, eps) = (BETA1 as f32, BETA2 as f32, EPS as f32);
+        let shrink = (1.0 - lr * weight_decay) as f32;
         for (k, ((_, var), g)) in vars.iter().zip(flat).enumerate() {
             let Some(g) = g else { continue };
             let mut theta = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
@@ -101,7 +114,7 @@ impl Adam {
                 let gi = g[i] * scale;
                 m[i] = b1 * m[i] + (1.0 - b1) * gi;
                 v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
-                theta[i] -= step_size * m[i] / ((v[i] * inv_bias2).sqrt() + eps);
+                theta[i] = theta[i] * shrink - step_size * m[i] / ((v[i] * inv_bias2).sqrt() + eps);
             }
             var.set(&Tensor::from_vec(theta, var.shape(), &Device::Cpu)?)?;
         }

@@ -1,0 +1,212 @@
+//! NoMaD's training samples from a dataset in its layout (`<root>/data_splits/<dataset>/<split>/
+//! traj_names.txt` naming folders `<root>/<dataset>/<trajectory>/` of numbered JPEG frames with
+//! `traj_data.json`), drawn as the authors' `ViNT_Dataset` draws them: a context of past frames,
+//! a goal frame up to `max_distance` frames ahead or from another trajectory (a negative), the
+//! temporal distance as label, and the next `horizon` positions in the robot's frame as actions.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use rand::Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::{NomadConfig, PlannerError, images};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SampleConfig {
+    /// Goal distances (frames) are drawn from 0..=max_distance; negatives are labelled with it.
+    pub max_distance: usize,
+    /// Actions are learnt only for goals strictly between these distances (or masked goals).
+    pub min_action_distance: usize,
+    pub max_action_distance: usize,
+    pub goal_mask_probability: f64,
+}
+
+impl Default for SampleConfig {
+    /// `nomad.yaml`'s.
+    fn default() -> Self {
+        Self { max_distance: 20, min_action_distance: 3, max_action_distance: 20, goal_mask_probability: 0.5 }
+    }
+}
+
+#[derive(Deserialize)]
+struct TrajData {
+    position: Vec<[f64; 2]>,
+    yaw: Vec<f64>,
+}
+
+struct Trajectory {
+    dir: PathBuf,
+    positions: Vec<[f64; 2]>,
+    yaws: Vec<f64>,
+}
+
+pub struct Dataset {
+    trajectories: Vec<Trajectory>,
+    /// Every usable (trajectory, current frame).
+    index: Vec<(usize, usize)>,
+    /// Metres between frames (NoMaD's `metric_waypoint_spacing`): the median step.
+    pub spacing: f64,
+    pub sample: SampleConfig,
+    model: NomadConfig,
+}
+
+/// One batch, ready for the model.
+pub struct Batch {
+    /// B × 3(context + 1) × H × W, oldest frame first.
+    pub context: Tensor,
+    /// B × 3 × H × W.
+    pub goal: Tensor,
+    /// B × 1, frames.
+    pub distance: Tensor,
+    /// B × horizon × 2: waypoint deltas normalized to [−1, 1] (NoMaD's action statistics).
+    pub actions: Tensor,
+    /// B: 1 where the actions are a label for this goal.
+    pub action_mask: Tensor,
+    pub goal_masked: Vec<bool>,
+}
+
+fn io_error(path: &Path, e: impl std::fmt::Display) -> PlannerError {
+    PlannerError::Data(format!("{}: {e}", path.display()))
+}
+
+impl Dataset {
+    /// The trajectories of `split` ("train" or "test") of every dataset under `root`.
+    pub fn open(root: &Path, split: &str, model: &NomadConfig, sample: SampleConfig) -> Result<Self, PlannerError> {
+        let splits = root.join("data_splits");
+        let datasets = std::fs::read_dir(&splits).map_err(|e| io_error(&splits, e))?;
+        let mut trajectories = Vec::new();
+        for entry in datasets {
+            let dataset = entry.map_err(|e| io_error(&splits, e))?.file_name();
+            let names = splits.join(&dataset).join(split).join("traj_names.txt");
+            let text = std::fs::read_to_string(&names).map_err(|e| io_error(&names, e))?;
+            for name in text.lines().map(str::trim).filter(|l| !l.is_empty()) {
+                let dir = root.join(&dataset).join(name);
+                let json = dir.join("traj_data.json");
+                let data: TrajData =
+                    serde_json::from_str(&std::fs::read_to_string(&json).map_err(|e| io_error(&json, e))?)
+                        .map_err(|e| io_error(&json, e))?;
+                if data.position.len() != data.yaw.len() {
+                    return Err(io_error(&json, "positions and yaws differ in length"));
+                }
+                trajectories.push(Trajectory { dir, positions: data.position, yaws: data.yaw });
+            }
+        }
+        let context = model.context;
+        let index: Vec<(usize, usize)> = trajectories
+            .iter()
+            .enumerate()
+            .flat_map(|(k, t)| (context..t.positions.len().saturating_sub(1)).map(move |i| (k, i)))
+            .collect();
+        if index.is_empty() {
+            return Err(PlannerError::Data(format!(
+                "{}: no {split} trajectories longer than the context",
+                root.display()
+            )));
+        }
+        let mut steps: Vec<f64> = trajectories
+            .iter()
+            .flat_map(|t| t.positions.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])))
+            .collect();
+        steps.sort_by(f64::total_cmp);
+        let spacing = steps[steps.len() / 2];
+        Ok(Self { trajectories, index, spacing, sample, model: model.clone() })
+    }
+
+    /// Samples per epoch.
+    pub fn len(&self) -> usize {
+        self.index.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.index.is_empty()
+    }
+
+    pub fn trajectories(&self) -> usize {
+        self.trajectories.len()
+    }
+
+    fn frame(&self, trajectory: usize, frame: usize) -> Result<Tensor, PlannerError> {
+        let path = self.trajectories[trajectory].dir.join(format!("{frame}.jpg"));
+        images::to_tensor(&images::load(&path)?, self.model.image_size)
+    }
+
+    /// The `horizon` positions after frame `i` (the last repeated past the end) in the robot's
+    /// frame at `i`, in frames of travel, as normalized deltas.
+    fn actions(&self, trajectory: &Trajectory, i: usize) -> Vec<f32> {
+        let [x0, y0] = trajectory.positions[i];
+        let (sin, cos) = trajectory.yaws[i].sin_cos();
+        let last = trajectory.positions.len() - 1;
+        let mut previous = [0.0f64; 2];
+        let mut out = Vec::with_capacity(2 * self.model.horizon);
+        for k in 1..=self.model.horizon {
+            let [x, y] = trajectory.positions[(i + k).min(last)];
+            let (dx, dy) = (x - x0, y - y0);
+            let local = [(cos * dx + sin * dy) / self.spacing, (-sin * dx + cos * dy) / self.spacing];
+            for axis in 0..2 {
+                let (lo, hi) = (f64::from(self.model.delta_min[axis]), f64::from(self.model.delta_max[axis]));
+                out.push((2.0 * (local[axis] - previous[axis] - lo) / (hi - lo) - 1.0) as f32);
+            }
+            previous = local;
+        }
+        out
+    }
+
+    /// A batch of `size` samples drawn uniformly over (trajectory, frame).
+    pub fn batch(&self, size: usize, rng: &mut impl Rng) -> Result<Batch, PlannerError> {
+        struct Draw {
+            trajectory: usize,
+            frame: usize,
+            goal: (usize, usize),
+            distance: usize,
+            action: bool,
+            masked: bool,
+        }
+        let s = &self.sample;
+        let draws: Vec<Draw> = (0..size)
+            .map(|_| {
+                let (trajectory, frame) = self.index[rng.random_range(0..self.index.len())];
+                let reach = s.max_distance.min(self.trajectories[trajectory].positions.len() - 1 - frame);
+                // One extra category beyond 0..=reach stands for a negative (NoMaD's negative mining).
+                let offset = rng.random_range(0..=reach + 1);
+                let negative = offset == reach + 1 && self.trajectories.len() > 1;
+                let (goal, distance) = if negative {
+                    let other = (trajectory + rng.random_range(1..self.trajectories.len())) % self.trajectories.len();
+                    ((other, rng.random_range(0..self.trajectories[other].positions.len())), s.max_distance)
+                } else {
+                    let offset = offset.min(reach);
+                    ((trajectory, frame + offset), offset)
+                };
+                let action = !negative && distance > s.min_action_distance && distance < s.max_action_distance;
+                Draw { trajectory, frame, goal, distance, action, masked: rng.random_bool(s.goal_mask_probability) }
+            })
+            .collect();
+        let context = self.model.context;
+        let loaded: Vec<(Tensor, Tensor)> = draws
+            .par_iter()
+            .map(|d| {
+                let frames = (d.frame - context..=d.frame)
+                    .map(|f| self.frame(d.trajectory, f))
+                    .collect::<Result<Vec<_>, _>>()?;
+                Ok((Tensor::cat(&frames, 0)?, self.frame(d.goal.0, d.goal.1)?))
+            })
+            .collect::<Result<_, PlannerError>>()?;
+        let (contexts, goals): (Vec<Tensor>, Vec<Tensor>) = loaded.into_iter().unzip();
+        let actions: Vec<f32> =
+            draws.iter().flat_map(|d| self.actions(&self.trajectories[d.trajectory], d.frame)).collect();
+        let cpu = &Device::Cpu;
+        Ok(Batch {
+            context: Tensor::stack(&contexts, 0)?,
+            goal: Tensor::stack(&goals, 0)?,
+            distance: Tensor::from_vec(draws.iter().map(|d| d.distance as f32).collect::<Vec<_>>(), (size, 1), cpu)?,
+            actions: Tensor::from_vec(actions, (size, self.model.horizon, 2), cpu)?,
+            action_mask: Tensor::from_vec(
+                draws.iter().map(|d| f32::from(u8::from(d.action))).collect::<Vec<_>>(),
+                size,
+                cpu,
+            )?,
+            goal_masked: draws.iter().map(|d| d.masked).collect(),
+        })
+    }
+}

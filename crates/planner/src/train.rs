@@ -1,0 +1,407 @@
+//! NoMaD's training: the noise-prediction loss of the diffusion policy plus α × the temporal
+//! distance loss, AdamW with warm-up and cosine decay, an EMA of the weights (what ships), and
+//! checkpoints a run resumes from exactly.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use quadnav_rl::checkpoint::{Array, Checkpoint};
+use quadnav_rl::ppo::Adam;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::data::{Batch, Dataset, SampleConfig};
+use crate::nomad::{CONFIG_KEY, read_weights};
+use crate::{Nomad, NomadConfig, PlannerError};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    /// AdamW's decoupled weight decay (PyTorch's default).
+    pub weight_decay: f64,
+    pub warmup_steps: usize,
+    pub steps: usize,
+    /// α: the distance loss's weight (NoMaD's 1e-4).
+    pub distance_weight: f64,
+    /// diffusers' `EMAModel` power: decay = 1 − (1 + step)^−power, at most `ema_max_decay`.
+    pub ema_power: f64,
+    pub ema_max_decay: f64,
+    pub seed: u64,
+    pub sample: SampleConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            batch_size: 32,
+            learning_rate: 1e-4,
+            weight_decay: 0.01,
+            warmup_steps: 200,
+            steps: 10_000,
+            distance_weight: 1e-4,
+            ema_power: 0.75,
+            ema_max_decay: 0.9999,
+            seed: 0,
+            sample: SampleConfig::default(),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Linear warm-up, then cosine decay to zero at `steps`.
+    pub fn learning_rate_at(&self, step: usize) -> f64 {
+        if step < self.warmup_steps {
+            return self.learning_rate * (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        let progress = (step - self.warmup_steps) as f64 / (self.steps - self.warmup_steps).max(1) as f64;
+        0.5 * self.learning_rate * (1.0 + (std::f64::consts::PI * progress.min(1.0)).cos())
+    }
+}
+
+/// The losses of one batch.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Losses {
+    pub loss: f64,
+    pub diffusion: f64,
+    pub distance: f64,
+}
+
+pub struct Trainer {
+    pub model_config: NomadConfig,
+    pub config: TrainConfig,
+    pub model: Nomad,
+    /// The trainable parameters by name, sorted.
+    vars: Vec<(String, Var)>,
+    ema: Vec<Tensor>,
+    adam: Adam,
+    pub step: usize,
+}
+
+fn named_vars(varmap: &VarMap) -> Vec<(String, Var)> {
+    let mut vars: Vec<(String, Var)> =
+        varmap.data().lock().expect("not poisoned").iter().map(|(n, v)| (n.clone(), v.clone())).collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars
+}
+
+/// candle's errors as the planner's.
+fn c<T>(r: candle_core::Result<T>) -> Result<T, PlannerError> {
+    r.map_err(PlannerError::from)
+}
+
+impl Trainer {
+    /// A fresh model (initialized as PyTorch would), or one starting from `init` weights (ours
+    /// or the authors' `nomad.pth`, which must match `model_config`).
+    pub fn new(model_config: NomadConfig, config: TrainConfig, init: Option<&Path>) -> Result<Self, PlannerError> {
+        let varmap = VarMap::new();
+        if let Some(path) = init {
+            let mut data = varmap.data().lock().expect("not poisoned");
+            for (name, tensor) in read_weights(path)? {
+                data.insert(name, c(Var::from_tensor(&tensor))?);
+            }
+        }
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let model = Nomad::new(model_config.clone(), vb).map_err(|e| match init {
+            Some(path) => PlannerError::Weights(format!("{}: {e}", path.display())),
+            None => PlannerError::from(e),
+        })?;
+        // Loaded tensors the model never asked for (classifiers, the positional buffer) stay out.
+        let used: std::collections::HashSet<String> = {
+            let probe = VarMap::new();
+            c(Nomad::new(model_config.clone(), VarBuilder::from_varmap(&probe, DType::F32, &Device::Cpu)))?;
+            probe.data().lock().expect("not poisoned").keys().cloned().collect()
+        };
+        let vars: Vec<(String, Var)> = named_vars(&varmap).into_iter().filter(|(n, _)| used.contains(n)).collect();
+        let ema = vars.iter().map(|(_, v)| c(v.as_tensor().copy())).collect::<Result<_, _>>()?;
+        Ok(Self { model_config, config, model, vars, ema, adam: Adam::default(), step: 0 })
+    }
+
+    pub fn parameters(&self) -> usize {
+        self.vars.iter().map(|(_, v)| v.elem_count()).sum()
+    }
+
+    /// NoMaD's objective on one batch: (1 − α) × the noise-prediction MSE over samples with an
+    /// action label + α × the distance MSE over samples whose goal is visible.
+    pub fn losses(&self, batch: &Batch, train: bool, rng: &mut impl Rng) -> Result<(Tensor, Losses), PlannerError> {
+        let model = &self.model;
+        let b = batch.goal_masked.len();
+        let encoding = c(model.encode_t(&batch.context, &batch.goal, &batch.goal_masked, train))?;
+        let visible: Vec<f32> = batch.goal_masked.iter().map(|&m| if m { 0.0 } else { 1.0 }).collect();
+        let visible = c(Tensor::from_vec(visible, b, &Device::Cpu))?;
+        let distance_error = c(c(model.distance(&encoding))?.sub(&batch.distance))?;
+        let distance_loss = masked_mean(&c(distance_error.sqr()?.flatten_all())?, &visible)?;
+
+        let steps = model.scheduler.steps();
+        let timesteps: Vec<u32> = (0..b).map(|_| rng.random_range(0..steps as u32)).collect();
+        let shape = batch.actions.dims().to_vec();
+        let noise: Vec<f32> = (0..batch.actions.elem_count()).map(|_| rng.sample(StandardNormal)).collect();
+        let noise = c(Tensor::from_vec(noise, shape.as_slice(), &Device::Cpu))?;
+        let (signal, spread): (Vec<f32>, Vec<f32>) = timesteps
+            .iter()
+            .map(|&t| {
+                let alpha = model.scheduler.alphas_cumprod[t as usize];
+                (alpha.sqrt(), (1.0 - alpha).sqrt())
+            })
+            .unzip();
+        let column = |v: Vec<f32>| Tensor::from_vec(v, (b, 1, 1), &Device::Cpu);
+        let noisy = c(batch.actions.broadcast_mul(&c(column(signal))?)? + noise.broadcast_mul(&c(column(spread))?)?)?;
+        let timesteps = c(Tensor::from_vec(timesteps, b, &Device::Cpu))?;
+        let predicted = c(model.predict_noise(&noisy, &timesteps, &encoding))?;
+        let per_sample = c(c(predicted.sub(&noise))?.sqr()?.mean((1, 2)))?;
+        let diffusion_loss = masked_mean(&per_sample, &batch.action_mask)?;
+
+        let alpha = self.config.distance_weight;
+        let loss = c((&diffusion_loss * (1.0 - alpha))? + (&distance_loss * alpha)?)?;
+        let scalar = |t: &Tensor| -> Result<f64, PlannerError> { Ok(f64::from(c(t.to_scalar::<f32>())?)) };
+        let losses =
+            Losses { loss: scalar(&loss)?, diffusion: scalar(&diffusion_loss)?, distance: scalar(&distance_loss)? };
+        Ok((loss, losses))
+    }
+
+    /// One optimizer step on `batch`, then the EMA update.
+    pub fn step(&mut self, batch: &Batch) -> Result<Losses, PlannerError> {
+        let mut rng = step_rng(self.config.seed, self.step, 1);
+        let (loss, losses) = self.losses(batch, true, &mut rng)?;
+        let grads = c(loss.backward())?;
+        let lr = self.config.learning_rate_at(self.step);
+        c(self.adam.step_decayed(&self.vars, &grads, lr, f64::INFINITY, self.config.weight_decay))?;
+        self.step += 1;
+        let decay = (1.0 - (1.0 + self.step as f64).powf(-self.config.ema_power)).clamp(0.0, self.config.ema_max_decay);
+        for (ema, (_, var)) in self.ema.iter_mut().zip(&self.vars) {
+            *ema = c((&*ema * decay)? + (var.as_tensor() * (1.0 - decay))?)?;
+        }
+        Ok(losses)
+    }
+
+    /// Mean losses over `batches` test batches drawn with `seed`, without dropout.
+    pub fn evaluate(&self, data: &Dataset, batches: usize, seed: u64) -> Result<Losses, PlannerError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut sum = Losses::default();
+        for _ in 0..batches {
+            let batch = data.batch(self.config.batch_size, &mut rng)?;
+            let (_, l) = self.losses(&batch, false, &mut rng)?;
+            sum.loss += l.loss / batches as f64;
+            sum.diffusion += l.diffusion / batches as f64;
+            sum.distance += l.distance / batches as f64;
+        }
+        Ok(sum)
+    }
+
+    /// Parameters, EMA, optimizer moments and configs.
+    pub fn checkpoint(&self) -> Result<Checkpoint, PlannerError> {
+        let mut arrays = BTreeMap::new();
+        let flat = |t: &Tensor| -> Result<Array, PlannerError> {
+            Ok(Array::F32(t.dims().to_vec(), c(c(t.flatten_all())?.to_vec1::<f32>())?))
+        };
+        for (k, (name, var)) in self.vars.iter().enumerate() {
+            arrays.insert(format!("param.{name}"), flat(var.as_tensor())?);
+            arrays.insert(format!("ema.{name}"), flat(&self.ema[k])?);
+            if let (Some(m), Some(v)) = (self.adam.m.get(k), self.adam.v.get(k)) {
+                arrays.insert(format!("adam.m.{name}"), Array::F32(vec![m.len()], m.clone()));
+                arrays.insert(format!("adam.v.{name}"), Array::F32(vec![v.len()], v.clone()));
+            }
+        }
+        let mut metadata = BTreeMap::new();
+        metadata.insert(CONFIG_KEY.to_string(), serde_json::to_string(&self.model_config).expect("JSON"));
+        metadata.insert("train_config".to_string(), serde_json::to_string(&self.config).expect("JSON"));
+        metadata.insert("step".to_string(), self.step.to_string());
+        metadata.insert("adam_step".to_string(), self.adam.step.to_string());
+        Ok(Checkpoint { arrays, metadata })
+    }
+
+    /// Continues from a checkpoint of `checkpoint` (its configs; `steps` may be raised).
+    pub fn resume(checkpoint: &Checkpoint, steps: Option<usize>) -> Result<Self, PlannerError> {
+        let bad = |e: String| PlannerError::Weights(format!("checkpoint: {e}"));
+        let json = |key: &str| checkpoint.meta(key).map(str::to_string).map_err(|e| bad(e.to_string()));
+        let model_config: NomadConfig = serde_json::from_str(&json(CONFIG_KEY)?).map_err(|e| bad(e.to_string()))?;
+        let mut config: TrainConfig = serde_json::from_str(&json("train_config")?).map_err(|e| bad(e.to_string()))?;
+        if let Some(steps) = steps {
+            config.steps = steps;
+        }
+        let mut trainer = Self::new(model_config, config, None)?;
+        let parse = |key: &str| json(key)?.parse::<u64>().map_err(|e| bad(e.to_string()));
+        trainer.step = parse("step")? as usize;
+        trainer.adam.step = parse("adam_step")?;
+        let mut moments = (Vec::new(), Vec::new());
+        for (k, (name, var)) in trainer.vars.iter().enumerate() {
+            let read = |key: String| checkpoint.f32(&key).map(<[f32]>::to_vec).map_err(|e| bad(e.to_string()));
+            let shape = var.shape().clone();
+            c(var.set(&c(Tensor::from_vec(read(format!("param.{name}"))?, shape.clone(), &Device::Cpu))?))?;
+            trainer.ema[k] = c(Tensor::from_vec(read(format!("ema.{name}"))?, shape, &Device::Cpu))?;
+            if trainer.adam.step > 0 {
+                moments.0.push(read(format!("adam.m.{name}"))?);
+                moments.1.push(read(format!("adam.v.{name}"))?);
+            }
+        }
+        (trainer.adam.m, trainer.adam.v) = moments;
+        Ok(trainer)
+    }
+
+    /// The EMA weights with the model's configuration in the metadata (what inference loads)
+    /// and `provenance` beside it.
+    pub fn export(&self, provenance: BTreeMap<String, String>) -> Result<Checkpoint, PlannerError> {
+        let mut arrays = BTreeMap::new();
+        for (k, (name, _)) in self.vars.iter().enumerate() {
+            let t = &self.ema[k];
+            arrays.insert(name.clone(), Array::F32(t.dims().to_vec(), c(c(t.flatten_all())?.to_vec1::<f32>())?));
+        }
+        let mut metadata = provenance;
+        metadata.insert(CONFIG_KEY.to_string(), serde_json::to_string(&self.model_config).expect("JSON"));
+        metadata.insert("step".to_string(), self.step.to_string());
+        Ok(Checkpoint { arrays, metadata })
+    }
+}
+
+/// The random stream of one training step (and purpose): a resumed run draws what the
+/// uninterrupted one would have.
+pub fn step_rng(seed: u64, step: usize, purpose: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ purpose.rotate_left(48))
+}
+
+/// Σ values · mask / (Σ mask + 1e-2 · B), NoMaD's masked mean (mean(v · m) / (mean(m) + 1e-2)).
+fn masked_mean(values: &Tensor, mask: &Tensor) -> Result<Tensor, PlannerError> {
+    let b = values.dim(0)? as f64;
+    let total = c(values.mul(mask)?.sum_all())?;
+    let count = c(mask.sum_all()?.affine(1.0, 1e-2 * b))?;
+    c(total.div(&count))
+}
+
+/// A training run's folder and its schedule.
+pub struct RunOptions {
+    pub data: std::path::PathBuf,
+    pub out: std::path::PathBuf,
+    pub init: Option<std::path::PathBuf>,
+    pub resume: bool,
+    pub epochs: f64,
+    pub checkpoint_every: usize,
+    /// Test batches evaluated at each checkpoint.
+    pub test_batches: usize,
+    pub progress: bool,
+    /// Provenance written into the exported weights (command, commit).
+    pub provenance: BTreeMap<String, String>,
+}
+
+pub const CHECKPOINT: &str = "checkpoint.safetensors";
+/// The EMA weights exported at every checkpoint: what `planner eval` and the navigator load.
+pub const WEIGHTS: &str = "nomad.safetensors";
+pub const METRICS: &str = "metrics.csv";
+const COLUMNS: &str = "step,epoch,samples,learning_rate,loss,diffusion_loss,distance_loss,samples_per_s,\
+test_loss,test_diffusion_loss,test_distance_loss";
+
+/// Trains (or resumes) a run in `options.out`: metrics.csv, checkpoint.safetensors and the
+/// exported nomad.safetensors, with `on_checkpoint(out)` after each checkpoint (the CLI draws
+/// the curves there). Returns the trainer at the end.
+pub fn run(
+    model_config: NomadConfig,
+    mut config: TrainConfig,
+    options: &RunOptions,
+    mut on_checkpoint: impl FnMut(&Path),
+) -> Result<Trainer, PlannerError> {
+    let io = |path: &Path, e: std::io::Error| PlannerError::Data(format!("{}: {e}", path.display()));
+    let checkpoint_path = options.out.join(CHECKPOINT);
+    let metrics_path = options.out.join(METRICS);
+    let resumed = options.resume && checkpoint_path.exists();
+    let probe_config = if resumed {
+        let checkpoint = Checkpoint::load(&checkpoint_path).map_err(|e| PlannerError::Weights(e.to_string()))?;
+        serde_json::from_str(checkpoint.meta(CONFIG_KEY).map_err(|e| PlannerError::Weights(e.to_string()))?)
+            .map_err(|e| PlannerError::Weights(format!("{}: {e}", checkpoint_path.display())))?
+    } else {
+        model_config
+    };
+    let train_data = Dataset::open(&options.data, "train", &probe_config, config.sample.clone())?;
+    let test_data = Dataset::open(&options.data, "test", &probe_config, config.sample.clone())?;
+    config.steps = ((options.epochs * train_data.len() as f64) / config.batch_size as f64).ceil() as usize;
+    let mut trainer = if resumed {
+        let checkpoint = Checkpoint::load(&checkpoint_path).map_err(|e| PlannerError::Weights(e.to_string()))?;
+        Trainer::resume(&checkpoint, Some(config.steps))?
+    } else {
+        if options.out.join(METRICS).exists() && !options.resume {
+            return Err(PlannerError::Data(format!(
+                "{} already holds a run: pass --resume to continue it, or another --out",
+                options.out.display()
+            )));
+        }
+        Trainer::new(probe_config, config, options.init.as_deref())?
+    };
+    std::fs::create_dir_all(&options.out).map_err(|e| io(&options.out, e))?;
+    // Rows logged after the checkpoint by an interrupted run are logged again.
+    quadnav_rl::metrics::drop_rows_after(&metrics_path, trainer.step).map_err(|e| io(&metrics_path, e))?;
+    let mut metrics =
+        std::fs::OpenOptions::new().create(true).append(true).open(&metrics_path).map_err(|e| io(&metrics_path, e))?;
+    if metrics.metadata().map(|m| m.len() == 0).unwrap_or(true) {
+        use std::io::Write;
+        writeln!(metrics, "{COLUMNS}").map_err(|e| io(&metrics_path, e))?;
+    }
+    let steps = trainer.config.steps;
+    let bar =
+        if options.progress { indicatif::ProgressBar::new(steps as u64) } else { indicatif::ProgressBar::hidden() };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps | {msg} | {elapsed} elapsed, {eta} left")
+            .expect("a valid template"),
+    );
+    bar.set_position(trainer.step as u64);
+    let batch_size = trainer.config.batch_size;
+    while trainer.step < steps {
+        let started = std::time::Instant::now();
+        let batch = train_data.batch(batch_size, &mut step_rng(trainer.config.seed, trainer.step, 0))?;
+        let lr = trainer.config.learning_rate_at(trainer.step);
+        let losses = trainer.step(&batch)?;
+        if !losses.loss.is_finite() {
+            return Err(PlannerError::Data(format!(
+                "the loss became {} at step {}; the last checkpoint is kept",
+                losses.loss, trainer.step
+            )));
+        }
+        let rate = batch_size as f64 / started.elapsed().as_secs_f64();
+        let checkpoint = trainer.step % options.checkpoint_every.max(1) == 0 || trainer.step == steps;
+        let test = if checkpoint { Some(trainer.evaluate(&test_data, options.test_batches, 7)?) } else { None };
+        let t = |f: fn(&Losses) -> f64| test.as_ref().map(|l| format!("{:.5}", f(l))).unwrap_or_default();
+        let row = format!(
+            "{},{:.4},{},{:.3e},{:.5},{:.5},{:.4},{:.2},{},{},{}",
+            trainer.step,
+            (trainer.step * batch_size) as f64 / train_data.len() as f64,
+            trainer.step * batch_size,
+            lr,
+            losses.loss,
+            losses.diffusion,
+            losses.distance,
+            rate,
+            t(|l| l.loss),
+            t(|l| l.diffusion),
+            t(|l| l.distance)
+        );
+        {
+            use std::io::Write;
+            writeln!(metrics, "{row}").map_err(|e| io(&metrics_path, e))?;
+        }
+        bar.set_message(format!(
+            "{rate:.1} samples/s | noise loss {:.4} | distance loss {:.2}",
+            losses.diffusion, losses.distance
+        ));
+        bar.set_position(trainer.step as u64);
+        if checkpoint {
+            use std::io::Write;
+            metrics.flush().map_err(|e| io(&metrics_path, e))?;
+            trainer.checkpoint()?.save_atomic(&checkpoint_path).map_err(|e| io(&checkpoint_path, e))?;
+            let mut provenance = options.provenance.clone();
+            provenance.insert("train_config".into(), serde_json::to_string(&trainer.config).expect("JSON"));
+            provenance.insert("data".into(), options.data.display().to_string());
+            provenance.insert("train_trajectories".into(), train_data.trajectories().to_string());
+            provenance.insert("train_samples_per_epoch".into(), train_data.len().to_string());
+            provenance.insert(
+                "epochs".into(),
+                format!("{:.3}", (trainer.step * batch_size) as f64 / train_data.len() as f64),
+            );
+            let weights = options.out.join(WEIGHTS);
+            trainer.export(provenance)?.save_atomic(&weights).map_err(|e| io(&weights, e))?;
+            on_checkpoint(&options.out);
+        }
+    }
+    bar.finish();
+    Ok(trainer)
+}
