@@ -203,6 +203,7 @@ pub fn run(command: BenchCommand) -> Result<()> {
                 actions: candle_core::Tensor::rand(-1f32, 1.0, (batch, model_config.horizon, 2), cpu)?,
                 action_mask: candle_core::Tensor::ones(batch, candle_core::DType::F32, cpu)?,
                 goal_masked: (0..batch).map(|i| i % 2 == 0).collect(),
+                negative: vec![false; batch],
             };
             trainer.step(&batch_data)?;
             let ms = median_ms(steps, || Ok(trainer.step(&batch_data).map(|_| ())?))?;

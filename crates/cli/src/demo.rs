@@ -150,7 +150,7 @@ fn world_section(dir: &Path) -> Result<String> {
 /// The Go2 walking from the reception to the farthest goal, steered by the expert planner
 /// (the shortest route on the occupancy grid) through the waypoint controller and the policy.
 fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
-    use quadnav_nav::episode::{expert_episode, videos_in};
+    use quadnav_nav::episode::{Guide, episode, videos_in};
     let building = quadnav_world::Building::generate(0, quadnav_world::BuildingConfig::default());
     let grid = quadnav_world::OccupancyGrid::new(&building, 0.1).inflated(0.4);
     let start = &building.goals[0];
@@ -163,7 +163,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
         .context("no goal is reachable")?;
     let mut walker = quadnav_nav::walker::Walker::new(policy, "go2", &building, start.pos, 0.0, 1)?;
     let videos = videos_in(dir, "navigation");
-    let result = expert_episode(&mut walker, &grid, goal.pos, 0.5, 120.0, Some(&videos))?;
+    let result = episode(&mut walker, &mut Guide::Expert(&grid), goal.pos, 0.5, 120.0, Some(&videos))?;
     let mut map = quadnav_world::map::Map::new(&building, &quadnav_world::OccupancyGrid::new(&building, 0.1));
     map.draw_path(&result.path, 1);
     map.image.save(dir.join("navigation_map.png"))?;

@@ -4,16 +4,22 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
-use quadnav_nav::evaluate::{evaluate_expert, markdown};
+use quadnav_nav::evaluate::{Planner, evaluate, markdown};
 
 #[derive(Subcommand)]
 pub enum NavCommand {
-    /// The paper's navigation protocol (Table 4) with the expert planner (the shortest route on
-    /// the occupancy grid; NoMaD takes its place once trained): success within 5 m and 1 m,
-    /// collisions per episode, falls, stuck.
+    /// The paper's navigation protocol (Table 4): success within 5 m and 1 m, collisions per
+    /// episode, falls, stuck; with NoMaD over a topological graph (the default) or the expert
+    /// planner (the shortest route on the occupancy grid, `--planner expert`).
     Eval {
         #[arg(long, default_value = "assets/policies/loco.safetensors")]
         policy: PathBuf,
+        /// `nomad` or `expert`
+        #[arg(long, default_value = "nomad")]
+        planner: String,
+        /// NoMaD weights (ours, trained in simulated buildings)
+        #[arg(long, default_value = "assets/planner/nomad-sim.safetensors")]
+        weights: PathBuf,
         /// random (a body from the paper's ranges per episode), go2, a1 or a robot file
         #[arg(long, default_value = "random")]
         robot: String,
@@ -34,8 +40,17 @@ pub enum NavCommand {
 
 pub fn run(command: NavCommand) -> Result<()> {
     match command {
-        NavCommand::Eval { policy, robot, episodes, seed, buildings, json, markdown: md } => {
-            let result = evaluate_expert(&policy, &robot, episodes, buildings, seed)?;
+        NavCommand::Eval { policy, planner, weights, robot, episodes, seed, buildings, json, markdown: md } => {
+            let model;
+            let planner = match planner.as_str() {
+                "expert" => Planner::Expert,
+                "nomad" => {
+                    model = quadnav_planner::Nomad::load(&weights)?;
+                    Planner::Nomad(&model)
+                }
+                other => anyhow::bail!("unknown planner '{other}' (nomad or expert)"),
+            };
+            let result = evaluate(&policy, &robot, planner, episodes, buildings, seed)?;
             println!(
                 "{} planner, {}: success {:.1} % (1 m: {:.1} %), {:.2} collisions per episode, {} falls, {} stuck, {} episodes in {:.0} s",
                 result.planner,

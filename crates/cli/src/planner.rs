@@ -83,6 +83,28 @@ pub enum PlannerCommand {
         #[arg(long, default_value_t = 100)]
         checkpoint_every: usize,
     },
+    /// Evaluate weights in held-out buildings: the best-of-8 waypoint error and the distance
+    /// error on expert traversals, and the goal-reaching rate of a kinematic point robot
+    /// navigating a topological graph with the planner.
+    Eval {
+        #[arg(long)]
+        weights: PathBuf,
+        #[arg(long, default_value_t = 5)]
+        buildings: usize,
+        /// The first building's seed (keep it apart from the training buildings')
+        #[arg(long, default_value_t = 1000)]
+        seed: u64,
+        #[arg(long, default_value_t = 4)]
+        episodes_per_building: usize,
+        /// Batches of 32 for the offline metrics
+        #[arg(long, default_value_t = 8)]
+        offline_batches: usize,
+        /// Where the held-out traversals are collected (once; reused after)
+        #[arg(long, default_value = "runs/planner-eval-data")]
+        cache: PathBuf,
+        #[arg(long, default_value = "-")]
+        json: String,
+    },
     /// Convert a PyTorch state dict (nomad.pth) to safetensors, checking that it loads.
     Convert {
         input: PathBuf,
@@ -158,6 +180,40 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 options.out.join(quadnav_planner::train::WEIGHTS).display()
             );
             Ok(())
+        }
+        PlannerCommand::Eval { weights, buildings, seed, episodes_per_building, offline_batches, cache, json } => {
+            let model = Nomad::load(&weights)?;
+            let collect = quadnav_nav::dataset::CollectConfig {
+                buildings,
+                seed,
+                trajectories_per_building: 4,
+                dataset: "quadnav_sim_heldout".into(),
+                ..Default::default()
+            };
+            let data_dir = cache.join(format!("seed{seed}-buildings{buildings}"));
+            quadnav_nav::dataset::collect(&collect, &data_dir, true)?;
+            let data = quadnav_planner::data::Dataset::open(
+                &data_dir,
+                &["train", "test"],
+                &model.config,
+                quadnav_planner::data::SampleConfig::default(),
+            )?;
+            let offline = quadnav_planner::evaluate::offline(&model, &data, offline_batches, 32, 8, seed)?;
+            let config = quadnav_nav::point_robot::PointRobotConfig { spacing: data.spacing, ..Default::default() };
+            let point =
+                quadnav_nav::point_robot::evaluate(&model, buildings, seed, episodes_per_building, &config, true)?;
+            let report = serde_json::json!({
+                "waypoint_error_m": offline.waypoint_error_m,
+                "distance_mae": offline.distance_mae,
+                "point_robot_success_rate": point.success_rate,
+                "weights": weights.display().to_string(),
+                "buildings": buildings,
+                "seed": seed,
+                "offline": offline,
+                "point_robot": point,
+                "point_robot_config": config,
+            });
+            write_json(&json, &report)
         }
         PlannerCommand::Convert { input, output, f16 } => {
             Nomad::load(&input)?;

@@ -17,7 +17,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::NavError;
-use crate::expert::route;
+use crate::expert::random_route;
 
 #[derive(Clone, Debug, Serialize)]
 pub struct CollectConfig {
@@ -88,15 +88,8 @@ fn collect_one(
     let mut rng = ChaCha8Rng::seed_from_u64(building.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index as u64);
     let robot_seed: u64 = rng.random();
     let robot = sampled(robot_seed)?;
-    let starts = grid.connected_cells(building.goals[0].pos);
     let spacing = config.speed / config.frame_rate;
-    let expert = (0..100)
-        .find_map(|_| {
-            let start = grid.centre(starts[rng.random_range(0..starts.len())]);
-            let goal = grid.centre(starts[rng.random_range(0..starts.len())]);
-            route(grid, start, goal, spacing, config.heading_noise, &mut rng)
-                .filter(|r| r.positions.len() as f64 * spacing >= config.min_route_m)
-        })
+    let expert = random_route(grid, building.goals[0].pos, spacing, config.heading_noise, config.min_route_m, &mut rng)
         .ok_or_else(|| {
             NavError::Invalid(format!("no route of {} m in building {}", config.min_route_m, building.seed))
         })?;

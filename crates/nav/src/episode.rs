@@ -9,11 +9,77 @@ use quadnav_physics::render::Renderer;
 use quadnav_world::OccupancyGrid;
 use quadnav_world::scene::{CameraMount, floor_geoms};
 use quadnav_world::sensors::{CollisionCounter, Fisheye};
+use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::NavError;
 use crate::controller::{WaypointController, to_robot_frame};
+use crate::topological::TopologicalNavigator;
 use crate::walker::{POLICY_DT, Walker};
+
+/// Where an episode's waypoints come from.
+pub enum Guide<'a> {
+    /// The shortest route on an inflated occupancy grid, replanned at every planner step: what
+    /// a perfect planner would do, the stack's upper bound.
+    Expert(&'a OccupancyGrid),
+    /// NoMaD over a topological graph, from the robot's own fisheye frames.
+    Nomad(Box<NomadGuide<'a>>),
+}
+
+pub struct NomadGuide<'a> {
+    pub navigator: TopologicalNavigator<'a>,
+    pub fisheye: Fisheye,
+    /// Metres per frame of the planner's training data (its waypoints' unit).
+    pub spacing: f64,
+    pub samples: usize,
+    pub rng: ChaCha8Rng,
+}
+
+/// The waypoint of NoMaD's first sample the controller heads for: four frames ahead, 0.5 m at
+/// the training data's spacing, so that the controller's speed (1 m/s per metre) is the data's
+/// 0.5 m/s and the frames it sees are spaced as in training (NoMaD's own default is the
+/// third waypoint, for its robots' spacing).
+const NOMAD_WAYPOINT: usize = 3;
+
+impl Guide<'_> {
+    /// The next waypoint (world frame) for the robot at `position` facing `yaw`, and whether
+    /// the planner believes it is at the goal.
+    fn waypoint(
+        &mut self,
+        walker: &mut Walker,
+        camera: &CameraMount,
+        goal: [f64; 2],
+    ) -> Result<(Option<[f64; 2]>, bool), NavError> {
+        let (p, yaw) = walker.pose();
+        match self {
+            Guide::Expert(grid) => {
+                let waypoint = grid.path([p[0], p[1]], goal).map(|route| {
+                    let ahead = ((LOOKAHEAD_M / grid.resolution) as usize).min(route.len() - 1);
+                    route[ahead]
+                });
+                Ok((waypoint, false))
+            }
+            Guide::Nomad(guide) => {
+                let pose = camera.pose(walker.robot_sim());
+                let frame = guide.fisheye.render(walker.robot_sim_mut().sim_mut(), pose)?;
+                guide.navigator.push(&frame)?;
+                let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
+                let sample = &decision.plan.waypoints[0];
+                let w = sample[NOMAD_WAYPOINT.min(sample.len() - 1)];
+                let (x, y) = (f64::from(w[0]) * guide.spacing, f64::from(w[1]) * guide.spacing);
+                let world = [p[0] + x * yaw.cos() - y * yaw.sin(), p[1] + x * yaw.sin() + y * yaw.cos()];
+                Ok((Some(world), decision.at_goal))
+            }
+        }
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Guide::Expert(_) => "expert",
+            Guide::Nomad(_) => "NoMaD",
+        }
+    }
+}
 
 /// Policy steps per planner step: 50 Hz / 12.5 = 4 Hz.
 pub const PLAN_EVERY: usize = 12;
@@ -33,6 +99,9 @@ pub struct EpisodeResult {
     pub collisions: usize,
     pub fell: bool,
     pub stuck: bool,
+    /// Whether the planner itself (NoMaD's distance head on the last graph node) judged the
+    /// robot at the goal at some point; always false for the expert.
+    pub planner_at_goal: bool,
     /// The base's track (m), one point per planner step.
     pub path: Vec<[f64; 2]>,
 }
@@ -43,12 +112,12 @@ pub struct Videos {
     pub chase: PathBuf,
 }
 
-/// Drives the walker to `goal` with the expert planner (the shortest route on `grid`, replanned
-/// at every planner step) until it is within `stop_m` of the goal, falls, is stuck or runs out
-/// of `max_seconds` of simulated time.
-pub fn expert_episode(
+/// Drives the walker to `goal` with waypoints from `guide` until it is within `stop_m` of the
+/// goal, falls, is stuck or runs out of `max_seconds` of simulated time. The simulation waits
+/// for each plan, so planning never costs the control loop simulated time.
+pub fn episode(
     walker: &mut Walker,
-    grid: &OccupancyGrid,
+    guide: &mut Guide,
     goal: [f64; 2],
     stop_m: f64,
     max_seconds: f64,
@@ -73,6 +142,7 @@ pub fn expert_episode(
         collisions: 0,
         fell: false,
         stuck: false,
+        planner_at_goal: false,
         path: Vec::new(),
     };
     let mut waypoint = None;
@@ -95,10 +165,9 @@ pub fn expert_episode(
                 result.stuck = true;
                 break;
             }
-            waypoint = grid.path([p[0], p[1]], goal).map(|route| {
-                let ahead = ((LOOKAHEAD_M / grid.resolution) as usize).min(route.len() - 1);
-                route[ahead]
-            });
+            let (next, at_goal) = guide.waypoint(walker, &camera, goal)?;
+            waypoint = next;
+            result.planner_at_goal |= at_goal;
             if let Some(r) = recording.as_mut() {
                 r.fisheye_frame(walker, &camera)?;
             }

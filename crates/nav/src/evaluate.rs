@@ -10,9 +10,17 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 
+use quadnav_planner::Nomad;
+use quadnav_world::sensors::Fisheye;
+
 use crate::NavError;
-use crate::episode::{EpisodeResult, expert_episode};
+use crate::episode::{EpisodeResult, Guide, NomadGuide, episode};
+use crate::expert::route;
+use crate::topological::{TopologicalGraph, TopologicalNavigator, record_traversal};
 use crate::walker::Walker;
+
+/// Graph nodes every this many traversal frames (NoMaD's topomaps: one a second, 4 frames).
+pub const NODE_EVERY: usize = 4;
 
 /// The paper's time limit (s).
 pub const TIME_LIMIT_S: f64 = 300.0;
@@ -43,11 +51,24 @@ pub struct NavEvaluation {
     pub records: Vec<EpisodeRecord>,
 }
 
-/// `episodes` episodes with the expert planner in buildings `seed`, `seed + 1`, … (`buildings`
-/// of them), in parallel. `robot`: `random` (a body drawn per episode) or a robot name or file.
-pub fn evaluate_expert(
+/// The planner an evaluation drives with.
+#[derive(Clone, Copy)]
+pub enum Planner<'a> {
+    Expert,
+    /// NoMaD weights over a topological graph recorded along the expert's route from the
+    /// start to the goal (NoMaD's deployment).
+    Nomad(&'a Nomad),
+}
+
+/// Metres per frame of the planner's training data (`CollectConfig`'s 0.5 m/s at 4 Hz).
+pub const NOMAD_SPACING_M: f64 = 0.125;
+
+/// `episodes` episodes in buildings `seed`, `seed + 1`, … (`buildings` of them), in parallel.
+/// `robot`: `random` (a body drawn per episode) or a robot name or file.
+pub fn evaluate(
     policy: &Path,
     robot: &str,
+    planner: Planner,
     episodes: usize,
     buildings: usize,
     seed: u64,
@@ -71,14 +92,34 @@ pub fn evaluate_expert(
             let start = grid.centre(starts[rng.random_range(0..starts.len())]);
             let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             let mut walker = Walker::new(policy, &name, building, start, yaw, e as u64)?;
-            let result = expert_episode(&mut walker, grid, goal.pos, 1.0, TIME_LIMIT_S, None)?;
+            let result = match planner {
+                Planner::Expert => episode(&mut walker, &mut Guide::Expert(grid), goal.pos, 1.0, TIME_LIMIT_S, None)?,
+                Planner::Nomad(model) => {
+                    let traversal = route(grid, start, goal.pos, NOMAD_SPACING_M, 0.0, &mut rng).ok_or_else(|| {
+                        NavError::Invalid(format!("no route to {} in building {}", goal.name, building.seed))
+                    })?;
+                    let frames = record_traversal(building, walker.robot(), &traversal)?;
+                    let graph = TopologicalGraph::from_traversal(&frames, &traversal.positions, NODE_EVERY);
+                    let mut guide = Guide::Nomad(Box::new(NomadGuide {
+                        navigator: TopologicalNavigator::new(model, &graph),
+                        fisheye: Fisheye::paper(walker.robot_sim().sim())?,
+                        spacing: NOMAD_SPACING_M,
+                        samples: 8,
+                        rng: ChaCha8Rng::seed_from_u64(rng.random()),
+                    }));
+                    episode(&mut walker, &mut guide, goal.pos, 1.0, TIME_LIMIT_S, None)?
+                }
+            };
             Ok(EpisodeRecord { building_seed: building.seed, robot: name, goal: goal.name.clone(), start, result })
         })
         .collect::<Result<Vec<_>, NavError>>()?;
     let n = records.len().max(1) as f64;
     let count = |f: &dyn Fn(&EpisodeResult) -> bool| records.iter().filter(|r| f(&r.result)).count();
     Ok(NavEvaluation {
-        planner: "expert".into(),
+        planner: match planner {
+            Planner::Expert => "expert".into(),
+            Planner::Nomad(_) => "NoMaD (ours, sim-trained)".into(),
+        },
         robot: robot.into(),
         episodes: records.len(),
         success_rate: count(&|r| r.reached_5m) as f64 / n,

@@ -97,3 +97,25 @@ pub fn route(
         .collect();
     Some(Route { positions, yaws })
 }
+
+/// A route between two cells drawn from those connected to `anchor`, at least `min_length` m
+/// long (100 tries).
+pub fn random_route(
+    grid: &OccupancyGrid,
+    anchor: [f64; 2],
+    spacing: f64,
+    heading_noise: f64,
+    min_length: f64,
+    rng: &mut impl Rng,
+) -> Option<Route> {
+    let cells = grid.connected_cells(anchor);
+    if cells.is_empty() {
+        return None;
+    }
+    (0..100).find_map(|_| {
+        let start = grid.centre(cells[rng.random_range(0..cells.len())]);
+        let goal = grid.centre(cells[rng.random_range(0..cells.len())]);
+        route(grid, start, goal, spacing, heading_noise, rng)
+            .filter(|r| r.positions.len() as f64 * spacing >= min_length)
+    })
+}

@@ -6,6 +6,8 @@ pub mod episode;
 pub mod evaluate;
 pub mod expert;
 pub mod pickle;
+pub mod point_robot;
+pub mod topological;
 pub mod walker;
 
 #[derive(Debug, thiserror::Error)]

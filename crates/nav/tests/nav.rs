@@ -77,7 +77,7 @@ fn collection_writes_nomad_layout_and_resumes() {
 
 #[test]
 fn the_shipped_policy_follows_an_expert_route_through_the_building() {
-    use quadnav_nav::episode::expert_episode;
+    use quadnav_nav::episode::{Guide, episode};
     use quadnav_nav::walker::Walker;
     let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
     let building = Building::generate(2, BuildingConfig::default());
@@ -85,7 +85,7 @@ fn the_shipped_policy_follows_an_expert_route_through_the_building() {
     let (start, goal) = (building.goals[0].pos, building.goals[1].pos);
     let initial = (start[0] - goal[0]).hypot(start[1] - goal[1]);
     let mut walker = Walker::new(&policy, "go2", &building, start, 0.0, 1).unwrap();
-    let result = expert_episode(&mut walker, &grid, goal, 0.5, 25.0, None).unwrap();
+    let result = episode(&mut walker, &mut Guide::Expert(&grid), goal, 0.5, 25.0, None).unwrap();
     assert!(!result.fell, "the robot fell: {result:?}");
     // Measured: 33.5 → 12.8 m (0.8 m/s, turning from a start facing +x).
     let left = result.final_distance_m;
@@ -94,7 +94,7 @@ fn the_shipped_policy_follows_an_expert_route_through_the_building() {
 
 #[test]
 fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
-    use quadnav_nav::episode::expert_episode;
+    use quadnav_nav::episode::{Guide, episode};
     use quadnav_nav::walker::Walker;
     let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
     let building = Building::generate(0, BuildingConfig::default());
@@ -108,7 +108,7 @@ fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
         })
         .unwrap();
     let mut walker = Walker::new(&policy, "a1", &building, start, 0.0, 2).unwrap();
-    let result = expert_episode(&mut walker, &grid, nearest.pos, 0.5, 60.0, None).unwrap();
+    let result = episode(&mut walker, &mut Guide::Expert(&grid), nearest.pos, 0.5, 60.0, None).unwrap();
     assert!(result.reached_1m && !result.fell && !result.stuck, "{result:?}");
     assert!(result.collisions <= 1, "{} collisions", result.collisions);
     assert!(result.path.len() > 10);
@@ -117,7 +117,8 @@ fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
 #[test]
 fn the_navigation_protocol_reports_the_papers_measures() {
     let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
-    let result = quadnav_nav::evaluate::evaluate_expert(&policy, "go2", 2, 1, 1000).unwrap();
+    let result =
+        quadnav_nav::evaluate::evaluate(&policy, "go2", quadnav_nav::evaluate::Planner::Expert, 2, 1, 1000).unwrap();
     assert_eq!(result.episodes, 2);
     assert!(result.records.iter().all(|r| r.result.seconds <= quadnav_nav::evaluate::TIME_LIMIT_S + 0.02));
     assert!(result.success_rate >= result.success_rate_1m && (0.0..=1.0).contains(&result.success_rate));

@@ -65,6 +65,8 @@ pub struct Batch {
     /// B: 1 where the actions are a label for this goal.
     pub action_mask: Tensor,
     pub goal_masked: Vec<bool>,
+    /// Goals drawn from another trajectory.
+    pub negative: Vec<bool>,
 }
 
 fn io_error(path: &Path, e: impl std::fmt::Display) -> PlannerError {
@@ -72,14 +74,20 @@ fn io_error(path: &Path, e: impl std::fmt::Display) -> PlannerError {
 }
 
 impl Dataset {
-    /// The trajectories of `split` ("train" or "test") of every dataset under `root`.
-    pub fn open(root: &Path, split: &str, model: &NomadConfig, sample: SampleConfig) -> Result<Self, PlannerError> {
-        let splits = root.join("data_splits");
-        let datasets = std::fs::read_dir(&splits).map_err(|e| io_error(&splits, e))?;
-        let mut trajectories = Vec::new();
+    /// The trajectories of `splits` (e.g. ["train"]) of every dataset under `root`.
+    pub fn open(root: &Path, splits: &[&str], model: &NomadConfig, sample: SampleConfig) -> Result<Self, PlannerError> {
+        let split_dir = root.join("data_splits");
+        let datasets = std::fs::read_dir(&split_dir).map_err(|e| io_error(&split_dir, e))?;
+        let mut lists = Vec::new();
         for entry in datasets {
-            let dataset = entry.map_err(|e| io_error(&splits, e))?.file_name();
-            let names = splits.join(&dataset).join(split).join("traj_names.txt");
+            let dataset = entry.map_err(|e| io_error(&split_dir, e))?.file_name();
+            for split in splits {
+                lists.push((dataset.clone(), split_dir.join(&dataset).join(split).join("traj_names.txt")));
+            }
+        }
+        let split = splits.join("+");
+        let mut trajectories = Vec::new();
+        for (dataset, names) in lists {
             let text = std::fs::read_to_string(&names).map_err(|e| io_error(&names, e))?;
             for name in text.lines().map(str::trim).filter(|l| !l.is_empty()) {
                 let dir = root.join(&dataset).join(name);
@@ -162,6 +170,7 @@ impl Dataset {
             distance: usize,
             action: bool,
             masked: bool,
+            negative: bool,
         }
         let s = &self.sample;
         let draws: Vec<Draw> = (0..size)
@@ -179,7 +188,8 @@ impl Dataset {
                     ((trajectory, frame + offset), offset)
                 };
                 let action = !negative && distance > s.min_action_distance && distance < s.max_action_distance;
-                Draw { trajectory, frame, goal, distance, action, masked: rng.random_bool(s.goal_mask_probability) }
+                let masked = rng.random_bool(s.goal_mask_probability);
+                Draw { trajectory, frame, goal, distance, action, masked, negative }
             })
             .collect();
         let context = self.model.context;
@@ -207,6 +217,7 @@ impl Dataset {
                 cpu,
             )?,
             goal_masked: draws.iter().map(|d| d.masked).collect(),
+            negative: draws.iter().map(|d| d.negative).collect(),
         })
     }
 }

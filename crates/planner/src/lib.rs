@@ -3,6 +3,7 @@
 pub mod data;
 pub mod depthwise;
 pub mod efficientnet;
+pub mod evaluate;
 pub mod images;
 pub mod nomad;
 pub mod norm;

@@ -19,7 +19,7 @@ pub struct Plan {
     pub distance: Option<f32>,
 }
 
-fn gaussian(shape: (usize, usize, usize), rng: &mut impl Rng) -> candle_core::Result<Tensor> {
+pub(crate) fn gaussian(shape: (usize, usize, usize), rng: &mut impl Rng) -> candle_core::Result<Tensor> {
     let data: Vec<f32> = (0..shape.0 * shape.1 * shape.2).map(|_| rng.sample(StandardNormal)).collect();
     Tensor::from_vec(data, shape, &Device::Cpu)
 }
@@ -56,38 +56,84 @@ impl<'a> StreamingPlanner<'a> {
     /// `samples` waypoint sequences toward `goal`, or exploring when there is none (goal
     /// masked). Fewer frames than the model's context are padded by repeating the oldest.
     pub fn plan(&mut self, goal: Option<&RgbImage>, samples: usize, rng: &mut impl Rng) -> Result<Plan, PlannerError> {
+        match goal {
+            Some(goal) => Ok(self.plan_among(std::slice::from_ref(goal), |_| 0, samples, rng)?.1),
+            None => {
+                let (context, goal_token) = self.context_and_goal_tokens(&[])?;
+                let encoding = self.model.encode_tokens(&context, &goal_token, &[true])?;
+                Ok(Plan { waypoints: self.diffuse(&encoding, samples, rng)?, distance: None })
+            }
+        }
+    }
+
+    /// The predicted distance to each of `goals`, and a plan toward the one `pick` chooses
+    /// from those distances (NoMaD's topological navigation: localize, then head for the next
+    /// node). Returns the distances and the plan.
+    pub fn plan_among(
+        &mut self,
+        goals: &[RgbImage],
+        pick: impl FnOnce(&[f32]) -> usize,
+        samples: usize,
+        rng: &mut impl Rng,
+    ) -> Result<(Vec<f32>, Plan), PlannerError> {
+        if goals.is_empty() {
+            return Err(PlannerError::Image("planning toward goals needs at least one goal image".into()));
+        }
+        let (context, goal_tokens) = self.context_and_goal_tokens(goals)?;
+        let n = goals.len();
+        let encoding = self.model.encode_tokens(&context.repeat((n, 1, 1))?, &goal_tokens, &vec![false; n])?;
+        let distances = self.model.distance(&encoding)?.flatten_all()?.to_vec1::<f32>()?;
+        let chosen = pick(&distances).min(n - 1);
+        let waypoints = self.diffuse(&encoding.narrow(0, chosen, 1)?, samples, rng)?;
+        let distance = Some(distances[chosen]);
+        Ok((distances, Plan { waypoints, distance }))
+    }
+
+    /// The context tokens (1 × frames × encoding), encoding the frames not yet encoded, and the
+    /// goal tokens (one row per goal) of the current frame with each goal, or with itself
+    /// where there are none (exploring).
+    fn context_and_goal_tokens(&mut self, goals: &[RgbImage]) -> Result<(Tensor, Tensor), PlannerError> {
         let model = self.model;
         let Some((current, _)) = self.frames.back() else {
             return Err(PlannerError::Image("planning needs at least one context frame".into()));
         };
         let current = current.clone();
-        let goal_image = match goal {
-            Some(g) => images::to_tensor(g, model.config.image_size)?.unsqueeze(0)?,
-            None => current.clone(),
+        let goal_images = if goals.is_empty() {
+            current.clone()
+        } else {
+            let tensors =
+                goals.iter().map(|g| images::to_tensor(g, model.config.image_size)).collect::<Result<Vec<_>, _>>()?;
+            Tensor::stack(&tensors, 0)?
         };
+        let currents = current.repeat((goal_images.dim(0)?, 1, 1, 1))?;
         let missing: Vec<usize> = (0..self.frames.len()).filter(|&i| self.frames[i].1.is_none()).collect();
         let images: Vec<Tensor> = missing.iter().map(|&i| self.frames[i].0.clone()).collect();
-        let (tokens, goal_token) = model.tokens(&images, &current, &goal_image)?;
+        let (tokens, goal_tokens) = model.tokens(&images, &currents, &goal_images)?;
         for (i, token) in missing.into_iter().zip(tokens) {
             self.frames[i].1 = Some(token);
         }
         let known: Vec<Tensor> = self.frames.iter().filter_map(|(_, t)| t.clone()).collect();
         let mut context = vec![known[0].clone(); model.config.context + 1 - known.len()];
         context.extend(known);
-        let encoding = model.encode_tokens(&Tensor::stack(&context, 1)?, &goal_token, &[goal.is_none()])?;
-        let distance = match goal {
-            Some(_) => Some(model.distance(&encoding)?.flatten_all()?.to_vec1::<f32>()?[0]),
-            None => None,
-        };
+        Ok((Tensor::stack(&context, 1)?, goal_tokens))
+    }
+
+    /// `samples` waypoint sequences from one context encoding (1 × encoding).
+    fn diffuse(
+        &self,
+        encoding: &Tensor,
+        samples: usize,
+        rng: &mut impl Rng,
+    ) -> Result<Vec<Vec<[f32; 2]>>, PlannerError> {
+        let model = self.model;
         let horizon = model.config.horizon;
         let initial = gaussian((samples, horizon, 2), rng)?;
         let draws = (1..model.scheduler.steps())
             .map(|_| gaussian((samples, horizon, 2), rng))
             .collect::<Result<Vec<_>, _>>()?;
-        let deltas = model.denoise_in_parallel(&encoding, &initial, &draws)?;
+        let deltas = model.denoise_in_parallel(encoding, &initial, &draws)?;
         let points: Vec<Vec<Vec<f32>>> = model.waypoints(&deltas)?.to_vec3()?;
-        let waypoints = points.iter().map(|s| s.iter().map(|p| [p[0], p[1]]).collect()).collect();
-        Ok(Plan { waypoints, distance })
+        Ok(points.iter().map(|s| s.iter().map(|p| [p[0], p[1]]).collect()).collect())
     }
 }
 

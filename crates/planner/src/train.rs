@@ -313,8 +313,8 @@ pub fn run(
     } else {
         model_config
     };
-    let train_data = Dataset::open(&options.data, "train", &probe_config, config.sample.clone())?;
-    let test_data = Dataset::open(&options.data, "test", &probe_config, config.sample.clone())?;
+    let train_data = Dataset::open(&options.data, &["train"], &probe_config, config.sample.clone())?;
+    let test_data = Dataset::open(&options.data, &["test"], &probe_config, config.sample.clone())?;
     config.steps = ((options.epochs * train_data.len() as f64) / config.batch_size as f64).ceil() as usize;
     let mut trainer = if resumed {
         let checkpoint = Checkpoint::load(&checkpoint_path).map_err(|e| PlannerError::Weights(e.to_string()))?;
@@ -404,4 +404,66 @@ pub fn run(
     }
     bar.finish();
     Ok(trainer)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::efficientnet::EfficientNetConfig;
+
+    /// A network small enough for a test: the same architecture at a quarter of B0's width.
+    fn tiny() -> NomadConfig {
+        NomadConfig {
+            encoding: 32,
+            feedforward: 64,
+            layers: 2,
+            image_size: 32,
+            efficientnet: EfficientNetConfig { width: 0.25, depth: 0.25, drop_connect: 0.2 },
+            unet_down_dims: vec![16, 32, 64],
+            ..NomadConfig::default()
+        }
+    }
+
+    fn batch(config: &NomadConfig, b: usize) -> Batch {
+        let cpu = &Device::Cpu;
+        let size = config.image_size;
+        let frames = config.context + 1;
+        Batch {
+            context: Tensor::randn(0f32, 1.0, (b, 3 * frames, size, size), cpu).unwrap(),
+            goal: Tensor::randn(0f32, 1.0, (b, 3, size, size), cpu).unwrap(),
+            distance: Tensor::from_vec((0..b).map(|i| (i % 20) as f32).collect::<Vec<_>>(), (b, 1), cpu).unwrap(),
+            actions: (Tensor::rand(-1f32, 1.0, (b, config.horizon, 2), cpu).unwrap() * 0.5).unwrap(),
+            action_mask: Tensor::ones(b, DType::F32, cpu).unwrap(),
+            goal_masked: (0..b).map(|i| i % 2 == 0).collect(),
+            negative: vec![false; b],
+        }
+    }
+
+    #[test]
+    fn training_fits_a_fixed_batch_and_resumes_exactly() {
+        let config = tiny();
+        let train =
+            TrainConfig { batch_size: 8, learning_rate: 1e-3, warmup_steps: 5, steps: 60, ..Default::default() };
+        let mut trainer = Trainer::new(config.clone(), train, None).unwrap();
+        let data = batch(&config, 8);
+        let first: Vec<Losses> = (0..5).map(|_| trainer.step(&data).unwrap()).collect();
+        for _ in 0..40 {
+            trainer.step(&data).unwrap();
+        }
+        let last: Vec<Losses> = (0..5).map(|_| trainer.step(&data).unwrap()).collect();
+        let mean = |l: &[Losses], f: fn(&Losses) -> f64| l.iter().map(f).sum::<f64>() / l.len() as f64;
+        let (d0, d1) = (mean(&first, |l| l.diffusion), mean(&last, |l| l.diffusion));
+        assert!(d1 < 0.7 * d0, "noise-prediction loss {d0} → {d1}");
+        let (g0, g1) = (mean(&first, |l| l.distance), mean(&last, |l| l.distance));
+        assert!(g1 < 0.5 * g0, "distance loss {g0} → {g1}");
+        // A checkpoint restores parameters, EMA and moments: without dropout (candle draws it
+        // from its own generator) the losses after one more step agree.
+        let checkpoint = trainer.checkpoint().unwrap();
+        let mut resumed = Trainer::resume(&checkpoint, None).unwrap();
+        assert_eq!(resumed.step, trainer.step);
+        let eval = |t: &Trainer| t.losses(&data, false, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().1.loss;
+        assert!((eval(&trainer) - eval(&resumed)).abs() < 1e-5, "{} vs {}", eval(&trainer), eval(&resumed));
+        let export = trainer.export(BTreeMap::new()).unwrap();
+        assert_eq!(export.meta(CONFIG_KEY).unwrap(), serde_json::to_string(&config).unwrap());
+    }
 }

@@ -1,0 +1,187 @@
+//! The planner's upper bound without legs: a kinematic point robot with the fisheye camera at a
+//! sampled body's height, moved exactly to the planner's waypoints, navigating a topological
+//! graph recorded along an expert traversal in a building it never saw.
+
+use quadnav_planner::Nomad;
+use quadnav_robots::external::sampled;
+use quadnav_world::mjcf::RenderSettings;
+use quadnav_world::sensors::Fisheye;
+use quadnav_world::{Building, BuildingConfig, OccupancyGrid, Scene};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::NavError;
+use crate::expert::{line_is_free, random_route};
+use crate::topological::{TopologicalGraph, TopologicalNavigator, record_traversal};
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PointRobotConfig {
+    /// Metres per frame, as in the training data (0.5 m/s at 4 Hz).
+    pub spacing: f64,
+    /// Graph nodes every this many traversal frames (NoMaD's topomaps: one per second).
+    pub node_every: usize,
+    pub min_route_m: f64,
+    /// Frames allowed per traversal frame before the episode fails.
+    pub time_factor: f64,
+    pub success_radius_m: f64,
+    pub samples: usize,
+    /// Waypoints executed per plan (one camera frame each).
+    pub frames_per_plan: usize,
+    /// The start's offset from the traversal's first pose (m, rad).
+    pub start_offset_m: f64,
+    pub start_yaw_offset: f64,
+    pub clearance: f64,
+}
+
+impl Default for PointRobotConfig {
+    fn default() -> Self {
+        Self {
+            spacing: 0.125,
+            node_every: 4,
+            min_route_m: 6.0,
+            time_factor: 3.0,
+            success_radius_m: 1.0,
+            samples: 8,
+            frames_per_plan: 2,
+            start_offset_m: 0.2,
+            start_yaw_offset: 0.3,
+            clearance: 0.4,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PointEpisode {
+    pub building_seed: u64,
+    pub route_m: f64,
+    pub success: bool,
+    /// Whether the navigator also believed itself at the goal when it got there.
+    pub localized_at_goal: bool,
+    pub frames: usize,
+    pub final_distance_m: f64,
+    /// Moves refused because the straight step crossed a wall or furniture.
+    pub collisions: usize,
+    pub path: Vec<[f64; 2]>,
+}
+
+/// One episode in `building` with a body drawn from `rng` (for the camera height).
+pub fn episode(
+    model: &Nomad,
+    building: &Building,
+    config: &PointRobotConfig,
+    rng: &mut ChaCha8Rng,
+) -> Result<PointEpisode, NavError> {
+    let grid = OccupancyGrid::new(building, 0.1);
+    let planning_grid = grid.inflated(config.clearance);
+    let robot = sampled(rng.random())?;
+    let traversal = random_route(&planning_grid, building.goals[0].pos, config.spacing, 0.0, config.min_route_m, rng)
+        .ok_or_else(|| NavError::Invalid(format!("no route in building {}", building.seed)))?;
+    let frames = record_traversal(building, &robot, &traversal)?;
+    let mut scene = Scene::new(building.clone(), &robot, RenderSettings::default())?;
+    let mut camera = Fisheye::paper(scene.robot.sim())?;
+    let mut render = |scene: &mut Scene, xy: [f64; 2], yaw: f64| {
+        scene.place(xy, yaw);
+        let pose = scene.camera_pose();
+        camera.render(scene.robot.sim_mut(), pose)
+    };
+    let graph = TopologicalGraph::from_traversal(&frames, &traversal.positions, config.node_every);
+    let goal = *traversal.positions.last().expect("a route has points");
+    let route_m = traversal.positions.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
+
+    let angle = rng.random_range(0.0..std::f64::consts::TAU);
+    let offset = [config.start_offset_m * angle.cos(), config.start_offset_m * angle.sin()];
+    let first = traversal.positions[0];
+    let shifted = [first[0] + offset[0], first[1] + offset[1]];
+    let mut position = if line_is_free(&grid, first, shifted) { shifted } else { first };
+    let mut yaw = traversal.yaws[0] + rng.random_range(-config.start_yaw_offset..=config.start_yaw_offset);
+    let mut navigator = TopologicalNavigator::new(model, &graph);
+    let budget = (config.time_factor * traversal.positions.len() as f64).ceil() as usize;
+    let (mut frames_used, mut collisions, mut localized_at_goal) = (0, 0, false);
+    let mut path = vec![position];
+    let distance_to_goal = |p: [f64; 2]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
+    while frames_used < budget && distance_to_goal(position) > config.success_radius_m {
+        navigator.push(&render(&mut scene, position, yaw)?)?;
+        let decision = navigator.decide(config.samples, rng)?;
+        localized_at_goal |= decision.at_goal;
+        // NoMaD executes its first sample; each waypoint is one frame of travel later.
+        let waypoints = &decision.plan.waypoints[0];
+        let (origin, heading) = (position, yaw);
+        let (sin, cos) = heading.sin_cos();
+        let mut previous = [0.0f64; 2];
+        for (k, w) in waypoints.iter().take(config.frames_per_plan).enumerate() {
+            let local = [f64::from(w[0]) * config.spacing, f64::from(w[1]) * config.spacing];
+            let target = [origin[0] + cos * local[0] - sin * local[1], origin[1] + sin * local[0] + cos * local[1]];
+            if (local[0] - previous[0]).hypot(local[1] - previous[1]) > 1e-6 {
+                yaw = heading + (local[1] - previous[1]).atan2(local[0] - previous[0]);
+            }
+            previous = local;
+            if line_is_free(&grid, position, target) {
+                position = target;
+            } else {
+                collisions += 1;
+            }
+            path.push(position);
+            frames_used += 1;
+            if k + 1 < config.frames_per_plan.min(waypoints.len()) {
+                navigator.push(&render(&mut scene, position, yaw)?)?;
+            }
+        }
+    }
+    Ok(PointEpisode {
+        building_seed: building.seed,
+        route_m,
+        success: distance_to_goal(position) <= config.success_radius_m,
+        localized_at_goal,
+        frames: frames_used,
+        final_distance_m: distance_to_goal(position),
+        collisions,
+        path,
+    })
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PointSummary {
+    pub success_rate: f64,
+    pub episodes: usize,
+    pub mean_route_m: f64,
+    pub mean_collisions: f64,
+    pub runs: Vec<PointEpisode>,
+}
+
+/// `episodes_per_building` episodes in each of buildings `seed`, `seed + 1`, …
+pub fn evaluate(
+    model: &Nomad,
+    buildings: usize,
+    seed: u64,
+    episodes_per_building: usize,
+    config: &PointRobotConfig,
+    progress: bool,
+) -> Result<PointSummary, NavError> {
+    let total = buildings * episodes_per_building;
+    let bar = if progress { indicatif::ProgressBar::new(total as u64) } else { indicatif::ProgressBar::hidden() };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} point-robot episodes | {msg} | {eta} left")
+            .expect("a valid template"),
+    );
+    let mut runs = Vec::with_capacity(total);
+    for b in 0..buildings as u64 {
+        let building = Building::generate(seed + b, BuildingConfig::default());
+        for e in 0..episodes_per_building as u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64((seed + b).wrapping_mul(1_000_003) ^ e);
+            runs.push(episode(model, &building, config, &mut rng)?);
+            let successes = runs.iter().filter(|r| r.success).count();
+            bar.set_message(format!("{successes}/{} reached", runs.len()));
+            bar.inc(1);
+        }
+    }
+    bar.finish_and_clear();
+    let n = runs.len().max(1) as f64;
+    Ok(PointSummary {
+        success_rate: runs.iter().filter(|r| r.success).count() as f64 / n,
+        episodes: runs.len(),
+        mean_route_m: runs.iter().map(|r| r.route_m).sum::<f64>() / n,
+        mean_collisions: runs.iter().map(|r| r.collisions as f64).sum::<f64>() / n,
+        runs,
+    })
+}

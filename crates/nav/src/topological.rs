@@ -1,0 +1,116 @@
+//! NoMaD's deployment over long routes: a topological graph of camera frames recorded along a
+//! prior traversal, localization against the nodes near the last position with the temporal
+//! distance head, and the next node as the sub-goal until the final image is reached.
+
+use image::RgbImage;
+use quadnav_planner::Nomad;
+use quadnav_planner::plan::{Plan, StreamingPlanner};
+use quadnav_robots::Robot;
+use quadnav_world::mjcf::RenderSettings;
+use quadnav_world::sensors::Fisheye;
+use quadnav_world::{Building, Scene};
+use rand::Rng;
+
+use crate::NavError;
+use crate::expert::Route;
+
+/// The fisheye frames along `route` seen from `robot`'s camera, rendered in a scene of their
+/// own (so the robot that will navigate is not in view): the prior traversal of NoMaD's
+/// deployment, as if someone had walked the robot there once.
+pub fn record_traversal(building: &Building, robot: &Robot, route: &Route) -> Result<Vec<RgbImage>, NavError> {
+    let mut scene = Scene::new(building.clone(), robot, RenderSettings::default())?;
+    let mut camera = Fisheye::paper(scene.robot.sim())?;
+    route
+        .positions
+        .iter()
+        .zip(&route.yaws)
+        .map(|(&p, &yaw)| {
+            scene.place(p, yaw);
+            let pose = scene.camera_pose();
+            Ok(camera.render(scene.robot.sim_mut(), pose)?)
+        })
+        .collect()
+}
+
+pub struct TopologicalGraph {
+    pub images: Vec<RgbImage>,
+    /// Where each image was taken (for reports; navigation never reads them).
+    pub positions: Vec<[f64; 2]>,
+}
+
+impl TopologicalGraph {
+    /// One node every `every` frames of a traversal, its last frame always a node (the goal).
+    pub fn from_traversal(frames: &[RgbImage], positions: &[[f64; 2]], every: usize) -> Self {
+        let last = frames.len().saturating_sub(1);
+        let mut keep: Vec<usize> = (0..frames.len()).step_by(every.max(1)).collect();
+        if keep.last() != Some(&last) {
+            keep.push(last);
+        }
+        Self {
+            images: keep.iter().map(|&i| frames[i].clone()).collect(),
+            positions: keep.iter().map(|&i| positions[i]).collect(),
+        }
+    }
+
+    pub fn goal(&self) -> usize {
+        self.images.len() - 1
+    }
+}
+
+/// NoMaD's `navigate.py` constants: nodes searched on each side of the last localization, and
+/// the predicted distance (frames) below which a node counts as reached.
+pub const SEARCH_RADIUS: usize = 4;
+pub const CLOSE_THRESHOLD: f32 = 3.0;
+
+pub struct TopologicalNavigator<'a> {
+    planner: StreamingPlanner<'a>,
+    graph: &'a TopologicalGraph,
+    /// The node the robot was last localized at.
+    pub closest: usize,
+}
+
+/// One planning step's outcome.
+pub struct Decision {
+    pub plan: Plan,
+    pub closest: usize,
+    pub subgoal: usize,
+    /// Predicted distance (frames) to the closest node.
+    pub distance: f32,
+    /// Localized at the final node, and close to it by the distance head.
+    pub at_goal: bool,
+}
+
+impl<'a> TopologicalNavigator<'a> {
+    pub fn new(model: &'a Nomad, graph: &'a TopologicalGraph) -> Self {
+        Self { planner: StreamingPlanner::new(model), graph, closest: 0 }
+    }
+
+    pub fn push(&mut self, frame: &RgbImage) -> Result<(), NavError> {
+        self.planner.push(frame).map_err(|e| NavError::Invalid(e.to_string()))
+    }
+
+    /// Localizes among the nodes within `SEARCH_RADIUS` of the last position and plans toward
+    /// the closest node, or the one after it once the closest is within `CLOSE_THRESHOLD`.
+    pub fn decide(&mut self, samples: usize, rng: &mut impl Rng) -> Result<Decision, NavError> {
+        let goal = self.graph.goal();
+        let start = self.closest.saturating_sub(SEARCH_RADIUS);
+        let end = (self.closest + SEARCH_RADIUS).min(goal);
+        let window = &self.graph.images[start..=end];
+        let argmin = |d: &[f32]| (0..d.len()).min_by(|&a, &b| d[a].total_cmp(&d[b])).unwrap_or(0);
+        let pick = |d: &[f32]| {
+            let m = argmin(d);
+            (m + usize::from(d[m] < CLOSE_THRESHOLD)).min(d.len() - 1)
+        };
+        let (distances, plan) =
+            self.planner.plan_among(window, pick, samples, rng).map_err(|e| NavError::Invalid(e.to_string()))?;
+        let nearest = argmin(&distances);
+        self.closest = start + nearest;
+        Ok(Decision {
+            plan,
+            closest: self.closest,
+            subgoal: start + pick(&distances),
+            distance: distances[nearest],
+            at_goal: self.closest == goal && distances[nearest] < CLOSE_THRESHOLD,
+        })
+    }
+}
