@@ -73,6 +73,9 @@ pub enum PlannerCommand {
         batch: usize,
         #[arg(long, default_value_t = 1e-4)]
         lr: f64,
+        /// α, the distance loss's weight (NoMaD's 1e-4)
+        #[arg(long, default_value_t = 1e-4)]
+        distance_weight: f64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[arg(long, default_value = "runs/planner")]
@@ -147,11 +150,24 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             );
             Ok(())
         }
-        PlannerCommand::Train { data, init, config, epochs, batch, lr, seed, out, resume, checkpoint_every } => {
+        PlannerCommand::Train {
+            data,
+            init,
+            config,
+            epochs,
+            batch,
+            lr,
+            distance_weight,
+            seed,
+            out,
+            resume,
+            checkpoint_every,
+        } => {
             let model_config = model_config(&config)?;
             let train = quadnav_planner::train::TrainConfig {
                 batch_size: batch,
                 learning_rate: lr,
+                distance_weight,
                 seed,
                 ..Default::default()
             };

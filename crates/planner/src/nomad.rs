@@ -76,6 +76,15 @@ impl NomadConfig {
     }
 }
 
+/// The distance head's output layer; from scratch its bias starts at the middle of NoMaD's
+/// 0–20 frame labels: with the distance loss weighted 1e-4, an output starting at 0 takes
+/// thousands of steps just to reach the labels' mean.
+fn distance_output(inputs: usize, vb: VarBuilder) -> Result<Linear> {
+    let weight = vb.get_with_hints((1, inputs), "weight", candle_nn::init::DEFAULT_KAIMING_NORMAL)?;
+    let bias = vb.get_with_hints(1, "bias", candle_nn::Init::Const(10.0))?;
+    Ok(Linear::new(weight, Some(bias)))
+}
+
 /// PyTorch-style sinusoidal positions (1 × tokens × width) as NoMaD's `PositionalEncoding`
 /// computes its buffer: sine on even features, cosine on odd ones.
 fn sinusoidal_positions(tokens: usize, width: usize) -> Result<Tensor> {
@@ -180,7 +189,7 @@ impl Nomad {
             distance_head: [
                 candle_nn::linear(e, e / 4, dist.pp("0"))?,
                 candle_nn::linear(e / 4, e / 16, dist.pp("2"))?,
-                candle_nn::linear(e / 16, 1, dist.pp("4"))?,
+                distance_output(e / 16, dist.pp("4"))?,
             ],
             noise_net: ConditionalUnet1d::new(&unet, vb.pp("noise_pred_net"))?,
             scheduler: Ddpm::squared_cosine(config.diffusion_steps),

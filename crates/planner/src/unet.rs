@@ -3,7 +3,7 @@
 //! embedding and a global condition, two downsamplings and two upsamplings.
 
 use candle_core::{D, Result, Tensor};
-use candle_nn::{Conv1d, Conv1dConfig, Linear, Module, VarBuilder};
+use candle_nn::{Init, Linear, Module, VarBuilder};
 
 use crate::norm::{Activation, GroupNormAct, mish};
 
@@ -31,6 +31,77 @@ impl Default for UnetConfig {
     }
 }
 
+/// A 1-D convolution with PyTorch's parameter names. candle 0.11's conv1d computes the weight's
+/// gradient wrongly for batches of more than one sample (off by whole units against finite
+/// differences, while its conv2d is right), so where gradients are wanted it runs as a conv2d
+/// over a 1-pixel-high image, at stride 1 then subsampled (candle's conv2d backward gets the
+/// input gradient's length wrong for strides above 1).
+#[derive(Clone)]
+struct Conv1d {
+    weight: Tensor,
+    bias: Tensor,
+    padding: usize,
+    stride: usize,
+}
+
+impl Conv1d {
+    /// Initialized as candle's `conv1d` (Kaiming-normal weights, uniform biases) or to `init`.
+    fn new(
+        inputs: usize,
+        outputs: usize,
+        kernel: usize,
+        padding: usize,
+        stride: usize,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        Self::with_init(inputs, outputs, kernel, padding, stride, None, vb)
+    }
+
+    fn with_init(
+        inputs: usize,
+        outputs: usize,
+        kernel: usize,
+        padding: usize,
+        stride: usize,
+        init: Option<Init>,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let bound = 1.0 / ((inputs * kernel) as f64).sqrt();
+        let (weight_init, bias_init) = match init {
+            Some(init) => (init, init),
+            None => (candle_nn::init::DEFAULT_KAIMING_NORMAL, Init::Uniform { lo: -bound, up: bound }),
+        };
+        Ok(Self {
+            weight: vb.get_with_hints((outputs, inputs, kernel), "weight", weight_init)?,
+            bias: vb.get_with_hints(outputs, "bias", bias_init)?,
+            padding,
+            stride,
+        })
+    }
+}
+
+impl Module for Conv1d {
+    /// On B × C × T.
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let y = if x.track_op() || self.weight.track_op() {
+            let padded = x.pad_with_zeros(2, self.padding, self.padding)?.unsqueeze(2)?;
+            let full = padded.conv2d(&self.weight.unsqueeze(2)?, 0, 1, 1, 1)?.squeeze(2)?;
+            if self.stride == 1 {
+                full
+            } else {
+                // Every stride-th output: pad to a multiple of the stride, fold, keep the first.
+                let (b, c, t) = full.dims3()?;
+                let kept = t.div_ceil(self.stride);
+                let folded = full.pad_with_zeros(2, 0, kept * self.stride - t)?.reshape((b, c, kept, self.stride))?;
+                folded.narrow(3, 0, 1)?.squeeze(3)?
+            }
+        } else {
+            x.conv1d(&self.weight, self.padding, self.stride, 1, 1)?
+        };
+        y.broadcast_add(&self.bias.reshape((1, (), 1))?)
+    }
+}
+
 /// Conv1d → GroupNorm → Mish (`block.0`, `block.1`).
 struct ConvBlock {
     conv: Conv1d,
@@ -39,9 +110,8 @@ struct ConvBlock {
 
 impl ConvBlock {
     fn new(inputs: usize, outputs: usize, c: &UnetConfig, vb: VarBuilder) -> Result<Self> {
-        let config = Conv1dConfig { padding: c.kernel / 2, ..Default::default() };
         Ok(Self {
-            conv: candle_nn::conv1d(inputs, outputs, c.kernel, config, vb.pp("block.0"))?,
+            conv: Conv1d::new(inputs, outputs, c.kernel, c.kernel / 2, 1, vb.pp("block.0"))?,
             norm: GroupNormAct::new(c.groups, outputs, 1e-5, Activation::Mish, vb.pp("block.1"))?,
         })
     }
@@ -59,11 +129,8 @@ struct ResidualBlock {
 
 impl ResidualBlock {
     fn new(inputs: usize, outputs: usize, cond_dim: usize, c: &UnetConfig, vb: VarBuilder) -> Result<Self> {
-        let residual = if inputs != outputs {
-            Some(candle_nn::conv1d(inputs, outputs, 1, Default::default(), vb.pp("residual_conv"))?)
-        } else {
-            None
-        };
+        let residual =
+            if inputs != outputs { Some(Conv1d::new(inputs, outputs, 1, 0, 1, vb.pp("residual_conv"))?) } else { None };
         Ok(Self {
             blocks: [
                 ConvBlock::new(inputs, outputs, c, vb.pp("blocks.0"))?,
@@ -83,6 +150,13 @@ impl ResidualBlock {
             None => h + x,
         }
     }
+}
+
+/// A 1 × 1 output convolution that a network trained from scratch starts at zero: its first
+/// noise predictions are then the zero prediction (loss 1) instead of random ones (loss 2.2 at
+/// our initialization), which cost the first few hundred steps of a short CPU run.
+fn zero_conv1d(inputs: usize, outputs: usize, vb: VarBuilder) -> Result<Conv1d> {
+    Conv1d::with_init(inputs, outputs, 1, 0, 1, Some(Init::Const(0.0)), vb)
 }
 
 /// Diffusion Policy's `Upsample1d`: a transposed convolution (kernel 4, stride 2, padding 1)
@@ -119,7 +193,8 @@ impl Module for Upsample {
         let padded = dilated.pad_with_zeros(2, UPSAMPLE_KERNEL - 2, UPSAMPLE_KERNEL - 2)?;
         let flip = Tensor::new(&[3u32, 2, 1, 0], x.device())?;
         let kernel = self.weight.transpose(0, 1)?.contiguous()?.index_select(&flip, 2)?;
-        padded.conv1d(&kernel, 0, 1, 1, 1)?.broadcast_add(&bias)
+        // As a conv2d: candle's conv1d gets the kernel's gradient wrong for batches (see Conv1d).
+        padded.unsqueeze(2)?.conv2d(&kernel.unsqueeze(2)?, 0, 1, 1, 1)?.squeeze(2)?.broadcast_add(&bias)
     }
 }
 
@@ -152,8 +227,7 @@ impl ConditionalUnet1d {
         for (i, &(inputs, outputs)) in pairs.iter().enumerate() {
             let vb = vb.pp(format!("down_modules.{i}"));
             let resample: Option<Box<dyn Module + Send + Sync>> = if i + 1 < pairs.len() {
-                let config = Conv1dConfig { padding: 1, stride: 2, ..Default::default() };
-                Some(Box::new(candle_nn::conv1d(outputs, outputs, 3, config, vb.pp("2.conv"))?))
+                Some(Box::new(Conv1d::new(outputs, outputs, 3, 1, 2, vb.pp("2.conv"))?))
             } else {
                 None
             };
@@ -187,7 +261,7 @@ impl ConditionalUnet1d {
             mid,
             up,
             final_block: ConvBlock::new(start, start, c, vb.pp("final_conv.0"))?,
-            final_conv: candle_nn::conv1d(start, c.input_dim, 1, Default::default(), vb.pp("final_conv.1"))?,
+            final_conv: zero_conv1d(start, c.input_dim, vb.pp("final_conv.1"))?,
         })
     }
 
@@ -230,5 +304,38 @@ impl ConditionalUnet1d {
         }
         let x = self.final_conv.forward(&self.final_block.forward(&x)?)?;
         x.transpose(1, 2)?.contiguous()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device, Var};
+    use candle_nn::VarMap;
+
+    /// The convolution's weight gradient over a batch of two against finite differences (what
+    /// candle's own conv1d gets wrong).
+    #[test]
+    fn the_convolution_weight_gradient_matches_finite_differences() {
+        let dev = Device::Cpu;
+        let varmap = VarMap::new();
+        let conv = Conv1d::new(3, 4, 3, 1, 2, VarBuilder::from_varmap(&varmap, DType::F32, &dev)).unwrap();
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 3, 8), &dev).unwrap()).unwrap();
+        let upstream = Tensor::randn(0f32, 1.0, (2, 4, 4), &dev).unwrap();
+        let loss = |conv: &Conv1d| conv.forward(x.as_tensor()).unwrap().mul(&upstream).unwrap().sum_all().unwrap();
+        let grads = loss(&conv).backward().unwrap();
+        let analytic = grads.get(&conv.weight).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let weights = conv.weight.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let at = |values: Vec<f32>| {
+            let shifted = Conv1d { weight: Tensor::from_vec(values, (4, 3, 3), &dev).unwrap(), ..conv.clone() };
+            loss(&shifted).to_scalar::<f32>().unwrap()
+        };
+        for i in 0..weights.len() {
+            let (mut plus, mut minus) = (weights.clone(), weights.clone());
+            plus[i] += 1e-2;
+            minus[i] -= 1e-2;
+            let numeric = (at(plus) - at(minus)) / 2e-2;
+            assert!((numeric - analytic[i]).abs() < 1e-2, "weight {i}: {} vs {numeric}", analytic[i]);
+        }
     }
 }
