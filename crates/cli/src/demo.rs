@@ -147,45 +147,95 @@ fn world_section(dir: &Path) -> Result<String> {
     Ok(md)
 }
 
-/// The Go2 walking from the reception to the farthest goal, steered by the expert planner
-/// (the shortest route on the occupancy grid) through the waypoint controller and the policy.
+/// The planner weights trained in our buildings (`quadnav planner train`).
+pub const PLANNER_WEIGHTS: &str = "assets/planner/nomad-sim.safetensors";
+/// The body the demo draws from the paper's morphology ranges.
+const DEMO_ROBOT: &str = "seed:3";
+/// Episodes of the demo's short navigation evaluation (held-out buildings 1000, 1001, …).
+const DEMO_EPISODES: usize = 3;
+
+/// A body drawn from the morphology distribution walking from the reception to a goal image,
+/// steered by NoMaD (our weights, over a topological graph of a prior traversal) through the
+/// waypoint controller and the policy; then a few episodes of the paper's protocol.
 fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
     use quadnav_nav::episode::{Guide, episode, videos_in};
+    use quadnav_nav::evaluate::{Planner, evaluate, goal_graph, markdown, nomad_guide};
     let building = quadnav_world::Building::generate(0, quadnav_world::BuildingConfig::default());
     let grid = quadnav_world::OccupancyGrid::new(&building, 0.1).inflated(0.4);
     let start = &building.goals[0];
     let dist = grid.distances_from(start.pos[0], start.pos[1]);
-    let route_m = |g: &quadnav_world::layout::Goal| grid.cell(g.pos[0], g.pos[1]).map_or(0.0, |c| dist[c]);
-    let goal = building.goals[1..]
-        .iter()
-        .filter(|g| route_m(g).is_finite())
-        .max_by(|a, b| route_m(a).total_cmp(&route_m(b)))
-        .context("no goal is reachable")?;
-    let mut walker = quadnav_nav::walker::Walker::new(policy, "go2", &building, start.pos, 0.0, 1)?;
+    let route_m = |g: &quadnav_world::layout::Goal| grid.cell(g.pos[0], g.pos[1]).map_or(f64::INFINITY, |c| dist[c]);
+    // The goal with the median route from the reception: long enough to cross rooms.
+    let mut goals: Vec<&quadnav_world::layout::Goal> =
+        building.goals[1..].iter().filter(|g| route_m(g).is_finite()).collect();
+    goals.sort_by(|a, b| route_m(a).total_cmp(&route_m(b)));
+    let goal = *goals.get(goals.len() / 2).context("no goal is reachable")?;
+    let mut walker = quadnav_nav::walker::Walker::new(policy, DEMO_ROBOT, &building, start.pos, start.yaw, 1)?;
     let videos = videos_in(dir, "navigation");
-    let result = episode(&mut walker, &mut Guide::Expert(&grid), goal.pos, 0.5, 120.0, Some(&videos))?;
+    let model = repo_file(PLANNER_WEIGHTS).map(|w| quadnav_planner::Nomad::load(&w)).transpose()?;
+    let graph = match &model {
+        Some(_) => Some(goal_graph(&building, &grid, walker.robot(), start.pos, goal)?),
+        None => None,
+    };
+    let mut guide = match (&model, &graph) {
+        (Some(model), Some(graph)) => {
+            graph.images.last().expect("a goal image").save(dir.join("navigation_goal.png"))?;
+            nomad_guide(model, graph, &walker, 7)?
+        }
+        _ => Guide::Expert(&grid),
+    };
+    let planner_name = guide.name();
+    let result = episode(&mut walker, &mut guide, goal.pos, 1.0, 180.0, Some(&videos))?;
     let mut map = quadnav_world::map::Map::new(&building, &quadnav_world::OccupancyGrid::new(&building, 0.1));
     map.draw_path(&result.path, 1);
     map.image.save(dir.join("navigation_map.png"))?;
     println!(
-        "the Go2 walked from the reception toward {} in {:.0} s: {:.1} m left, {} collisions",
+        "{DEMO_ROBOT} walked from the reception toward the {} with {planner_name} in {:.0} s: {:.1} m left, {} collisions",
         goal.name, result.seconds, result.final_distance_m, result.collisions
     );
-    Ok(format!(
-        "The shipped policy drives a Go2 from the reception to the {} ({:.0} m by the shortest route), \
-         steered at 4 Hz by the expert planner (the shortest route on the occupancy grid; NoMaD \
-         weights trained on our buildings come with issue 8) through the waypoint controller: \
-         {} after {:.0} s of simulated time, {:.1} m from the goal, {} collisions{}{}.\n\n\
-         ![route](navigation_map.png)\n\n![fisheye](navigation_fisheye.gif) ![chase](navigation_chase.gif)\n",
+    let robot = walker.robot();
+    let mut md = format!(
+        "A body drawn from the paper's morphology ranges (`{DEMO_ROBOT}`: {:.1} kg, thigh {:.3} m, calf {:.3} m, \
+         standing height {:.2} m) starts at the reception of the default building and is given the goal image \
+         of the {} ({:.0} m away by the shortest route). {planner_name} plans at 4 Hz from its 170° fisheye \
+         camera, the waypoint controller turns the plan into velocity commands at 50 Hz and the shipped policy \
+         walks: {} after {:.0} s of simulated time, {:.1} m from the goal, {} collisions{}{}{}.\n\n",
+        robot.total_mass,
+        robot.thigh_length,
+        robot.calf_length,
+        robot.standing_height,
         goal.name,
         route_m(goal),
-        if result.reached_1m { "arrived" } else { "stopped" },
+        if result.reached_1m { "it arrived" } else { "it stopped" },
         result.seconds,
         result.final_distance_m,
         result.collisions,
-        if result.fell { ", it fell" } else { "" },
-        if result.stuck { ", it got stuck" } else { "" },
-    ))
+        if result.planner_at_goal { "; the planner's distance head also placed it at the goal" } else { "" },
+        if result.fell { "; it fell" } else { "" },
+        if result.stuck { "; it got stuck" } else { "" },
+    );
+    if graph.is_some() {
+        md += "The goal image: ![goal](navigation_goal.png)\n\n";
+    } else {
+        md += &format!("(No planner weights at {PLANNER_WEIGHTS}, so the expert planner steered.)\n\n");
+    }
+    md += "![route](navigation_map.png)\n\n![fisheye](navigation_fisheye.gif) ![chase](navigation_chase.gif)\n\n";
+    if let Some(model) = &model {
+        let evaluation = evaluate(policy, "random", Planner::Nomad(model), DEMO_EPISODES, DEMO_EPISODES, 1000)?;
+        println!(
+            "short evaluation: {} episodes, success {:.0} %, {:.2} collisions per episode",
+            evaluation.episodes,
+            100.0 * evaluation.success_rate,
+            evaluation.collision_rate
+        );
+        md += &format!(
+            "A short evaluation with the paper's protocol ({DEMO_EPISODES} episodes, random bodies, held-out \
+             buildings 1000–{}; the full one is `quadnav nav eval`, docs/results/navigation.md):\n\n{}",
+            999 + DEMO_EPISODES,
+            markdown(std::slice::from_ref(&evaluation))
+        );
+    }
+    Ok(md)
 }
 
 /// NoMaD against the official implementation's outputs, and one plan's timing.

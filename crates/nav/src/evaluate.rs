@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use quadnav_world::layout::Goal;
 use quadnav_world::{Building, BuildingConfig, OccupancyGrid};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -62,6 +63,40 @@ pub enum Planner<'a> {
 
 /// Metres per frame of the planner's training data (`CollectConfig`'s 0.5 m/s at 4 Hz).
 pub const NOMAD_SPACING_M: f64 = 0.125;
+
+/// The topological graph of NoMaD's deployment for one episode: frames of a prior traversal
+/// along the expert's route from `start` to `goal` at `robot`'s camera height, ending with the
+/// goal image (the view from the goal location, as `world render` shows it).
+pub fn goal_graph(
+    building: &Building,
+    grid: &OccupancyGrid,
+    robot: &quadnav_robots::Robot,
+    start: [f64; 2],
+    goal: &Goal,
+) -> Result<TopologicalGraph, NavError> {
+    let mut traversal = route(grid, start, goal.pos, NOMAD_SPACING_M, 0.0, &mut ChaCha8Rng::seed_from_u64(0))
+        .ok_or_else(|| NavError::Invalid(format!("no route to {} in building {}", goal.name, building.seed)))?;
+    traversal.positions.push(goal.pos);
+    traversal.yaws.push(goal.yaw);
+    let frames = record_traversal(building, robot, &traversal)?;
+    Ok(TopologicalGraph::from_traversal(&frames, &traversal.positions, NODE_EVERY))
+}
+
+/// NoMaD over `graph` for the walker's camera, sampling with `seed`.
+pub fn nomad_guide<'a>(
+    model: &'a Nomad,
+    graph: &'a TopologicalGraph,
+    walker: &Walker,
+    seed: u64,
+) -> Result<Guide<'a>, NavError> {
+    Ok(Guide::Nomad(Box::new(NomadGuide {
+        navigator: TopologicalNavigator::new(model, graph),
+        fisheye: Fisheye::paper(walker.robot_sim().sim())?,
+        spacing: NOMAD_SPACING_M,
+        samples: 8,
+        rng: ChaCha8Rng::seed_from_u64(seed),
+    })))
+}
 
 /// `episodes` episodes in buildings `seed`, `seed + 1`, … (`buildings` of them), in parallel.
 /// `robot`: `random` (a body drawn per episode) or a robot name or file.
