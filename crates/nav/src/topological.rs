@@ -114,3 +114,21 @@ impl<'a> TopologicalNavigator<'a> {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_node_every_few_frames_and_always_the_last() {
+        let frames: Vec<RgbImage> = (0..10).map(|i| RgbImage::from_pixel(2, 2, image::Rgb([i, 0, 0]))).collect();
+        let positions: Vec<[f64; 2]> = (0..10).map(|i| [i as f64, 0.0]).collect();
+        let graph = TopologicalGraph::from_traversal(&frames, &positions, 4);
+        let firsts: Vec<u8> = graph.images.iter().map(|im| im.get_pixel(0, 0)[0]).collect();
+        assert_eq!(firsts, vec![0, 4, 8, 9]);
+        assert_eq!(graph.positions.last(), Some(&[9.0, 0.0]));
+        assert_eq!(graph.goal(), 3);
+        let exact = TopologicalGraph::from_traversal(&frames[..9], &positions[..9], 4);
+        assert_eq!(exact.images.len(), 3);
+    }
+}

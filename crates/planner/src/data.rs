@@ -221,3 +221,71 @@ impl Dataset {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// Two straight trajectories walked along +x at 0.125 m a frame, in NoMaD's layout.
+    fn dataset(dir: &Path) {
+        for (t, yaw) in [(0, 0.0f64), (1, std::f64::consts::FRAC_PI_2)] {
+            let traj = dir.join("sim").join(format!("t{t}"));
+            std::fs::create_dir_all(&traj).unwrap();
+            let n = 30;
+            let (dx, dy) = (0.125 * yaw.cos(), 0.125 * yaw.sin());
+            let position: Vec<[f64; 2]> = (0..n).map(|i| [i as f64 * dx, i as f64 * dy]).collect();
+            let json = serde_json::json!({ "position": position, "yaw": vec![yaw; n] });
+            std::fs::write(traj.join("traj_data.json"), json.to_string()).unwrap();
+            for i in 0..n {
+                image::RgbImage::from_pixel(16, 16, image::Rgb([i as u8 * 8, t as u8 * 200, 50]))
+                    .save(traj.join(format!("{i}.jpg")))
+                    .unwrap();
+            }
+        }
+        for split in ["train", "test"] {
+            let d = dir.join("data_splits").join("sim").join(split);
+            std::fs::create_dir_all(&d).unwrap();
+            std::fs::write(d.join("traj_names.txt"), "t0\nt1\n").unwrap();
+        }
+    }
+
+    #[test]
+    fn batches_follow_nomads_sampling() {
+        let dir = std::env::temp_dir().join(format!("quadnav-data-{}", std::process::id()));
+        dataset(&dir);
+        let model = NomadConfig { image_size: 16, ..NomadConfig::default() };
+        let data = Dataset::open(&dir, &["train"], &model, SampleConfig::default()).unwrap();
+        assert!((data.spacing - 0.125).abs() < 1e-9);
+        assert_eq!(data.len(), 2 * (30 - 1 - model.context));
+        let batch = data.batch(64, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1)).unwrap();
+        assert_eq!(batch.context.dims(), &[64, 12, 16, 16]);
+        assert_eq!(batch.goal.dims(), &[64, 3, 16, 16]);
+        let distance = batch.distance.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let mask = batch.action_mask.to_vec1::<f32>().unwrap();
+        for i in 0..64 {
+            assert!((0.0..=20.0).contains(&distance[i]));
+            if batch.negative[i] {
+                assert_eq!((distance[i], mask[i]), (20.0, 0.0));
+            } else {
+                assert_eq!(mask[i] > 0.5, distance[i] > 3.0 && distance[i] < 20.0, "sample {i}");
+            }
+        }
+        assert!(batch.negative.iter().any(|&n| n) && batch.goal_masked.iter().any(|&m| m));
+        // Walking straight ahead one frame at a time, whichever way the trajectory faces: every
+        // delta is (1, 0) frames except past the end, where positions repeat (delta 0).
+        let forward = [2.0 * (1.0 + 2.5) / 7.5 - 1.0, 0.0];
+        let still = [2.0 * 2.5 / 7.5 - 1.0, 0.0];
+        for sample in batch.actions.to_vec3::<f32>().unwrap() {
+            for delta in sample {
+                let close = |e: [f64; 2]| {
+                    (f64::from(delta[0]) - e[0]).abs() < 1e-5 && (f64::from(delta[1]) - e[1]).abs() < 1e-5
+                };
+                assert!(close(forward) || close(still), "{delta:?}");
+            }
+        }
+        std::fs::remove_dir_all(&dir).ok();
+        let missing = Dataset::open(&dir, &["train"], &model, SampleConfig::default());
+        assert!(matches!(missing, Err(PlannerError::Data(_))));
+    }
+}
