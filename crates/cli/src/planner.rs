@@ -85,6 +85,9 @@ pub enum PlannerCommand {
         /// Steps between checkpoints (and test-set evaluations)
         #[arg(long, default_value_t = 100)]
         checkpoint_every: usize,
+        /// Stop after this step (the end of a stage; continue with --resume)
+        #[arg(long)]
+        until_step: Option<usize>,
     },
     /// Evaluate weights in held-out buildings: the best-of-8 waypoint error and the distance
     /// error on expert traversals, and the goal-reaching rate of a kinematic point robot
@@ -162,6 +165,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             out,
             resume,
             checkpoint_every,
+            until_step,
         } => {
             let model_config = model_config(&config)?;
             let train = quadnav_planner::train::TrainConfig {
@@ -180,6 +184,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 init,
                 resume,
                 epochs,
+                until_step,
                 checkpoint_every,
                 test_batches: 4,
                 progress: true,

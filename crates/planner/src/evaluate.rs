@@ -19,6 +19,9 @@ pub struct OfflineMetrics {
     pub distance_mae: f64,
     /// Mean predicted distance for goals from other trajectories (trained toward the maximum).
     pub negative_distance_mean: f64,
+    /// Standard deviation of the predicted distances: near 0 when the head ignores its input
+    /// (dead or collapsed features) and its error is the labels' spread.
+    pub distance_prediction_std: f64,
     pub samples: usize,
 }
 
@@ -35,12 +38,14 @@ pub fn offline(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (mut best, mut mean, mut labelled) = (0.0, 0.0, 0usize);
     let (mut abs_error, mut positives, mut negative_sum, mut negatives) = (0.0, 0usize, 0.0, 0usize);
+    let mut predictions = Vec::new();
     for _ in 0..batches {
         let batch = data.batch(batch_size, &mut rng)?;
         let visible = vec![false; batch_size];
         let encoding = model.encode(&batch.context, &batch.goal, &visible)?;
         let predicted = model.distance(&encoding)?.flatten_all()?.to_vec1::<f32>()?;
         let truth = batch.distance.flatten_all()?.to_vec1::<f32>()?;
+        predictions.extend(predicted.iter().map(|&p| f64::from(p)));
         for i in 0..batch_size {
             if batch.negative[i] {
                 negative_sum += f64::from(predicted[i]);
@@ -70,11 +75,14 @@ pub fn offline(
         }
     }
     let ratio = |sum: f64, n: usize| if n > 0 { sum / n as f64 } else { f64::NAN };
+    let mean_prediction = ratio(predictions.iter().sum(), predictions.len());
+    let spread = ratio(predictions.iter().map(|p| (p - mean_prediction).powi(2)).sum(), predictions.len()).sqrt();
     Ok(OfflineMetrics {
         waypoint_error_m: ratio(best, labelled),
         mean_sample_waypoint_error_m: ratio(mean, labelled),
         distance_mae: ratio(abs_error, positives),
         negative_distance_mean: ratio(negative_sum, negatives),
+        distance_prediction_std: spread,
         samples: batches * batch_size,
     })
 }

@@ -5,6 +5,7 @@ pub mod depthwise;
 pub mod efficientnet;
 pub mod evaluate;
 pub mod images;
+pub mod init;
 pub mod nomad;
 pub mod norm;
 pub mod plan;

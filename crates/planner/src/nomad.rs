@@ -80,7 +80,8 @@ impl NomadConfig {
 /// 0–20 frame labels: with the distance loss weighted 1e-4, an output starting at 0 takes
 /// thousands of steps just to reach the labels' mean.
 fn distance_output(inputs: usize, vb: VarBuilder) -> Result<Linear> {
-    let weight = vb.get_with_hints((1, inputs), "weight", candle_nn::init::DEFAULT_KAIMING_NORMAL)?;
+    let bound = 1.0 / (inputs as f64).sqrt();
+    let weight = vb.get_with_hints((1, inputs), "weight", candle_nn::Init::Uniform { lo: -bound, up: bound })?;
     let bias = vb.get_with_hints(1, "bias", candle_nn::Init::Const(10.0))?;
     Ok(Linear::new(weight, Some(bias)))
 }
@@ -182,13 +183,13 @@ impl Nomad {
         Ok(Self {
             obs_encoder: EfficientNet::new(3, &config.efficientnet, vision.pp("obs_encoder"))?,
             goal_encoder: EfficientNet::new(6, &config.efficientnet, vision.pp("goal_encoder"))?,
-            compress_obs: candle_nn::linear(features, e, vision.pp("compress_obs_enc"))?,
-            compress_goal: candle_nn::linear(features, e, vision.pp("compress_goal_enc"))?,
+            compress_obs: crate::init::linear(features, e, vision.pp("compress_obs_enc"))?,
+            compress_goal: crate::init::linear(features, e, vision.pp("compress_goal_enc"))?,
             positional: sinusoidal_positions(config.context + 2, e)?,
             layers,
             distance_head: [
-                candle_nn::linear(e, e / 4, dist.pp("0"))?,
-                candle_nn::linear(e / 4, e / 16, dist.pp("2"))?,
+                crate::init::linear(e, e / 4, dist.pp("0"))?,
+                crate::init::linear(e / 4, e / 16, dist.pp("2"))?,
                 distance_output(e / 16, dist.pp("4"))?,
             ],
             noise_net: ConditionalUnet1d::new(&unet, vb.pp("noise_pred_net"))?,

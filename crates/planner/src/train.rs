@@ -280,6 +280,8 @@ pub struct RunOptions {
     pub init: Option<std::path::PathBuf>,
     pub resume: bool,
     pub epochs: f64,
+    /// Stop (with a checkpoint) after this step: the end of one stage of a staged run.
+    pub until_step: Option<usize>,
     pub checkpoint_every: usize,
     /// Test batches evaluated at each checkpoint.
     pub test_batches: usize,
@@ -320,7 +322,10 @@ pub fn run(
     config.steps = ((options.epochs * train_data.len() as f64) / config.batch_size as f64).ceil() as usize;
     let mut trainer = if resumed {
         let checkpoint = Checkpoint::load(&checkpoint_path).map_err(|e| PlannerError::Weights(e.to_string()))?;
-        Trainer::resume(&checkpoint, Some(config.steps))?
+        let mut trainer = Trainer::resume(&checkpoint, Some(config.steps))?;
+        // The loss weighting may change between stages of a run; the schedule and seed may not.
+        trainer.config.distance_weight = config.distance_weight;
+        trainer
     } else {
         if options.out.join(METRICS).exists() && !options.resume {
             return Err(PlannerError::Data(format!(
@@ -348,7 +353,8 @@ pub fn run(
     );
     bar.set_position(trainer.step as u64);
     let batch_size = trainer.config.batch_size;
-    while trainer.step < steps {
+    let last_step = options.until_step.map_or(steps, |u| u.min(steps));
+    while trainer.step < last_step {
         let started = std::time::Instant::now();
         let batch = train_data.batch(batch_size, &mut step_rng(trainer.config.seed, trainer.step, 0))?;
         let lr = trainer.config.learning_rate_at(trainer.step);
@@ -360,7 +366,7 @@ pub fn run(
             )));
         }
         let rate = batch_size as f64 / started.elapsed().as_secs_f64();
-        let checkpoint = trainer.step % options.checkpoint_every.max(1) == 0 || trainer.step == steps;
+        let checkpoint = trainer.step % options.checkpoint_every.max(1) == 0 || trainer.step == last_step;
         let test = if checkpoint { Some(trainer.evaluate(&test_data, options.test_batches, 7)?) } else { None };
         let t = |f: fn(&Losses) -> f64| test.as_ref().map(|l| format!("{:.5}", f(l))).unwrap_or_default();
         let row = format!(

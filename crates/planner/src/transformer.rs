@@ -58,9 +58,9 @@ impl EncoderLayer {
         );
         Ok(Self {
             in_proj,
-            out_proj: candle_nn::linear(width, width, attn.pp("out_proj"))?,
-            linear1: candle_nn::linear(width, feedforward, vb.pp("linear1"))?,
-            linear2: candle_nn::linear(feedforward, width, vb.pp("linear2"))?,
+            out_proj: crate::init::linear(width, width, attn.pp("out_proj"))?,
+            linear1: crate::init::linear(width, feedforward, vb.pp("linear1"))?,
+            linear2: crate::init::linear(feedforward, width, vb.pp("linear2"))?,
             norm1: LayerNorm::new(width, vb.pp("norm1"))?,
             norm2: LayerNorm::new(width, vb.pp("norm2"))?,
             heads,

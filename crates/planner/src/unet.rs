@@ -136,7 +136,7 @@ impl ResidualBlock {
                 ConvBlock::new(inputs, outputs, c, vb.pp("blocks.0"))?,
                 ConvBlock::new(outputs, outputs, c, vb.pp("blocks.1"))?,
             ],
-            cond: candle_nn::linear(cond_dim, outputs, vb.pp("cond_encoder.1"))?,
+            cond: crate::init::linear(cond_dim, outputs, vb.pp("cond_encoder.1"))?,
             residual,
         })
     }
@@ -255,8 +255,8 @@ impl ConditionalUnet1d {
         let start = c.down_dims[0];
         Ok(Self {
             step_embed_dim: dsed,
-            step_linear1: candle_nn::linear(dsed, dsed * 4, vb.pp("diffusion_step_encoder.1"))?,
-            step_linear2: candle_nn::linear(dsed * 4, dsed, vb.pp("diffusion_step_encoder.3"))?,
+            step_linear1: crate::init::linear(dsed, dsed * 4, vb.pp("diffusion_step_encoder.1"))?,
+            step_linear2: crate::init::linear(dsed * 4, dsed, vb.pp("diffusion_step_encoder.3"))?,
             down,
             mid,
             up,
