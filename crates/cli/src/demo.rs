@@ -151,6 +151,10 @@ fn world_section(dir: &Path) -> Result<String> {
 pub const PLANNER_WEIGHTS: &str = "assets/planner/nomad-sim.safetensors";
 /// The body the demo draws from the paper's morphology ranges.
 const DEMO_ROBOT: &str = "seed:3";
+/// How NoMaD localizes on its graph in the demo (see docs/planner.md for why not its distance
+/// head).
+const DEMO_LOCALIZATION: quadnav_nav::topological::Localization =
+    quadnav_nav::topological::Localization::ImageSimilarity;
 /// Episodes of the demo's short navigation evaluation (held-out buildings 1000, 1001, …).
 const DEMO_EPISODES: usize = 3;
 
@@ -180,7 +184,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
     let mut guide = match (&model, &graph) {
         (Some(model), Some(graph)) => {
             graph.images.last().expect("a goal image").save(dir.join("navigation_goal.png"))?;
-            nomad_guide(model, graph, &walker, 7)?
+            nomad_guide(model, graph, DEMO_LOCALIZATION, &walker, 7)?
         }
         _ => Guide::Expert(&grid),
     };
@@ -221,7 +225,8 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
     }
     md += "![route](navigation_map.png)\n\n![fisheye](navigation_fisheye.gif) ![chase](navigation_chase.gif)\n\n";
     if let Some(model) = &model {
-        let evaluation = evaluate(policy, "random", Planner::Nomad(model), DEMO_EPISODES, DEMO_EPISODES, 1000)?;
+        let evaluation =
+            evaluate(policy, "random", Planner::Nomad(model, DEMO_LOCALIZATION), DEMO_EPISODES, DEMO_EPISODES, 1000)?;
         println!(
             "short evaluation: {} episodes, success {:.0} %, {:.2} collisions per episode",
             evaluation.episodes,

@@ -20,6 +20,9 @@ pub enum NavCommand {
         /// NoMaD weights (ours, trained in simulated buildings)
         #[arg(long, default_value = "assets/planner/nomad-sim.safetensors")]
         weights: PathBuf,
+        /// How NoMaD localizes on its graph: `distance` (its distance head) or `similarity`
+        #[arg(long, default_value = "distance")]
+        localization: String,
         /// random (a body from the paper's ranges per episode), go2, a1 or a robot file
         #[arg(long, default_value = "random")]
         robot: String,
@@ -40,13 +43,24 @@ pub enum NavCommand {
 
 pub fn run(command: NavCommand) -> Result<()> {
     match command {
-        NavCommand::Eval { policy, planner, weights, robot, episodes, seed, buildings, json, markdown: md } => {
+        NavCommand::Eval {
+            policy,
+            planner,
+            weights,
+            localization,
+            robot,
+            episodes,
+            seed,
+            buildings,
+            json,
+            markdown: md,
+        } => {
             let model;
             let planner = match planner.as_str() {
                 "expert" => Planner::Expert,
                 "nomad" => {
                     model = quadnav_planner::Nomad::load(&weights)?;
-                    Planner::Nomad(&model)
+                    Planner::Nomad(&model, localization.parse()?)
                 }
                 other => anyhow::bail!("unknown planner '{other}' (nomad or expert)"),
             };

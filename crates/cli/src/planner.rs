@@ -51,6 +51,9 @@ pub enum PlannerCommand {
         seed: u64,
         #[arg(long, default_value_t = 20)]
         trajectories: usize,
+        /// Standard deviation of the wandering heading noise (rad; it is clamped at twice this)
+        #[arg(long, default_value_t = 0.12)]
+        heading_noise: f64,
         #[arg(long, default_value = "runs/planner-data")]
         out: PathBuf,
     },
@@ -73,6 +76,8 @@ pub enum PlannerCommand {
         batch: usize,
         #[arg(long, default_value_t = 1e-4)]
         lr: f64,
+        #[arg(long, default_value_t = 200)]
+        warmup_steps: usize,
         /// α, the distance loss's weight (NoMaD's 1e-4)
         #[arg(long, default_value_t = 1e-4)]
         distance_weight: f64,
@@ -108,6 +113,10 @@ pub enum PlannerCommand {
         /// Where the held-out traversals are collected (once; reused after)
         #[arg(long, default_value = "runs/planner-eval-data")]
         cache: PathBuf,
+        /// How the point robot localizes on its graph: `distance` (NoMaD's distance head) or
+        /// `similarity` (image similarity)
+        #[arg(long, default_value = "distance")]
+        localization: String,
         #[arg(long, default_value = "-")]
         json: String,
     },
@@ -135,11 +144,12 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             let result = verify(&model, &reference)?;
             write_json(&json, &serde_json::to_value(&result)?)
         }
-        PlannerCommand::Collect { buildings, seed, trajectories, out } => {
+        PlannerCommand::Collect { buildings, seed, trajectories, heading_noise, out } => {
             let config = quadnav_nav::dataset::CollectConfig {
                 buildings,
                 seed,
                 trajectories_per_building: trajectories,
+                heading_noise,
                 ..Default::default()
             };
             let summary = quadnav_nav::dataset::collect(&config, &out, true)?;
@@ -160,6 +170,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             epochs,
             batch,
             lr,
+            warmup_steps,
             distance_weight,
             seed,
             out,
@@ -171,6 +182,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             let train = quadnav_planner::train::TrainConfig {
                 batch_size: batch,
                 learning_rate: lr,
+                warmup_steps,
                 distance_weight,
                 seed,
                 ..Default::default()
@@ -202,7 +214,16 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             );
             Ok(())
         }
-        PlannerCommand::Eval { weights, buildings, seed, episodes_per_building, offline_batches, cache, json } => {
+        PlannerCommand::Eval {
+            weights,
+            buildings,
+            seed,
+            episodes_per_building,
+            offline_batches,
+            cache,
+            localization,
+            json,
+        } => {
             let model = Nomad::load(&weights)?;
             let collect = quadnav_nav::dataset::CollectConfig {
                 buildings,
@@ -220,7 +241,11 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 quadnav_planner::data::SampleConfig::default(),
             )?;
             let offline = quadnav_planner::evaluate::offline(&model, &data, offline_batches, 32, 8, seed)?;
-            let config = quadnav_nav::point_robot::PointRobotConfig { spacing: data.spacing, ..Default::default() };
+            let config = quadnav_nav::point_robot::PointRobotConfig {
+                spacing: data.spacing,
+                localization: localization.parse()?,
+                ..Default::default()
+            };
             let point =
                 quadnav_nav::point_robot::evaluate(&model, buildings, seed, episodes_per_building, &config, true)?;
             let report = serde_json::json!({

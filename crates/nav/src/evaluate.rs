@@ -17,7 +17,7 @@ use quadnav_world::sensors::Fisheye;
 use crate::NavError;
 use crate::episode::{EpisodeResult, Guide, NomadGuide, episode};
 use crate::expert::route;
-use crate::topological::{TopologicalGraph, TopologicalNavigator, record_traversal};
+use crate::topological::{Localization, TopologicalGraph, TopologicalNavigator, record_traversal};
 use crate::walker::Walker;
 
 /// Graph nodes every this many traversal frames (NoMaD's topomaps: one a second, 4 frames).
@@ -58,7 +58,7 @@ pub enum Planner<'a> {
     Expert,
     /// NoMaD weights over a topological graph recorded along the expert's route from the
     /// start to the goal (NoMaD's deployment).
-    Nomad(&'a Nomad),
+    Nomad(&'a Nomad, Localization),
 }
 
 /// Metres per frame of the planner's training data (`CollectConfig`'s 0.5 m/s at 4 Hz).
@@ -86,11 +86,12 @@ pub fn goal_graph(
 pub fn nomad_guide<'a>(
     model: &'a Nomad,
     graph: &'a TopologicalGraph,
+    localization: Localization,
     walker: &Walker,
     seed: u64,
 ) -> Result<Guide<'a>, NavError> {
     Ok(Guide::Nomad(Box::new(NomadGuide {
-        navigator: TopologicalNavigator::new(model, graph),
+        navigator: TopologicalNavigator::new(model, graph, localization),
         fisheye: Fisheye::paper(walker.robot_sim().sim())?,
         spacing: NOMAD_SPACING_M,
         samples: 8,
@@ -129,19 +130,9 @@ pub fn evaluate(
             let mut walker = Walker::new(policy, &name, building, start, yaw, e as u64)?;
             let result = match planner {
                 Planner::Expert => episode(&mut walker, &mut Guide::Expert(grid), goal.pos, 1.0, TIME_LIMIT_S, None)?,
-                Planner::Nomad(model) => {
-                    let traversal = route(grid, start, goal.pos, NOMAD_SPACING_M, 0.0, &mut rng).ok_or_else(|| {
-                        NavError::Invalid(format!("no route to {} in building {}", goal.name, building.seed))
-                    })?;
-                    let frames = record_traversal(building, walker.robot(), &traversal)?;
-                    let graph = TopologicalGraph::from_traversal(&frames, &traversal.positions, NODE_EVERY);
-                    let mut guide = Guide::Nomad(Box::new(NomadGuide {
-                        navigator: TopologicalNavigator::new(model, &graph),
-                        fisheye: Fisheye::paper(walker.robot_sim().sim())?,
-                        spacing: NOMAD_SPACING_M,
-                        samples: 8,
-                        rng: ChaCha8Rng::seed_from_u64(rng.random()),
-                    }));
+                Planner::Nomad(model, localization) => {
+                    let graph = goal_graph(building, grid, walker.robot(), start, goal)?;
+                    let mut guide = nomad_guide(model, &graph, localization, &walker, rng.random())?;
                     episode(&mut walker, &mut guide, goal.pos, 1.0, TIME_LIMIT_S, None)?
                 }
             };
@@ -153,7 +144,8 @@ pub fn evaluate(
     Ok(NavEvaluation {
         planner: match planner {
             Planner::Expert => "expert".into(),
-            Planner::Nomad(_) => "NoMaD (ours, sim-trained)".into(),
+            Planner::Nomad(_, Localization::DistanceHead) => "NoMaD (ours, sim-trained)".into(),
+            Planner::Nomad(_, Localization::ImageSimilarity) => "NoMaD (ours), image-similarity localization".into(),
         },
         robot: robot.into(),
         episodes: records.len(),

@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use crate::NavError;
 use crate::expert::{line_is_free, random_route};
-use crate::topological::{TopologicalGraph, TopologicalNavigator, record_traversal};
+use crate::topological::{Localization, TopologicalGraph, TopologicalNavigator, record_traversal};
 
 #[derive(Clone, Debug, Serialize)]
 pub struct PointRobotConfig {
@@ -32,6 +32,7 @@ pub struct PointRobotConfig {
     pub start_offset_m: f64,
     pub start_yaw_offset: f64,
     pub clearance: f64,
+    pub localization: Localization,
 }
 
 impl Default for PointRobotConfig {
@@ -47,6 +48,7 @@ impl Default for PointRobotConfig {
             start_offset_m: 0.2,
             start_yaw_offset: 0.3,
             clearance: 0.4,
+            localization: Localization::DistanceHead,
         }
     }
 }
@@ -95,7 +97,7 @@ pub fn episode(
     let shifted = [first[0] + offset[0], first[1] + offset[1]];
     let mut position = if line_is_free(&grid, first, shifted) { shifted } else { first };
     let mut yaw = traversal.yaws[0] + rng.random_range(-config.start_yaw_offset..=config.start_yaw_offset);
-    let mut navigator = TopologicalNavigator::new(model, &graph);
+    let mut navigator = TopologicalNavigator::new(model, &graph, config.localization);
     let budget = (config.time_factor * traversal.positions.len() as f64).ceil() as usize;
     let (mut frames_used, mut collisions, mut localized_at_goal) = (0, 0, false);
     let mut path = vec![position];

@@ -62,9 +62,51 @@ impl TopologicalGraph {
 pub const SEARCH_RADIUS: usize = 4;
 pub const CLOSE_THRESHOLD: f32 = 3.0;
 
+/// How the navigator finds where it is on the graph.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Localization {
+    /// NoMaD's: the distance head's prediction to each node nearby; the closest wins, and the
+    /// sub-goal moves on once it is within `CLOSE_THRESHOLD` frames.
+    DistanceHead,
+    /// The node whose image differs least from the current frame (mean squared difference of
+    /// 32 × 32 grey thumbnails); the sub-goal is always the next node. For weights whose
+    /// distance head has not learned (docs/planner.md).
+    ImageSimilarity,
+}
+
+impl std::str::FromStr for Localization {
+    type Err = NavError;
+    fn from_str(s: &str) -> Result<Self, NavError> {
+        match s {
+            "distance" | "distance_head" => Ok(Self::DistanceHead),
+            "similarity" | "image_similarity" => Ok(Self::ImageSimilarity),
+            other => Err(NavError::Invalid(format!("unknown localization '{other}' (distance or similarity)"))),
+        }
+    }
+}
+
+const THUMBNAIL: u32 = 32;
+
+fn thumbnail(image: &RgbImage) -> Vec<f32> {
+    let grey = image::imageops::grayscale(image);
+    image::imageops::resize(&grey, THUMBNAIL, THUMBNAIL, image::imageops::FilterType::Triangle)
+        .pixels()
+        .map(|p| f32::from(p[0]) / 255.0)
+        .collect()
+}
+
+fn difference(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>() / a.len() as f32
+}
+
 pub struct TopologicalNavigator<'a> {
     planner: StreamingPlanner<'a>,
     graph: &'a TopologicalGraph,
+    localization: Localization,
+    /// The nodes' thumbnails (image similarity only) and the newest frame's.
+    thumbnails: Vec<Vec<f32>>,
+    latest: Vec<f32>,
     /// The node the robot was last localized at.
     pub closest: usize,
 }
@@ -81,11 +123,18 @@ pub struct Decision {
 }
 
 impl<'a> TopologicalNavigator<'a> {
-    pub fn new(model: &'a Nomad, graph: &'a TopologicalGraph) -> Self {
-        Self { planner: StreamingPlanner::new(model), graph, closest: 0 }
+    pub fn new(model: &'a Nomad, graph: &'a TopologicalGraph, localization: Localization) -> Self {
+        let thumbnails = match localization {
+            Localization::ImageSimilarity => graph.images.iter().map(thumbnail).collect(),
+            Localization::DistanceHead => Vec::new(),
+        };
+        Self { planner: StreamingPlanner::new(model), graph, localization, thumbnails, latest: Vec::new(), closest: 0 }
     }
 
     pub fn push(&mut self, frame: &RgbImage) -> Result<(), NavError> {
+        if self.localization == Localization::ImageSimilarity {
+            self.latest = thumbnail(frame);
+        }
         self.planner.push(frame).map_err(|e| NavError::Invalid(e.to_string()))
     }
 
@@ -97,20 +146,32 @@ impl<'a> TopologicalNavigator<'a> {
         let end = (self.closest + SEARCH_RADIUS).min(goal);
         let window = &self.graph.images[start..=end];
         let argmin = |d: &[f32]| (0..d.len()).min_by(|&a, &b| d[a].total_cmp(&d[b])).unwrap_or(0);
-        let pick = |d: &[f32]| {
-            let m = argmin(d);
-            (m + usize::from(d[m] < CLOSE_THRESHOLD)).min(d.len() - 1)
+        let similar = match self.localization {
+            Localization::ImageSimilarity => {
+                let differences: Vec<f32> =
+                    (start..=end).map(|n| difference(&self.latest, &self.thumbnails[n])).collect();
+                Some(argmin(&differences))
+            }
+            Localization::DistanceHead => None,
+        };
+        let pick = |d: &[f32]| match similar {
+            Some(nearest) => (nearest + 1).min(d.len() - 1),
+            None => {
+                let m = argmin(d);
+                (m + usize::from(d[m] < CLOSE_THRESHOLD)).min(d.len() - 1)
+            }
         };
         let (distances, plan) =
             self.planner.plan_among(window, pick, samples, rng).map_err(|e| NavError::Invalid(e.to_string()))?;
-        let nearest = argmin(&distances);
+        let nearest = similar.unwrap_or_else(|| argmin(&distances));
         self.closest = start + nearest;
+        let at_goal = self.closest == goal && (similar.is_some() || distances[nearest] < CLOSE_THRESHOLD);
         Ok(Decision {
             plan,
             closest: self.closest,
             subgoal: start + pick(&distances),
             distance: distances[nearest],
-            at_goal: self.closest == goal && distances[nearest] < CLOSE_THRESHOLD,
+            at_goal,
         })
     }
 }
