@@ -1,10 +1,11 @@
 //! `quadnav demo`: the main job on embedded defaults.
 //!
-//! Until the navigation loop exists, it shows each part that works end to end: it builds the Go2
-//! and A1 presets, the real Menagerie Go2 and A1 models (embedded in the binary) and bodies drawn
-//! from the paper's morphology ranges and checks that each stands; evaluates the shipped
-//! locomotion policy briefly on bodies it never saw and renders walks; renders the default
-//! building with its goal images; and checks NoMaD against the official implementation.
+//! It shows each part end to end: it builds the Go2 and A1 presets, the real Menagerie Go2 and
+//! A1 models (embedded in the binary) and bodies drawn from the paper's morphology ranges and
+//! checks that each stands; evaluates the shipped locomotion policy briefly on bodies it never
+//! saw and renders walks; renders the default building with its goal images; navigates a drawn
+//! body to a goal image (with NoMaD where planner weights are shipped, the expert planner
+//! otherwise) with a short evaluation; and checks NoMaD against the official implementation.
 
 use std::fmt::Write;
 use std::path::Path;
@@ -29,8 +30,9 @@ const NOMAD_REFERENCE: &str = "crates/planner/tests/fixtures/nomad_io.safetensor
 
 const STILL_MISSING: &str = "\
 - the full locomotion evaluation of paper Table 3 meeting its targets on stairs and boxes (issue 5)
-- planner training on images from our buildings (issue 8)
-- NoMaD in the navigation loop instead of the expert planner, and paper Table 4 (issue 9)
+- planner weights trained on our buildings that reach the issue's targets (issue 8: the training
+  path works, the CPU-trained weights do not navigate well yet; docs/planner.md)
+- paper Table 4 with NoMaD over 100 episodes (issue 9)
 ";
 
 pub fn run(out: &Path) -> Result<()> {
@@ -265,7 +267,8 @@ fn planner_section() -> Result<String> {
         "NoMaD in Rust (EfficientNet-B0 encoders, goal-masked transformer, distance head, diffusion policy) \
          loaded the reference weights made by the official implementation and reproduced all {} of its \
          recorded outputs to a largest relative error of {:.1e} (`quadnav planner verify`). One plan of {} \
-         waypoint sets took {ms:.0} ms here. Trained weights for our buildings come with issue 8.\n",
+         waypoint sets took {ms:.0} ms here. Training on our buildings: `quadnav planner train` \
+         (docs/planner.md).\n",
         check.outputs.len(),
         check.max_rel_error,
         plan.waypoints.len()

@@ -78,6 +78,12 @@ pub enum PlannerCommand {
         lr: f64,
         #[arg(long, default_value_t = 200)]
         warmup_steps: usize,
+        /// Override the transformer's training dropout (the reference model's 0.1)
+        #[arg(long)]
+        dropout: Option<f64>,
+        /// Override EfficientNet's stochastic depth (the reference model's 0.2)
+        #[arg(long)]
+        drop_connect: Option<f64>,
         /// α, the distance loss's weight (NoMaD's 1e-4)
         #[arg(long, default_value_t = 1e-4)]
         distance_weight: f64,
@@ -171,6 +177,8 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             batch,
             lr,
             warmup_steps,
+            dropout,
+            drop_connect,
             distance_weight,
             seed,
             out,
@@ -178,7 +186,9 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             checkpoint_every,
             until_step,
         } => {
-            let model_config = model_config(&config)?;
+            let mut model_config = model_config(&config)?;
+            model_config.dropout = dropout.unwrap_or(model_config.dropout);
+            model_config.efficientnet.drop_connect = drop_connect.unwrap_or(model_config.efficientnet.drop_connect);
             let train = quadnav_planner::train::TrainConfig {
                 batch_size: batch,
                 learning_rate: lr,

@@ -125,3 +125,31 @@ fn the_navigation_protocol_reports_the_papers_measures() {
     let md = quadnav_nav::evaluate::markdown(&[result]);
     assert!(md.contains("55.4 %") && md.contains("1.46"), "the paper's row: {md}");
 }
+
+/// The closed loop with NoMaD (the reference weights, random but the authors' architecture):
+/// the graph ends with the goal image, the camera frames reach the planner at 4 Hz, its
+/// waypoints reach the controller and the policy walks; whether it gets anywhere depends on
+/// trained weights, so only that it moves and plans is asserted.
+#[test]
+fn a_nomad_guided_episode_closes_the_loop() {
+    use quadnav_nav::episode::episode;
+    use quadnav_nav::evaluate::{goal_graph, nomad_guide};
+    use quadnav_nav::topological::Localization;
+    use quadnav_nav::walker::Walker;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let policy = root.join("assets/policies/loco.safetensors");
+    let model = quadnav_planner::Nomad::load(&root.join("crates/planner/tests/fixtures/nomad_weights_f16.safetensors"))
+        .unwrap();
+    let building = Building::generate(0, BuildingConfig::default());
+    let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
+    let (start, goal) = (&building.goals[0], &building.goals[1]);
+    let mut walker = Walker::new(&policy, "go2", &building, start.pos, start.yaw, 3).unwrap();
+    let graph = goal_graph(&building, &grid, walker.robot(), start.pos, goal).unwrap();
+    assert_eq!(graph.positions.last(), Some(&goal.pos), "the goal image ends the graph");
+    assert!(graph.images.len() > 3);
+    let mut guide = nomad_guide(&model, &graph, Localization::ImageSimilarity, &walker, 1).unwrap();
+    let result = episode(&mut walker, &mut guide, goal.pos, 0.5, 4.0, None).unwrap();
+    assert_eq!(result.path.len(), 17, "a plan every 0.24 s for 4 s");
+    let moved = (result.path[16][0] - start.pos[0]).hypot(result.path[16][1] - start.pos[1]);
+    assert!(moved > 0.1 && !result.fell, "moved {moved:.2} m: {result:?}");
+}

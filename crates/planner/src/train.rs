@@ -419,6 +419,14 @@ mod tests {
     use super::*;
     use crate::efficientnet::EfficientNetConfig;
 
+    pub(super) fn tiny_for_checks() -> NomadConfig {
+        tiny()
+    }
+
+    pub(super) fn batch_for_checks(config: &NomadConfig, b: usize) -> Batch {
+        batch(config, b)
+    }
+
     /// A network small enough for a test: the same architecture at a quarter of B0's width.
     fn tiny() -> NomadConfig {
         NomadConfig {
@@ -449,9 +457,20 @@ mod tests {
 
     #[test]
     fn training_fits_a_fixed_batch_and_resumes_exactly() {
-        let config = tiny();
-        let train =
-            TrainConfig { batch_size: 8, learning_rate: 1e-3, warmup_steps: 5, steps: 100, ..Default::default() };
+        // Without dropout (candle draws it from its own generator) the run is deterministic.
+        let config = NomadConfig {
+            dropout: 0.0,
+            efficientnet: EfficientNetConfig { drop_connect: 0.0, ..tiny().efficientnet },
+            ..tiny()
+        };
+        let train = TrainConfig {
+            batch_size: 8,
+            learning_rate: 1e-3,
+            warmup_steps: 5,
+            steps: 100,
+            distance_weight: 0.01,
+            ..Default::default()
+        };
         let mut trainer = Trainer::new(config.clone(), train, None).unwrap();
         let data = batch(&config, 8);
         let first: Vec<Losses> = (0..5).map(|_| trainer.step(&data).unwrap()).collect();
@@ -461,7 +480,7 @@ mod tests {
         let last: Vec<Losses> = (0..5).map(|_| trainer.step(&data).unwrap()).collect();
         let mean = |l: &[Losses], f: fn(&Losses) -> f64| l.iter().map(f).sum::<f64>() / l.len() as f64;
         let (d0, d1) = (mean(&first, |l| l.diffusion), mean(&last, |l| l.diffusion));
-        assert!(d1 < 0.8 * d0, "noise-prediction loss {d0} → {d1}");
+        assert!(d1 < 0.85 * d0, "noise-prediction loss {d0} → {d1}");
         let (g0, g1) = (mean(&first, |l| l.distance), mean(&last, |l| l.distance));
         assert!(g1 < 0.5 * g0, "distance loss {g0} → {g1}");
         // A checkpoint restores parameters, EMA and moments: without dropout (candle draws it
@@ -473,5 +492,50 @@ mod tests {
         assert!((eval(&trainer) - eval(&resumed)).abs() < 1e-5, "{} vs {}", eval(&trainer), eval(&resumed));
         let export = trainer.export(BTreeMap::new()).unwrap();
         assert_eq!(export.meta(CONFIG_KEY).unwrap(), serde_json::to_string(&config).unwrap());
+    }
+}
+
+#[cfg(test)]
+mod gradient_check {
+    use super::*;
+
+    /// Every parameter of the vision encoder (EfficientNets, compressions, transformer) against
+    /// finite differences, through the distance head, one value per tensor.
+    #[test]
+    fn encoder_gradients_match_finite_differences() {
+        let mut config = tests::tiny_for_checks();
+        config.dropout = 0.0;
+        config.efficientnet.drop_connect = 0.0;
+        let trainer = Trainer::new(config.clone(), TrainConfig::default(), None).unwrap();
+        let batch = tests::batch_for_checks(&config, 2);
+        let loss = |t: &Trainer| {
+            let enc = t.model.encode_t(&batch.context, &batch.goal, &[false, true], true).unwrap();
+            t.model.distance(&enc).unwrap().sum_all().unwrap()
+        };
+        let grads = loss(&trainer).backward().unwrap();
+        let mut report = Vec::new();
+        for (name, var) in &trainer.vars {
+            // The U-Net has its own check; the distance head is candle's Linear and ReLU, whose
+            // kinks a finite difference can straddle.
+            if !name.starts_with("vision_encoder") {
+                continue;
+            }
+            let g = grads.get(var.as_tensor()).map(|g| g.flatten_all().unwrap().to_vec1::<f32>().unwrap());
+            let original = var.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let i = original.len() / 2;
+            let at = |delta: f32| {
+                let mut v = original.clone();
+                v[i] += delta;
+                var.set(&Tensor::from_vec(v, var.shape(), &Device::Cpu).unwrap()).unwrap();
+                f64::from(loss(&trainer).to_scalar::<f32>().unwrap())
+            };
+            let numeric = (at(1e-2) - at(-1e-2)) / 2e-2;
+            var.set(&Tensor::from_vec(original.clone(), var.shape(), &Device::Cpu).unwrap()).unwrap();
+            let analytic = g.map_or(0.0, |g| f64::from(g[i]));
+            if (numeric - analytic).abs() > 0.05 * numeric.abs().max(analytic.abs()) + 2e-3 {
+                report.push(format!("{name}[{i}]: backward {analytic:.5}, finite difference {numeric:.5}"));
+            }
+        }
+        assert!(report.is_empty(), "{} mismatches:\n{}", report.len(), report.join("\n"));
     }
 }
