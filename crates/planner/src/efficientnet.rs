@@ -70,7 +70,7 @@ impl EfficientNetConfig {
 /// 16 channels per group as NoMaD's; narrower networks take the largest group count that
 /// divides the channels (B0's channels all divide by their count).
 fn norm(channels: usize, activation: Activation, vb: VarBuilder) -> Result<GroupNormAct> {
-    let groups = (1..=(channels / CHANNELS_PER_GROUP).max(1)).rev().find(|g| channels % g == 0).unwrap_or(1);
+    let groups = (1..=(channels / CHANNELS_PER_GROUP).max(1)).rev().find(|&g| channels.is_multiple_of(g)).unwrap_or(1);
     GroupNormAct::new(groups, channels, NORM_EPS, activation, vb)
 }
 

@@ -86,6 +86,18 @@ fn distance_output(inputs: usize, vb: VarBuilder) -> Result<Linear> {
     Ok(Linear::new(weight, Some(bias)))
 }
 
+/// NoMaD keeps its positional encoding as a buffer in the state dict: a weight file's own copy
+/// is used where it has one (the reference file's, rounded to float16 like its outputs, agrees
+/// to 1.6e-6 instead of 9e-5), the sinusoids computed here otherwise (training from scratch).
+fn positional_encoding(vision: &VarBuilder, tokens: usize, width: usize) -> Result<Tensor> {
+    const NAME: &str = "positional_encoding.pos_enc";
+    if vision.contains_tensor(NAME) {
+        vision.get((1, tokens, width), NAME)
+    } else {
+        sinusoidal_positions(tokens, width)
+    }
+}
+
 /// PyTorch-style sinusoidal positions (1 × tokens × width) as NoMaD's `PositionalEncoding`
 /// computes its buffer: sine on even features, cosine on odd ones.
 fn sinusoidal_positions(tokens: usize, width: usize) -> Result<Tensor> {
@@ -185,7 +197,7 @@ impl Nomad {
             goal_encoder: EfficientNet::new(6, &config.efficientnet, vision.pp("goal_encoder"))?,
             compress_obs: crate::init::linear(features, e, vision.pp("compress_obs_enc"))?,
             compress_goal: crate::init::linear(features, e, vision.pp("compress_goal_enc"))?,
-            positional: sinusoidal_positions(config.context + 2, e)?,
+            positional: positional_encoding(&vision, config.context + 2, e)?,
             layers,
             distance_head: [
                 crate::init::linear(e, e / 4, dist.pp("0"))?,
@@ -324,5 +336,22 @@ impl Nomad {
         let span = (Tensor::new(&self.config.delta_max, dev)? - &min)?;
         let unnormalized = ((deltas + 1.0)? / 2.0)?.broadcast_mul(&span)?.broadcast_add(&min)?;
         unnormalized.cumsum(1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// The sinusoids a model trained from scratch uses are the authors' buffer (to the float16
+    /// rounding of the reference file).
+    #[test]
+    fn computed_positions_match_the_reference_buffer() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/nomad_weights_f16.safetensors");
+        let weights = super::read_weights(&path).unwrap();
+        let reference = &weights["vision_encoder.positional_encoding.pos_enc"];
+        let (_, tokens, width) = reference.dims3().unwrap();
+        let ours = super::sinusoidal_positions(tokens, width).unwrap();
+        let diff = (ours - reference).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(diff < 1e-3, "{diff}");
     }
 }

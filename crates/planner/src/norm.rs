@@ -91,7 +91,7 @@ impl GroupNormAct {
     pub fn new(groups: usize, channels: usize, eps: f64, activation: Activation, vb: VarBuilder) -> Result<Self> {
         let weight = vb.get_with_hints(channels, "weight", candle_nn::Init::Const(1.0))?;
         let bias = vb.get_with_hints(channels, "bias", candle_nn::Init::Const(0.0))?;
-        if groups == 0 || channels % groups != 0 {
+        if groups == 0 || !channels.is_multiple_of(groups) {
             candle_core::bail!("group norm: {channels} channels do not split into {groups} groups");
         }
         Ok(Self { weight, bias, groups, eps, activation })

@@ -486,7 +486,7 @@ mod tests {
         // A checkpoint restores parameters, EMA and moments: without dropout (candle draws it
         // from its own generator) the losses after one more step agree.
         let checkpoint = trainer.checkpoint().unwrap();
-        let mut resumed = Trainer::resume(&checkpoint, None).unwrap();
+        let resumed = Trainer::resume(&checkpoint, None).unwrap();
         assert_eq!(resumed.step, trainer.step);
         let eval = |t: &Trainer| t.losses(&data, false, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().1.loss;
         assert!((eval(&trainer) - eval(&resumed)).abs() < 1e-5, "{} vs {}", eval(&trainer), eval(&resumed));
