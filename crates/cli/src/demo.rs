@@ -200,12 +200,16 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
         goal.name, result.seconds, result.final_distance_m, result.collisions
     );
     let robot = walker.robot();
+    let planner_how = match guide {
+        Guide::Nomad(_) => "NoMaD, from the robot's 170° fisheye camera over a topological graph of a prior traversal,",
+        Guide::Expert(_) => "The expert planner (the shortest route on the occupancy grid)",
+    };
     let mut md = format!(
         "A body drawn from the paper's morphology ranges (`{DEMO_ROBOT}`: {:.1} kg, thigh {:.3} m, calf {:.3} m, \
          standing height {:.2} m) starts at the reception of the default building and is given the goal image \
-         of the {} ({:.0} m away by the shortest route). {planner_name} plans at 4 Hz from its 170° fisheye \
-         camera, the waypoint controller turns the plan into velocity commands at 50 Hz and the shipped policy \
-         walks: {} after {:.0} s of simulated time, {:.1} m from the goal, {} collisions{}{}{}.\n\n",
+         of the {} ({:.0} m away by the shortest route). {planner_how} plans at 4 Hz, the waypoint \
+         controller turns the plan into velocity commands at 50 Hz and the shipped policy walks: {} after \
+         {:.0} s of simulated time, {:.1} m from the goal, {} collisions{}{}{}.\n\n",
         robot.total_mass,
         robot.thigh_length,
         robot.calf_length,
