@@ -216,15 +216,12 @@ impl Trainer {
         Ok(Checkpoint { arrays, metadata })
     }
 
-    /// Continues from a checkpoint of `checkpoint` (its configs; `steps` may be raised).
-    pub fn resume(checkpoint: &Checkpoint, steps: Option<usize>) -> Result<Self, PlannerError> {
+    /// Continues from a checkpoint (with its configs).
+    pub fn resume(checkpoint: &Checkpoint) -> Result<Self, PlannerError> {
         let bad = |e: String| PlannerError::Weights(format!("checkpoint: {e}"));
         let json = |key: &str| checkpoint.meta(key).map(str::to_string).map_err(|e| bad(e.to_string()));
         let model_config: NomadConfig = serde_json::from_str(&json(CONFIG_KEY)?).map_err(|e| bad(e.to_string()))?;
-        let mut config: TrainConfig = serde_json::from_str(&json("train_config")?).map_err(|e| bad(e.to_string()))?;
-        if let Some(steps) = steps {
-            config.steps = steps;
-        }
+        let config: TrainConfig = serde_json::from_str(&json("train_config")?).map_err(|e| bad(e.to_string()))?;
         let mut trainer = Self::new(model_config, config, None)?;
         let parse = |key: &str| json(key)?.parse::<u64>().map_err(|e| bad(e.to_string()));
         trainer.step = parse("step")? as usize;
@@ -302,7 +299,7 @@ test_loss,test_diffusion_loss,test_distance_loss";
 /// the curves there). Returns the trainer at the end.
 pub fn run(
     model_config: NomadConfig,
-    mut config: TrainConfig,
+    config: TrainConfig,
     options: &RunOptions,
     mut on_checkpoint: impl FnMut(&Path),
 ) -> Result<Trainer, PlannerError> {
@@ -310,31 +307,29 @@ pub fn run(
     let checkpoint_path = options.out.join(CHECKPOINT);
     let metrics_path = options.out.join(METRICS);
     let resumed = options.resume && checkpoint_path.exists();
-    let probe_config = if resumed {
+    let resumed_trainer = if resumed {
         let checkpoint = Checkpoint::load(&checkpoint_path).map_err(|e| PlannerError::Weights(e.to_string()))?;
-        serde_json::from_str(checkpoint.meta(CONFIG_KEY).map_err(|e| PlannerError::Weights(e.to_string()))?)
-            .map_err(|e| PlannerError::Weights(format!("{}: {e}", checkpoint_path.display())))?
-    } else {
-        model_config
-    };
-    let train_data = Dataset::open(&options.data, &["train"], &probe_config, config.sample.clone())?;
-    let test_data = Dataset::open(&options.data, &["test"], &probe_config, config.sample.clone())?;
-    config.steps = ((options.epochs * train_data.len() as f64) / config.batch_size as f64).ceil() as usize;
-    let mut trainer = if resumed {
-        let checkpoint = Checkpoint::load(&checkpoint_path).map_err(|e| PlannerError::Weights(e.to_string()))?;
-        let mut trainer = Trainer::resume(&checkpoint, Some(config.steps))?;
+        let mut trainer = Trainer::resume(&checkpoint)?;
         // The loss weighting may change between stages of a run; the schedule and seed may not.
         trainer.config.distance_weight = config.distance_weight;
-        trainer
+        Some(trainer)
+    } else if options.out.join(METRICS).exists() && !options.resume {
+        return Err(PlannerError::Data(format!(
+            "{} already holds a run: pass --resume to continue it, or another --out",
+            options.out.display()
+        )));
     } else {
-        if options.out.join(METRICS).exists() && !options.resume {
-            return Err(PlannerError::Data(format!(
-                "{} already holds a run: pass --resume to continue it, or another --out",
-                options.out.display()
-            )));
-        }
-        Trainer::new(probe_config, config, options.init.as_deref())?
+        None
     };
+    let data_config = resumed_trainer.as_ref().map_or(&model_config, |t| &t.model_config).clone();
+    let train_data = Dataset::open(&options.data, &["train"], &data_config, config.sample.clone())?;
+    let test_data = Dataset::open(&options.data, &["test"], &data_config, config.sample.clone())?;
+    let steps = ((options.epochs * train_data.len() as f64) / config.batch_size as f64).ceil() as usize;
+    let mut trainer = match resumed_trainer {
+        Some(trainer) => trainer,
+        None => Trainer::new(model_config, config, options.init.as_deref())?,
+    };
+    trainer.config.steps = steps;
     std::fs::create_dir_all(&options.out).map_err(|e| io(&options.out, e))?;
     // Rows logged after the checkpoint by an interrupted run are logged again.
     quadnav_rl::metrics::drop_rows_after(&metrics_path, trainer.step).map_err(|e| io(&metrics_path, e))?;
@@ -486,7 +481,7 @@ mod tests {
         // A checkpoint restores parameters, EMA and moments: without dropout (candle draws it
         // from its own generator) the losses after one more step agree.
         let checkpoint = trainer.checkpoint().unwrap();
-        let resumed = Trainer::resume(&checkpoint, None).unwrap();
+        let resumed = Trainer::resume(&checkpoint).unwrap();
         assert_eq!(resumed.step, trainer.step);
         let eval = |t: &Trainer| t.losses(&data, false, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().1.loss;
         assert!((eval(&trainer) - eval(&resumed)).abs() < 1e-5, "{} vs {}", eval(&trainer), eval(&resumed));
