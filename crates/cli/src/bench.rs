@@ -193,18 +193,7 @@ pub fn run(command: BenchCommand) -> Result<()> {
             let model_config = crate::planner::model_config(&config)?;
             let train = quadnav_planner::train::TrainConfig { batch_size: batch, ..Default::default() };
             let mut trainer = quadnav_planner::train::Trainer::new(model_config.clone(), train, None)?;
-            let cpu = &candle_core::Device::Cpu;
-            let size = model_config.image_size;
-            let frames = model_config.context + 1;
-            let batch_data = quadnav_planner::data::Batch {
-                context: candle_core::Tensor::randn(0f32, 1.0, (batch, 3 * frames, size, size), cpu)?,
-                goal: candle_core::Tensor::randn(0f32, 1.0, (batch, 3, size, size), cpu)?,
-                distance: candle_core::Tensor::ones((batch, 1), candle_core::DType::F32, cpu)?,
-                actions: candle_core::Tensor::rand(-1f32, 1.0, (batch, model_config.horizon, 2), cpu)?,
-                action_mask: candle_core::Tensor::ones(batch, candle_core::DType::F32, cpu)?,
-                goal_masked: (0..batch).map(|i| i % 2 == 0).collect(),
-                negative: vec![false; batch],
-            };
+            let batch_data = quadnav_planner::data::Batch::random(&model_config, batch)?;
             trainer.step(&batch_data)?;
             let ms = median_ms(steps, || Ok(trainer.step(&batch_data).map(|_| ())?))?;
             let report = json!({
@@ -225,9 +214,7 @@ pub fn run(command: BenchCommand) -> Result<()> {
             let mut yaw = start.yaw;
             let fisheye_ms = median_ms(frames, || {
                 yaw += 0.05;
-                scene.place(start.pos, yaw);
-                let pose = scene.camera_pose();
-                camera.render(scene.robot.sim_mut(), pose)?;
+                scene.view(&mut camera, start.pos, yaw)?;
                 Ok(())
             })?;
             let depth_ms = median_ms(frames, || {

@@ -97,13 +97,10 @@ fn collect_one(
     let mut camera = Fisheye::paper(scene.robot.sim())?;
     let io = |e: &dyn std::fmt::Display| NavError::Io(format!("{}: {e}", dir.display()));
     std::fs::create_dir_all(dir).map_err(|e| io(&e))?;
-    let mut height = 0.0;
     for (k, (&p, &yaw)) in expert.positions.iter().zip(&expert.yaws).enumerate() {
-        scene.place(p, yaw);
-        let pose = scene.camera_pose();
-        height = pose.eye[2];
-        camera.render(scene.robot.sim_mut(), pose)?.save(dir.join(format!("{k}.jpg"))).map_err(|e| io(&e))?;
+        scene.view(&mut camera, p, yaw)?.save(dir.join(format!("{k}.jpg"))).map_err(|e| io(&e))?;
     }
+    let height = scene.camera_pose().eye[2];
     let data = TrajData {
         position: &expert.positions,
         yaw: &expert.yaws,

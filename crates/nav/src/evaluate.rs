@@ -78,7 +78,10 @@ pub fn goal_graph(
         .ok_or_else(|| NavError::Invalid(format!("no route to {} in building {}", goal.name, building.seed)))?;
     traversal.positions.push(goal.pos);
     traversal.yaws.push(goal.yaw);
-    let frames = record_traversal(building, robot, &traversal)?;
+    // In a scene of its own, so that the robot that will navigate is not in view.
+    let mut scene = quadnav_world::Scene::new(building.clone(), robot, Default::default())?;
+    let mut camera = Fisheye::paper(scene.robot.sim())?;
+    let frames = record_traversal(&mut scene, &mut camera, &traversal)?;
     Ok(TopologicalGraph::from_traversal(&frames, &traversal.positions, NODE_EVERY))
 }
 

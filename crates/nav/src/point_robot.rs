@@ -79,14 +79,9 @@ pub fn episode(
     let robot = sampled(rng.random())?;
     let traversal = random_route(&planning_grid, building.goals[0].pos, config.spacing, 0.0, config.min_route_m, rng)
         .ok_or_else(|| NavError::Invalid(format!("no route in building {}", building.seed)))?;
-    let frames = record_traversal(building, &robot, &traversal)?;
     let mut scene = Scene::new(building.clone(), &robot, RenderSettings::default())?;
     let mut camera = Fisheye::paper(scene.robot.sim())?;
-    let mut render = |scene: &mut Scene, xy: [f64; 2], yaw: f64| {
-        scene.place(xy, yaw);
-        let pose = scene.camera_pose();
-        camera.render(scene.robot.sim_mut(), pose)
-    };
+    let frames = record_traversal(&mut scene, &mut camera, &traversal)?;
     let graph = TopologicalGraph::from_traversal(&frames, &traversal.positions, config.node_every);
     let goal = *traversal.positions.last().expect("a route has points");
     let route_m = traversal.positions.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
@@ -103,7 +98,7 @@ pub fn episode(
     let mut path = vec![position];
     let distance_to_goal = |p: [f64; 2]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
     while frames_used < budget && distance_to_goal(position) > config.success_radius_m {
-        navigator.push(&render(&mut scene, position, yaw)?)?;
+        navigator.push(&scene.view(&mut camera, position, yaw)?)?;
         let decision = navigator.decide(config.samples, rng)?;
         localized_at_goal |= decision.at_goal;
         // NoMaD executes its first sample; each waypoint is one frame of travel later.
@@ -126,7 +121,7 @@ pub fn episode(
             path.push(position);
             frames_used += 1;
             if k + 1 < config.frames_per_plan.min(waypoints.len()) {
-                navigator.push(&render(&mut scene, position, yaw)?)?;
+                navigator.push(&scene.view(&mut camera, position, yaw)?)?;
             }
         }
     }

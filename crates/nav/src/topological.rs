@@ -5,31 +5,17 @@
 use image::RgbImage;
 use quadnav_planner::Nomad;
 use quadnav_planner::plan::{Plan, StreamingPlanner};
-use quadnav_robots::Robot;
-use quadnav_world::mjcf::RenderSettings;
+use quadnav_world::Scene;
 use quadnav_world::sensors::Fisheye;
-use quadnav_world::{Building, Scene};
 use rand::Rng;
 
 use crate::NavError;
 use crate::expert::Route;
 
-/// The fisheye frames along `route` seen from `robot`'s camera, rendered in a scene of their
-/// own (so the robot that will navigate is not in view): the prior traversal of NoMaD's
-/// deployment, as if someone had walked the robot there once.
-pub fn record_traversal(building: &Building, robot: &Robot, route: &Route) -> Result<Vec<RgbImage>, NavError> {
-    let mut scene = Scene::new(building.clone(), robot, RenderSettings::default())?;
-    let mut camera = Fisheye::paper(scene.robot.sim())?;
-    route
-        .positions
-        .iter()
-        .zip(&route.yaws)
-        .map(|(&p, &yaw)| {
-            scene.place(p, yaw);
-            let pose = scene.camera_pose();
-            Ok(camera.render(scene.robot.sim_mut(), pose)?)
-        })
-        .collect()
+/// The fisheye frames along `route` from the camera of the robot in `scene`: the prior
+/// traversal of NoMaD's deployment, as if someone had walked the robot there once.
+pub fn record_traversal(scene: &mut Scene, camera: &mut Fisheye, route: &Route) -> Result<Vec<RgbImage>, NavError> {
+    route.positions.iter().zip(&route.yaws).map(|(&p, &yaw)| Ok(scene.view(camera, p, yaw)?)).collect()
 }
 
 pub struct TopologicalGraph {
@@ -139,40 +125,41 @@ impl<'a> TopologicalNavigator<'a> {
     }
 
     /// Localizes among the nodes within `SEARCH_RADIUS` of the last position and plans toward
-    /// the closest node, or the one after it once the closest is within `CLOSE_THRESHOLD`.
+    /// the closest node, or the one after it once the closest is within `CLOSE_THRESHOLD` (or,
+    /// localizing by image similarity, toward the node after the most similar one).
     pub fn decide(&mut self, samples: usize, rng: &mut impl Rng) -> Result<Decision, NavError> {
         let goal = self.graph.goal();
         let start = self.closest.saturating_sub(SEARCH_RADIUS);
         let end = (self.closest + SEARCH_RADIUS).min(goal);
-        let window = &self.graph.images[start..=end];
         let argmin = |d: &[f32]| (0..d.len()).min_by(|&a, &b| d[a].total_cmp(&d[b])).unwrap_or(0);
-        let similar = match self.localization {
+        let plan_error = |e: quadnav_planner::PlannerError| NavError::Invalid(e.to_string());
+        let (nearest, subgoal, distance, plan) = match self.localization {
             Localization::ImageSimilarity => {
                 let differences: Vec<f32> =
                     (start..=end).map(|n| difference(&self.latest, &self.thumbnails[n])).collect();
-                Some(argmin(&differences))
+                let nearest = start + argmin(&differences);
+                let subgoal = (nearest + 1).min(goal);
+                // Only the sub-goal is planned toward, and only the nearest node's distance is
+                // reported: two goal encodings instead of the whole window's.
+                let goals = [self.graph.images[nearest].clone(), self.graph.images[subgoal].clone()];
+                let (distances, plan) = self.planner.plan_among(&goals, |_| 1, samples, rng).map_err(plan_error)?;
+                (nearest, subgoal, distances[0], plan)
             }
-            Localization::DistanceHead => None,
-        };
-        let pick = |d: &[f32]| match similar {
-            Some(nearest) => (nearest + 1).min(d.len() - 1),
-            None => {
-                let m = argmin(d);
-                (m + usize::from(d[m] < CLOSE_THRESHOLD)).min(d.len() - 1)
+            Localization::DistanceHead => {
+                let window = &self.graph.images[start..=end];
+                let pick = |d: &[f32]| {
+                    let m = argmin(d);
+                    (m + usize::from(d[m] < CLOSE_THRESHOLD)).min(d.len() - 1)
+                };
+                let (distances, plan) = self.planner.plan_among(window, pick, samples, rng).map_err(plan_error)?;
+                let nearest = argmin(&distances);
+                (start + nearest, start + pick(&distances), distances[nearest], plan)
             }
         };
-        let (distances, plan) =
-            self.planner.plan_among(window, pick, samples, rng).map_err(|e| NavError::Invalid(e.to_string()))?;
-        let nearest = similar.unwrap_or_else(|| argmin(&distances));
-        self.closest = start + nearest;
-        let at_goal = self.closest == goal && (similar.is_some() || distances[nearest] < CLOSE_THRESHOLD);
-        Ok(Decision {
-            plan,
-            closest: self.closest,
-            subgoal: start + pick(&distances),
-            distance: distances[nearest],
-            at_goal,
-        })
+        self.closest = nearest;
+        let at_goal =
+            nearest == goal && (self.localization == Localization::ImageSimilarity || distance < CLOSE_THRESHOLD);
+        Ok(Decision { plan, closest: nearest, subgoal, distance, at_goal })
     }
 }
 

@@ -69,6 +69,28 @@ pub struct Batch {
     pub negative: Vec<bool>,
 }
 
+impl Batch {
+    /// Random images and labels of the model's shapes (benchmarks and tests): distances spread
+    /// evenly over 0–20 as in the data, every action labelled, every other goal masked.
+    pub fn random(model: &NomadConfig, size: usize) -> candle_core::Result<Self> {
+        let cpu = &Device::Cpu;
+        let pixels = model.image_size;
+        Ok(Self {
+            context: Tensor::randn(0f32, 1.0, (size, 3 * (model.context + 1), pixels, pixels), cpu)?,
+            goal: Tensor::randn(0f32, 1.0, (size, 3, pixels, pixels), cpu)?,
+            distance: Tensor::from_vec(
+                (0..size).map(|i| 20.0 * (i as f32 + 0.5) / size as f32).collect::<Vec<_>>(),
+                (size, 1),
+                cpu,
+            )?,
+            actions: Tensor::rand(-0.5f32, 0.5, (size, model.horizon, 2), cpu)?,
+            action_mask: Tensor::ones(size, candle_core::DType::F32, cpu)?,
+            goal_masked: (0..size).map(|i| i % 2 == 0).collect(),
+            negative: vec![false; size],
+        })
+    }
+}
+
 fn io_error(path: &Path, e: impl std::fmt::Display) -> PlannerError {
     PlannerError::Data(format!("{}: {e}", path.display()))
 }

@@ -87,6 +87,13 @@ impl Scene {
     pub fn camera_pose(&self) -> CameraPose {
         self.camera.pose(&self.robot)
     }
+
+    /// What `camera` sees with the robot standing at `xy` facing `yaw`.
+    pub fn view(&mut self, camera: &mut Fisheye, xy: [f64; 2], yaw: f64) -> Result<image::RgbImage, WorldError> {
+        self.place(xy, yaw);
+        let pose = self.camera_pose();
+        Ok(camera.render(self.robot.sim_mut(), pose)?)
+    }
 }
 
 /// `map.png` (with the shortest routes from the reception to the other goals),
@@ -107,9 +114,7 @@ pub fn render_goals(building: &Building, robot: &Robot, dir: &Path) -> Result<()
     let mut scene = Scene::new(building.clone(), robot, RenderSettings::default())?;
     let mut camera = Fisheye::paper(scene.robot.sim())?;
     for (i, goal) in building.goals.iter().enumerate() {
-        scene.place(goal.pos, goal.yaw);
-        let pose = scene.camera_pose();
-        let image = camera.render(scene.robot.sim_mut(), pose)?;
+        let image = scene.view(&mut camera, goal.pos, goal.yaw)?;
         image.save(dir.join(format!("goal_{i}.png"))).map_err(|e| io(&e))?;
     }
     let goals = serde_json::json!({
