@@ -172,6 +172,12 @@ pub struct DomainConfig {
     pub push_velocity: f64,
     /// Standard deviation of Gaussian noise on actions.
     pub action_noise: f64,
+    /// Passive joint damping added, as a multiple of the body's nominal Kd (the Menagerie Go2's
+    /// own is 1.1 × its Kd). Off by default (legged_gym has none); the `paper` preset and the
+    /// fifth CPU stage draw [0, 1.5] and [0, 0.015], without which the Menagerie Go2 falls.
+    pub joint_damping: [f64; 2],
+    /// Joint friction loss added, as a fraction of the motor's torque limit (Go2: 0.0085).
+    pub joint_friction: [f64; 2],
 }
 
 impl Default for DomainConfig {
@@ -183,6 +189,8 @@ impl Default for DomainConfig {
             push_interval: [10.0, 15.0],
             push_velocity: 0.5,
             action_noise: 0.01,
+            joint_damping: [0.0, 0.0],
+            joint_friction: [0.0, 0.0],
         }
     }
 }

@@ -141,6 +141,9 @@ struct Episode {
     friction: f64,
     payload: f64,
     gain_factors: (f64, f64),
+    /// Added joint damping (× Kd) and friction loss (× torque limit).
+    #[serde(default)]
+    joint_losses: (f64, f64),
     next_push: usize,
     next_command: usize,
     start_xy: [f64; 2],
@@ -339,7 +342,7 @@ impl LocoEnv {
         Ok(())
     }
 
-    /// Writes this episode's friction, payload and gain factors into the model and the PD.
+    /// Writes this episode's friction, payload, gain factors and joint losses into the model and the PD.
     fn apply_domain(&mut self) {
         for g in 0..self.geoms.world.len() {
             self.sim.sim_mut().set_geom_friction(g, self.ep.friction);
@@ -351,6 +354,7 @@ impl LocoEnv {
             self.sim.kp[i] = self.robot.kp[i] * self.ep.gain_factors.0;
             self.sim.kd[i] = self.robot.kd[i] * self.ep.gain_factors.1;
         }
+        self.sim.set_joint_losses(&self.robot, self.ep.joint_losses.0, self.ep.joint_losses.1);
     }
 
     /// Everything the next steps depend on, for exact resume.
@@ -434,6 +438,7 @@ impl LocoEnv {
         self.ep.friction = uniform(&mut self.rng, d.friction);
         self.ep.payload = uniform(&mut self.rng, d.payload);
         self.ep.gain_factors = (uniform(&mut self.rng, d.gain_factor), uniform(&mut self.rng, d.gain_factor));
+        self.ep.joint_losses = (uniform(&mut self.rng, d.joint_damping), uniform(&mut self.rng, d.joint_friction));
         self.apply_domain();
 
         let (xy, yaw) = match shared.terrain {

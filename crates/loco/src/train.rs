@@ -22,10 +22,14 @@ pub struct Preset {
 /// docs/training.md for the choices and why.
 pub fn preset(name: &str) -> Result<Preset, LocoError> {
     match name {
-        "paper" => Ok(Preset {
-            env: EnvConfig { num_envs: 4096, ..EnvConfig::default() },
-            train: TrainConfig { iterations: 10_000, checkpoint_every: 50, ..TrainConfig::default() },
-        }),
+        "paper" => {
+            let mut env = EnvConfig { num_envs: 4096, ..EnvConfig::default() };
+            // Real joints are damped and rub (docs/robots.md: the Menagerie Go2 falls without).
+            env.domain.joint_damping = [0.0, 1.5];
+            env.domain.joint_friction = [0.0, 0.015];
+            let train = TrainConfig { iterations: 10_000, checkpoint_every: 50, ..TrainConfig::default() };
+            Ok(Preset { env, train })
+        }
         "cpu" => {
             let mut env = EnvConfig { num_envs: 192, ..EnvConfig::default() };
             // DESIGN §4's trap: standing must not pay, and an early fall must not pay either.

@@ -157,6 +157,14 @@ impl Sim {
         model.body_mass_mut()[body] = mass;
     }
 
+    /// A degree of freedom's passive viscous damping (N·m·s/rad) and Coulomb friction loss (N·m).
+    pub fn set_dof_losses(&mut self, dof: usize, damping: f64, frictionloss: f64) {
+        // SAFETY: only values change, no counts or addresses.
+        let model = unsafe { self.data.model_mut() };
+        model.dof_damping_mut()[dof] = damping;
+        model.dof_frictionloss_mut()[dof] = frictionloss;
+    }
+
     /// Resets to the model's reference configuration (`qpos0`), zero velocity and time.
     pub fn reset(&mut self) {
         self.data.reset();

@@ -41,6 +41,16 @@ fn from_spec(mut spec: MjSpec, name: &str, origin: Origin) -> Result<Robot, Robo
     {
         root.add_free_joint();
     }
+    // Simulation options are the stack's, as for generated bodies (DESIGN: 200 Hz, implicitfast):
+    // a file's timestep (MuJoCo's 2 ms default where it names none) made each of the policy's
+    // 4 physics steps per action 8 ms instead of 5, and the friction cone applies to the
+    // world's contacts too (the Menagerie files' elliptic cones with impratio 100 cost 2-3× the
+    // physics time; docs/robots.md has what each did to the policy).
+    let option = spec.option_mut();
+    option.timestep = quadnav_physics::TIMESTEP;
+    option.integrator = mujoco_rs::prelude::MjtIntegrator::mjINT_IMPLICITFAST as i32;
+    option.cone = mujoco_rs::prelude::MjtCone::mjCONE_PYRAMIDAL as i32;
+    option.impratio = 1.0;
     spec.compile().map_err(load_error)?;
     let mjcf = spec.save_xml_string(XML_BUFFER).map_err(load_error)?;
     Robot::describe(name, origin, None, mjcf, (1.0, 1.0))

@@ -23,6 +23,8 @@ pub struct RobotSim {
     pub kd: [f64; 12],
     pub torque_limit: [f64; 12],
     torques: [f64; 12],
+    /// The file's own passive joint damping and friction loss, which randomization adds to.
+    own_losses: [(f64, f64); 12],
 }
 
 impl RobotSim {
@@ -66,6 +68,7 @@ impl RobotSim {
             kd: robot.kd,
             torque_limit: robot.torque_limit,
             torques: [0.0; 12],
+            own_losses: dof_adr.map(|d| (raw.dof_damping()[d], raw.dof_frictionloss()[d])),
         };
         robot_sim.reset_standing([0.0, 0.0], 0.0, 0.0);
         Ok(robot_sim)
@@ -101,6 +104,20 @@ impl RobotSim {
             applied[dofs[i]] = torques[i];
         }
         self.sim.step()
+    }
+
+    /// Adds passive damping (`damping` × the joint's nominal Kd) and friction loss (`friction` ×
+    /// its torque limit) to the file's own: real joints have both (the Menagerie Go2 declares
+    /// 2 N·m·s/rad and 0.2 N·m), our generated ones none.
+    pub fn set_joint_losses(&mut self, robot: &Robot, damping: f64, friction: f64) {
+        for i in 0..12 {
+            let (own_damping, own_friction) = self.own_losses[i];
+            self.sim.set_dof_losses(
+                self.dof_adr[i],
+                own_damping + damping * robot.kd[i],
+                own_friction + friction * robot.torque_limit[i],
+            );
+        }
     }
 
     pub fn default_pose(&self) -> &[f64; 12] {
