@@ -20,8 +20,11 @@ impl Renderer {
     /// A renderer for `sim`'s model; width and height at most the model's offscreen buffer
     /// (MuJoCo's default 640 × 480).
     pub fn new(sim: &Sim, width: u32, height: u32) -> Result<Self, PhysicsError> {
-        let inner =
+        let mut inner =
             MjRenderer::builder().width(width).height(height).rgb(true).build(sim.model()).map_err(render_error)?;
+        // Group 3 too: robot files whose visual meshes were left out (our Menagerie copies)
+        // keep only their collision geoms there, which MuJoCo hides by default.
+        inner.opts_mut().geomgroup[3] = 1;
         Ok(Self { inner, width, height })
     }
 
