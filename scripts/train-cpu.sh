@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The shipped locomotion policy's training on a 2-core machine, as four stages (about two hours;
+# The shipped locomotion policy's training on a 2-core machine, as five stages (about 2 h 20 min;
 # docs/training.md says why). Each stage is resumable: rerun the script after an interruption and
 # a finished stage is skipped, an unfinished one continues from its checkpoint.
 # Usage: scripts/train-cpu.sh [RUNS_DIR]   (default runs/)
@@ -26,4 +26,6 @@ stage cpu-careful 400 --preset cpu-tune --seed 4 --envs 256 --env-config configs
   --init-from "$runs/cpu-tune/checkpoint.safetensors"
 stage cpu-careful2 500 --preset cpu-tune --seed 5 --envs 256 --action-std 0.4 --env-config configs/cpu-tune-careful2.toml \
   --init-from "$runs/cpu-careful/checkpoint.safetensors"
-"$quadnav" loco export --checkpoint "$runs/cpu-careful2/checkpoint.safetensors" --out "$runs/loco.safetensors"
+stage cpu-joints 400 --preset cpu-tune --seed 6 --envs 256 --action-std 0.4 --env-config configs/cpu-tune-joints.toml \
+  --init-from "$runs/cpu-careful2/checkpoint.safetensors"
+"$quadnav" loco export --checkpoint "$runs/cpu-joints/checkpoint.safetensors" --out "$runs/loco.safetensors"

@@ -178,10 +178,6 @@ pub struct DomainConfig {
     pub joint_damping: [f64; 2],
     /// Joint friction loss added, as a fraction of the motor's torque limit (Go2: 0.0085).
     pub joint_friction: [f64; 2],
-    /// Soft feet: 0 is MuJoCo's default contact, 1 a rubber foot like the Menagerie Go2's,
-    /// whose contact starts at 1.5 % of full stiffness and reaches it 3 cm deep (solimp
-    /// 0.015 1 0.031). [0, 0] keeps the body's own feet.
-    pub foot_softness: [f64; 2],
 }
 
 impl Default for DomainConfig {
@@ -195,7 +191,6 @@ impl Default for DomainConfig {
             action_noise: 0.01,
             joint_damping: [0.0, 0.0],
             joint_friction: [0.0, 0.0],
-            foot_softness: [0.0, 0.0],
         }
     }
 }

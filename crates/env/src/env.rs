@@ -144,9 +144,6 @@ struct Episode {
     /// Added joint damping (× Kd) and friction loss (× torque limit).
     #[serde(default)]
     joint_losses: (f64, f64),
-    /// Foot softness in [0, 1]; `None` keeps the body's own feet.
-    #[serde(default)]
-    foot_softness: Option<f64>,
     next_push: usize,
     next_command: usize,
     start_xy: [f64; 2],
@@ -345,8 +342,7 @@ impl LocoEnv {
         Ok(())
     }
 
-    /// Writes this episode's friction, payload, gain factors, joint losses and foot softness into
-    /// the model and the PD.
+    /// Writes this episode's friction, payload, gain factors and joint losses into the model and the PD.
     fn apply_domain(&mut self) {
         for g in 0..self.geoms.world.len() {
             self.sim.sim_mut().set_geom_friction(g, self.ep.friction);
@@ -359,14 +355,6 @@ impl LocoEnv {
             self.sim.kd[i] = self.robot.kd[i] * self.ep.gain_factors.1;
         }
         self.sim.set_joint_losses(&self.robot, self.ep.joint_losses.0, self.ep.joint_losses.1);
-        if let Some(s) = self.ep.foot_softness {
-            // From MuJoCo's default impedance (0.9, 0.95, 1 mm) to the rubber foot's; the
-            // foot's weight in the mix makes its own impedance, not the ground's, count.
-            let solimp = [0.9 - 0.885 * s, 0.95, 0.001 + 0.03 * s, 0.5, 2.0];
-            for &foot in &self.geoms.feet {
-                self.sim.sim_mut().set_geom_impedance(foot, solimp, 1e3);
-            }
-        }
     }
 
     /// Everything the next steps depend on, for exact resume.
@@ -451,7 +439,6 @@ impl LocoEnv {
         self.ep.payload = uniform(&mut self.rng, d.payload);
         self.ep.gain_factors = (uniform(&mut self.rng, d.gain_factor), uniform(&mut self.rng, d.gain_factor));
         self.ep.joint_losses = (uniform(&mut self.rng, d.joint_damping), uniform(&mut self.rng, d.joint_friction));
-        self.ep.foot_softness = (d.foot_softness[1] > 0.0).then(|| uniform(&mut self.rng, d.foot_softness));
         self.apply_domain();
 
         let (xy, yaw) = match shared.terrain {

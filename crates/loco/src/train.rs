@@ -24,11 +24,9 @@ pub fn preset(name: &str) -> Result<Preset, LocoError> {
     match name {
         "paper" => {
             let mut env = EnvConfig { num_envs: 4096, ..EnvConfig::default() };
-            // Real joints are damped and rub, real feet are rubber (docs/robots.md: the Menagerie Go2
-            // falls without).
+            // Real joints are damped and rub (docs/robots.md: the Menagerie Go2 falls without).
             env.domain.joint_damping = [0.0, 1.5];
             env.domain.joint_friction = [0.0, 0.015];
-            env.domain.foot_softness = [0.0, 1.0];
             let train = TrainConfig { iterations: 10_000, checkpoint_every: 50, ..TrainConfig::default() };
             Ok(Preset { env, train })
         }

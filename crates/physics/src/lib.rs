@@ -157,15 +157,6 @@ impl Sim {
         model.body_mass_mut()[body] = mass;
     }
 
-    /// A geom's contact impedance (MuJoCo's solimp: dmin, dmax, width, midpoint, power) and its
-    /// weight when two geoms' parameters are mixed (solmix; friction takes the larger instead).
-    pub fn set_geom_impedance(&mut self, geom: usize, solimp: [f64; 5], solmix: f64) {
-        // SAFETY: only values change, no counts or addresses.
-        let model = unsafe { self.data.model_mut() };
-        model.geom_solimp_mut()[geom] = solimp;
-        model.geom_solmix_mut()[geom] = solmix;
-    }
-
     /// A degree of freedom's passive viscous damping (N·m·s/rad) and Coulomb friction loss (N·m).
     pub fn set_dof_losses(&mut self, dof: usize, damping: f64, frictionloss: f64) {
         // SAFETY: only values change, no counts or addresses.

@@ -429,10 +429,13 @@ mod tests {
     }
 
     /// 80 steps on one batch of random images (no dropout): the first and last five steps'
-    /// mean losses, the trainer and the batch.
+    /// mean losses, the trainer and the batch. The encoding is the CPU configuration's 128: the
+    /// distance head narrows it 16-fold, and tiny()'s 32 leaves two hidden units, which die
+    /// in about half the runs and leave the distance flat.
     fn fit_fixed_batch() -> (Trainer, Batch, Losses, Losses) {
         let config = NomadConfig {
             dropout: 0.0,
+            encoding: 128,
             efficientnet: EfficientNetConfig { drop_connect: 0.0, ..tiny().efficientnet },
             ..tiny()
         };
@@ -466,6 +469,8 @@ mod tests {
         let (trainer, data, first, last) = fit_fixed_batch();
         let (d0, d1) = (first.diffusion, last.diffusion);
         assert!(d1 < 0.85 * d0, "noise-prediction loss {d0} → {d1}");
+        let (g0, g1) = (first.distance, last.distance);
+        assert!(g1 < 0.5 * g0, "distance loss {g0} → {g1}");
         // A checkpoint restores parameters, EMA and moments: evaluated without dropout and with
         // the same draws, the losses agree.
         let checkpoint = trainer.checkpoint().unwrap();
@@ -475,18 +480,6 @@ mod tests {
         assert!((eval(&trainer) - eval(&resumed)).abs() < 1e-5, "{} vs {}", eval(&trainer), eval(&resumed));
         let export = trainer.export(BTreeMap::new()).unwrap();
         assert_eq!(export.meta(CONFIG_KEY).unwrap(), serde_json::to_string(&trainer.model_config).unwrap());
-    }
-
-    /// The open problem of issue 8 in small: from some initializations (candle's generator,
-    /// not seedable) the distance head goes flat and the loss stays put (measured: 3 of 5 runs
-    /// failed), the same flat head that our training on real images shows
-    /// (docs/results/planner.md). Run with `--ignored`.
-    #[test]
-    #[ignore = "fails in about half the runs: issue 8's flat distance head"]
-    fn the_distance_head_fits_a_fixed_batch() {
-        let (_, _, first, last) = fit_fixed_batch();
-        let (g0, g1) = (first.distance, last.distance);
-        assert!(g1 < 0.5 * g0, "distance loss {g0} → {g1}");
     }
 }
 
