@@ -54,7 +54,7 @@ fn menagerie_sizes_limits_and_masses_are_read_from_the_files() {
 
 /// The Menagerie files name no timestep (MuJoCo's default is 2 ms) and ask for elliptic cones
 /// with impratio 100; the robot is simulated at the stack's options, its joints' own damping and
-/// friction loss kept.
+/// friction loss kept, and domain randomization adds to those (× Kd and × the torque limit).
 #[test]
 fn files_are_simulated_at_the_stacks_options_with_their_own_joint_losses() {
     let go2 = load(&menagerie("unitree_go2.xml")).unwrap();
@@ -64,20 +64,14 @@ fn files_are_simulated_at_the_stacks_options_with_their_own_joint_losses() {
     assert_eq!(opt.integrator, mujoco_rs::prelude::MjtIntegrator::mjINT_IMPLICITFAST as i32);
     assert_eq!(opt.cone, mujoco_rs::prelude::MjtCone::mjCONE_PYRAMIDAL as i32);
     assert_eq!(opt.impratio, 1.0);
-    let knee = model.raw().jnt_dofadr()[model.id(quadnav_physics::MjtObjBase::mjOBJ_JOINT, "FL_calf_joint").unwrap()];
-    assert_eq!(model.raw().dof_damping()[knee as usize], 2.0);
-    assert_eq!(model.raw().dof_frictionloss()[knee as usize], 0.2);
-}
+    let knee =
+        model.raw().jnt_dofadr()[model.id(quadnav_physics::MjtObjBase::mjOBJ_JOINT, "FL_calf_joint").unwrap()] as usize;
+    assert_eq!(model.raw().dof_damping()[knee], 2.0);
+    assert_eq!(model.raw().dof_frictionloss()[knee], 0.2);
 
-/// Domain randomization adds damping (× Kd) and friction loss (× torque limit) to the file's own.
-#[test]
-fn randomized_joint_losses_add_to_the_files_own() {
-    let go2 = load(&menagerie("unitree_go2.xml")).unwrap();
-    let model = go2.compile(quadnav_robots::FLAT_GROUND).unwrap();
     let mut sim = quadnav_robots::RobotSim::new(&go2, &model).unwrap();
     sim.set_joint_losses(&go2, 0.5, 0.01);
     let raw = sim.sim().model();
-    let knee = raw.jnt_dofadr()[model.id(quadnav_physics::MjtObjBase::mjOBJ_JOINT, "FL_calf_joint").unwrap()] as usize;
     assert!((raw.dof_damping()[knee] - (2.0 + 0.5 * go2.kd[2])).abs() < 1e-12);
     assert!((raw.dof_frictionloss()[knee] - (0.2 + 0.01 * 45.43)).abs() < 1e-12);
 }
