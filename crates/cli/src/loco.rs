@@ -15,7 +15,7 @@ pub enum LocoCommand {
         /// paper (4096 environments, 10,000 iterations)
         #[arg(long, default_value = "cpu")]
         preset: String,
-        /// An environment config (TOML, see configs/env.toml) instead of the preset's
+        /// An environment config (TOML, see configs/env.toml) layered over the preset's: it names only what it changes
         #[arg(long)]
         env_config: Option<PathBuf>,
         #[arg(long)]

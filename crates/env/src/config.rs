@@ -227,13 +227,39 @@ impl EnvConfig {
     }
 
     pub fn load(path: &std::path::Path) -> Result<Self, ConfigError> {
+        Self::load_over(path, &Self::default())
+    }
+
+    /// `text`'s settings layered over `base`'s: a file names only what it changes (a training
+    /// stage's few lines over its preset); tables merge key by key, unknown keys are refused.
+    pub fn from_toml_over(text: &str, source: &str, base: &Self) -> Result<Self, ConfigError> {
+        let parse = |e: toml::de::Error| ConfigError::Parse(source.to_string(), e.message().to_string());
+        let overlay: toml::Table = toml::from_str(text).map_err(parse)?;
+        let mut merged: toml::Table = toml::from_str(&base.to_toml()).expect("a config's own TOML parses");
+        merge(&mut merged, overlay);
+        merged.try_into().map_err(parse)
+    }
+
+    pub fn load_over(path: &std::path::Path, base: &Self) -> Result<Self, ConfigError> {
         let text =
             std::fs::read_to_string(path).map_err(|e| ConfigError::Io(path.display().to_string(), e.to_string()))?;
-        Self::from_toml(&text, &path.display().to_string())
+        Self::from_toml_over(&text, &path.display().to_string(), base)
     }
 
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("the config serializes")
+    }
+}
+
+/// `overlay` written into `base`: tables recursively, every other value replaced.
+fn merge(base: &mut toml::Table, overlay: toml::Table) {
+    for (key, value) in overlay {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(inner)), toml::Value::Table(over)) => merge(inner, over),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
     }
 }
 
@@ -251,5 +277,20 @@ mod tests {
         assert_eq!(partial.rewards.tracking_lin_vel, 3.0);
         let err = EnvConfig::from_toml("[rewards]\ntorque = 1.0\n", "typo.toml").unwrap_err().to_string();
         assert!(err.contains("typo.toml") && err.contains("torque"), "{err}");
+    }
+
+    #[test]
+    fn a_partial_file_layers_over_its_base() {
+        let mut base = EnvConfig { num_envs: 4096, ..EnvConfig::default() };
+        base.rewards.torques = -1e-5;
+        base.domain.joint_damping = [0.0, 1.5];
+        let stage = "[rewards]\nfall = -50.0\n[domain]\njoint_friction = [0.0, 0.01]\n";
+        let layered = EnvConfig::from_toml_over(stage, "stage.toml", &base).unwrap();
+        let mut expected = base.clone();
+        expected.rewards.fall = -50.0;
+        expected.domain.joint_friction = [0.0, 0.01];
+        assert_eq!(layered, expected);
+        let err = EnvConfig::from_toml_over("[domain]\nfriction_range = 1\n", "typo.toml", &base).unwrap_err();
+        assert!(err.to_string().contains("typo.toml") && err.to_string().contains("friction_range"), "{err}");
     }
 }

@@ -165,7 +165,7 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
         }
         let preset = preset(&opts.preset)?;
         let mut env = match &opts.env_config {
-            Some(path) => EnvConfig::load(path)?,
+            Some(path) => EnvConfig::load_over(path, &preset.env)?,
             None => preset.env,
         };
         let mut train = preset.train;
@@ -185,11 +185,12 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
             }
             train.network.init_std = std;
         }
-        let run_toml = format!(
-            "# quadnav loco train\n[env]\n{}\n[train]\n{}",
-            env.to_toml(),
-            toml::to_string_pretty(&train).unwrap_or_default()
-        );
+        // One document with [env], [env.rewards], …, [train], [train.ppo], …: the sections
+        // nest, so the file reads back (runs before this wrote the sections at the top level).
+        let mut run = toml::Table::new();
+        run.insert("env".into(), toml::Value::try_from(&env).expect("the env config serializes"));
+        run.insert("train".into(), toml::Value::try_from(&train).expect("the train config serializes"));
+        let run_toml = format!("# quadnav loco train\n{}", toml::to_string_pretty(&run).expect("tables serialize"));
         std::fs::write(opts.out.join("run.toml"), run_toml)
             .map_err(|e| LocoError::Io("run.toml".into(), e.to_string()))?;
         let task = LocoTask::new(env.clone())?;

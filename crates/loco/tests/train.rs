@@ -43,14 +43,22 @@ fn train_resume_export_and_evaluate() {
     assert!(!std::fs::read_to_string(out.join(METRICS)).unwrap().contains("stale"));
 
     let tuned_out = out.join("tuned");
+    let stage = out.join("stage.toml");
+    std::fs::write(&stage, "[rewards]\nfall = -1000.0\n").unwrap();
     let tuned = TrainOptions {
         preset: "cpu-tune".into(),
+        env_config: Some(stage),
         iterations: Some(1),
         out: tuned_out.clone(),
         init_from: Some(out.join(CHECKPOINT)),
         ..options(&out, 1, false)
     };
     let log = train(&tuned).unwrap().unwrap();
+    let run: toml::Table = toml::from_str(&std::fs::read_to_string(tuned_out.join("run.toml")).unwrap()).unwrap();
+    let recorded = EnvConfig::from_toml(&toml::to_string(&run["env"]).unwrap(), "run.toml").unwrap();
+    assert_eq!(recorded.rewards.fall, -1000.0, "the stage file's change");
+    assert_eq!(recorded.rewards.alive, 1.0, "the preset's settings under it");
+    assert_eq!(recorded.num_envs, 4, "--envs over both");
     assert_eq!(log.iteration, 1, "a fine-tune counts its own iterations");
     assert!((log.update.action_std - 0.5).abs() < 0.01, "σ restarts at cpu-tune's 0.5: {}", log.update.action_std);
     assert!(Policy::load(&tuned_out.join(CHECKPOINT), None).unwrap().metadata["init_from"].ends_with(CHECKPOINT));
