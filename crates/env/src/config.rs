@@ -235,7 +235,7 @@ impl EnvConfig {
     pub fn from_toml_over(text: &str, source: &str, base: &Self) -> Result<Self, ConfigError> {
         let parse = |e: toml::de::Error| ConfigError::Parse(source.to_string(), e.message().to_string());
         let overlay: toml::Table = toml::from_str(text).map_err(parse)?;
-        let mut merged: toml::Table = toml::from_str(&base.to_toml()).expect("a config's own TOML parses");
+        let mut merged = toml::Table::try_from(base).expect("the config serializes");
         merge(&mut merged, overlay);
         merged.try_into().map_err(parse)
     }

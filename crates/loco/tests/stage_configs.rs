@@ -1,5 +1,5 @@
-//! The training stages' environment files (`configs/cpu-tune-*.toml`, as `scripts/train-cpu.sh`
-//! passes them) layered over their preset give the environments the shipped policy's stages
+//! The training stages' environment files (`configs/cpu-tune-*.toml`, with the `--envs` and
+//! `--seed` that `scripts/train-cpu.sh` passes) layered over their preset give the environments the shipped policy's stages
 //! recorded in `training/<stage>/run.toml`.
 
 use quadnav_env::EnvConfig;
@@ -18,23 +18,38 @@ fn recorded_env(run: &toml::Table) -> toml::Table {
     env
 }
 
+/// `scripts/train-cpu.sh`'s stages that pass an environment file: (name, file, --envs, --seed).
+fn scripted_stages(script: &str) -> Vec<(String, String, usize, u64)> {
+    let joined = script.replace("\\\n", " ");
+    joined
+        .lines()
+        .filter_map(|line| line.strip_prefix("stage "))
+        .filter_map(|args| {
+            let words: Vec<&str> = args.split_whitespace().collect();
+            let value = |flag: &str| words.iter().position(|w| *w == flag).map(|i| words[i + 1]);
+            Some((
+                words[0].to_string(),
+                value("--env-config")?.to_string(),
+                value("--envs")?.parse().unwrap(),
+                value("--seed")?.parse().unwrap(),
+            ))
+        })
+        .collect()
+}
+
 #[test]
 fn stage_configs_over_their_preset_reproduce_the_recorded_environments() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    // (stage, its config, the --envs and --seed of scripts/train-cpu.sh)
-    for (stage, config, envs, seed) in [
-        ("cpu-careful", "cpu-tune-careful", 256, 4),
-        ("cpu-careful2", "cpu-tune-careful2", 256, 5),
-        ("cpu-joints", "cpu-tune-joints", 256, 6),
-    ] {
-        let mut layered =
-            EnvConfig::load_over(&root.join(format!("configs/{config}.toml")), &preset("cpu-tune").unwrap().env)
-                .unwrap();
+    let stages = scripted_stages(&std::fs::read_to_string(root.join("scripts/train-cpu.sh")).unwrap());
+    let names: Vec<&str> = stages.iter().map(|s| s.0.as_str()).collect();
+    assert_eq!(names, ["cpu-careful", "cpu-careful2", "cpu-joints"]);
+    for (stage, config, envs, seed) in stages {
+        let mut layered = EnvConfig::load_over(&root.join(config), &preset("cpu-tune").unwrap().env).unwrap();
         layered.num_envs = envs;
         layered.seed = seed;
         let run: toml::Table =
             toml::from_str(&std::fs::read_to_string(root.join(format!("training/{stage}/run.toml"))).unwrap()).unwrap();
-        let recorded = EnvConfig::from_toml(&toml::to_string(&recorded_env(&run)).unwrap(), stage).unwrap();
+        let recorded = EnvConfig::from_toml(&toml::to_string(&recorded_env(&run)).unwrap(), &stage).unwrap();
         assert_eq!(layered, recorded, "{stage}");
     }
 }

@@ -64,6 +64,15 @@ fn files_are_simulated_at_the_stacks_options_with_their_own_joint_losses() {
     assert_eq!(opt.integrator, mujoco_rs::prelude::MjtIntegrator::mjINT_IMPLICITFAST as i32);
     assert_eq!(opt.cone, mujoco_rs::prelude::MjtCone::mjCONE_PYRAMIDAL as i32);
     assert_eq!(opt.impratio, 1.0);
+    // The same options as a generated body's (builder.rs writes them into its document).
+    let origin = quadnav_robots::Origin::Preset("go2".into());
+    let preset = quadnav_robots::external::generated("go2", origin, quadnav_robots::presets::go2()).unwrap();
+    let preset = preset.compile(quadnav_robots::FLAT_GROUND).unwrap();
+    let generated = preset.raw().opt();
+    assert_eq!(
+        (generated.timestep, generated.integrator, generated.cone, generated.impratio),
+        (opt.timestep, opt.integrator, opt.cone, opt.impratio)
+    );
     let knee =
         model.raw().jnt_dofadr()[model.id(quadnav_physics::MjtObjBase::mjOBJ_JOINT, "FL_calf_joint").unwrap()] as usize;
     assert_eq!(model.raw().dof_damping()[knee], 2.0);
@@ -73,7 +82,7 @@ fn files_are_simulated_at_the_stacks_options_with_their_own_joint_losses() {
     sim.set_joint_losses(&go2, 0.5, 0.01);
     let raw = sim.sim().model();
     assert!((raw.dof_damping()[knee] - (2.0 + 0.5 * go2.kd[2])).abs() < 1e-12);
-    assert!((raw.dof_frictionloss()[knee] - (0.2 + 0.01 * 45.43)).abs() < 1e-12);
+    assert!((raw.dof_frictionloss()[knee] - (0.2 + 0.01 * go2.torque_limit[2])).abs() < 1e-12);
 }
 
 /// A hand-written URDF quadruped: the legs listed RR first, joint names in ANYmal's style.
