@@ -193,7 +193,7 @@ pub fn run(command: BenchCommand) -> Result<()> {
             let model_config = crate::planner::model_config(&config)?;
             let train = quadnav_planner::train::TrainConfig { batch_size: batch, ..Default::default() };
             let mut trainer = quadnav_planner::train::Trainer::new(model_config.clone(), train, None)?;
-            let batch_data = quadnav_planner::data::Batch::random(&model_config, batch)?;
+            let batch_data = quadnav_planner::data::Batch::random(&model_config, batch, &mut rand::rng())?;
             trainer.step(&batch_data)?;
             let ms = median_ms(steps, || Ok(trainer.step(&batch_data).map(|_| ())?))?;
             let report = json!({

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 use rand::Rng;
+use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -72,18 +73,25 @@ pub struct Batch {
 impl Batch {
     /// Random images and labels of the model's shapes (benchmarks and tests): distances spread
     /// evenly over 0–20 as in the data, every action labelled, every other goal masked.
-    pub fn random(model: &NomadConfig, size: usize) -> candle_core::Result<Self> {
+    pub fn random(model: &NomadConfig, size: usize, rng: &mut impl Rng) -> candle_core::Result<Self> {
         let cpu = &Device::Cpu;
         let pixels = model.image_size;
+        let mut normal = |shape: &[usize]| {
+            let values = (0..shape.iter().product()).map(|_| rng.sample::<f32, _>(StandardNormal)).collect();
+            Tensor::from_vec(values, shape, cpu)
+        };
+        let context = normal(&[size, 3 * (model.context + 1), pixels, pixels])?;
+        let goal = normal(&[size, 3, pixels, pixels])?;
+        let actions = (0..size * model.horizon * 2).map(|_| rng.random_range(-0.5f32..0.5)).collect();
         Ok(Self {
-            context: Tensor::randn(0f32, 1.0, (size, 3 * (model.context + 1), pixels, pixels), cpu)?,
-            goal: Tensor::randn(0f32, 1.0, (size, 3, pixels, pixels), cpu)?,
+            context,
+            goal,
             distance: Tensor::from_vec(
                 (0..size).map(|i| 20.0 * (i as f32 + 0.5) / size as f32).collect::<Vec<_>>(),
                 (size, 1),
                 cpu,
             )?,
-            actions: Tensor::rand(-0.5f32, 0.5, (size, model.horizon, 2), cpu)?,
+            actions: Tensor::from_vec(actions, (size, model.horizon, 2), cpu)?,
             action_mask: Tensor::ones(size, candle_core::DType::F32, cpu)?,
             goal_masked: (0..size).map(|i| i % 2 == 0).collect(),
             negative: vec![false; size],

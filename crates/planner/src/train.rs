@@ -15,6 +15,7 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{Batch, Dataset, SampleConfig};
+use crate::init::SeededVarMap;
 use crate::nomad::{CONFIG_KEY, read_weights};
 use crate::{Nomad, NomadConfig, PlannerError};
 
@@ -95,13 +96,14 @@ fn c<T>(r: candle_core::Result<T>) -> Result<T, PlannerError> {
 }
 
 impl Trainer {
-    /// A fresh model (initialized as PyTorch would), or one starting from `init` weights (ours
+    /// A fresh model (initialized as PyTorch would, from `config.seed`), or one starting from `init` weights (ours
     /// or the authors' `nomad.pth`, which must match `model_config`).
     pub fn new(model_config: NomadConfig, config: TrainConfig, init: Option<&Path>) -> Result<Self, PlannerError> {
         // The model creates (and initializes) exactly the parameters it uses; loaded weights
         // then overwrite them, and tensors it never asks for (classifiers, buffers) stay out.
         let varmap = VarMap::new();
-        let model = c(Nomad::new(model_config.clone(), VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu)))?;
+        let seeded = Box::new(SeededVarMap::new(&varmap, config.seed));
+        let model = c(Nomad::new(model_config.clone(), VarBuilder::from_backend(seeded, DType::F32, Device::Cpu)))?;
         let vars = named_vars(&varmap);
         if let Some(path) = init {
             let bad = |e: String| PlannerError::Weights(format!("{}: {e}", path.display()));
@@ -448,7 +450,7 @@ mod tests {
             ..Default::default()
         };
         let mut trainer = Trainer::new(config.clone(), train, None).unwrap();
-        let data = Batch::random(&config, 8).unwrap();
+        let data = Batch::random(&config, 8, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
         let mean = |steps: usize, trainer: &mut Trainer| {
             let l: Vec<Losses> = (0..steps).map(|_| trainer.step(&data).unwrap()).collect();
             let n = l.len() as f64;
@@ -495,7 +497,7 @@ mod gradient_check {
         config.dropout = 0.0;
         config.efficientnet.drop_connect = 0.0;
         let trainer = Trainer::new(config.clone(), TrainConfig::default(), None).unwrap();
-        let batch = Batch::random(&config, 2).unwrap();
+        let batch = Batch::random(&config, 2, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
         let loss = |t: &Trainer| {
             let enc = t.model.encode_t(&batch.context, &batch.goal, &[false, true], true).unwrap();
             t.model.distance(&enc).unwrap().sum_all().unwrap()
