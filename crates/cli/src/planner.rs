@@ -89,6 +89,10 @@ pub enum PlannerCommand {
         distance_weight: f64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// `nomad` (NoMaD's objective) or `goal-distance` (the goal encoder alone on the
+        /// temporal distance: a warm start to pass to a later run's --init)
+        #[arg(long, default_value = "nomad")]
+        objective: quadnav_planner::train::Objective,
         #[arg(long, default_value = "runs/planner")]
         out: PathBuf,
         #[arg(long)]
@@ -181,6 +185,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             drop_connect,
             distance_weight,
             seed,
+            objective,
             out,
             resume,
             checkpoint_every,
@@ -195,6 +200,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 warmup_steps,
                 distance_weight,
                 seed,
+                objective,
                 ..Default::default()
             };
             let mut provenance = std::collections::BTreeMap::new();

@@ -79,7 +79,7 @@ impl NomadConfig {
 /// The distance head's output layer; from scratch its bias starts at the middle of NoMaD's
 /// 0–20 frame labels: with the distance loss weighted 1e-4, an output starting at 0 takes
 /// thousands of steps just to reach the labels' mean.
-fn distance_output(inputs: usize, vb: VarBuilder) -> Result<Linear> {
+pub(crate) fn distance_output(inputs: usize, vb: VarBuilder) -> Result<Linear> {
     let bound = 1.0 / (inputs as f64).sqrt();
     let weight = vb.get_with_hints((1, inputs), "weight", candle_nn::Init::Uniform { lo: -bound, up: bound })?;
     let bias = vb.get_with_hints(1, "bias", candle_nn::Init::Const(10.0))?;
@@ -245,15 +245,20 @@ impl Nomad {
         train: bool,
     ) -> Result<(Vec<Tensor>, Tensor)> {
         type Job<'a> = Box<dyn FnOnce() -> Result<Tensor> + Send + 'a>;
-        let obs_goal = Tensor::cat(&[current, goal], 1)?;
         let mut jobs: Vec<Job> = frames
             .iter()
             .map(|frame| Box::new(move || self.compress_obs.forward(&self.obs_encoder.forward_t(frame, train)?)) as Job)
             .collect();
-        jobs.push(Box::new(move || self.compress_goal.forward(&self.goal_encoder.forward_t(&obs_goal, train)?)));
+        jobs.push(Box::new(move || self.compress_goal.forward(&self.goal_features_t(current, goal, train)?)));
         let mut tokens = crate::plan::spread(jobs)?;
         let goal_token = tokens.pop().expect("the goal job");
         Ok((tokens, goal_token))
+    }
+
+    /// The goal encoder's pooled features (B × features) of `current` stacked with `goal`, before
+    /// their compression to the goal token.
+    pub fn goal_features_t(&self, current: &Tensor, goal: &Tensor, train: bool) -> Result<Tensor> {
+        self.goal_encoder.forward_t(&Tensor::cat(&[current, goal], 1)?, train)
     }
 
     /// The transformer over observation tokens (B × frames × encoding, oldest first) and the goal

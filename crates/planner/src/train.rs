@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use candle_core::{DType, Device, Tensor, Var};
-use candle_nn::{VarBuilder, VarMap};
+use candle_nn::{Linear, Module, VarBuilder, VarMap};
 use quadnav_rl::checkpoint::{Array, Checkpoint};
 use quadnav_rl::ppo::Adam;
 use rand::{Rng, SeedableRng};
@@ -15,8 +15,8 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{Batch, Dataset, SampleConfig};
-use crate::init::SeededVarMap;
-use crate::nomad::{CONFIG_KEY, read_weights};
+use crate::init::{SeededVarMap, linear};
+use crate::nomad::{CONFIG_KEY, distance_output, read_weights};
 use crate::{Nomad, NomadConfig, PlannerError};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -34,7 +34,39 @@ pub struct TrainConfig {
     pub ema_max_decay: f64,
     pub seed: u64,
     pub sample: SampleConfig,
+    #[serde(default)]
+    pub objective: Objective,
 }
+
+/// What a run minimizes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Objective {
+    /// NoMaD's: noise prediction and the temporal distance through the whole model.
+    #[default]
+    Nomad,
+    /// The temporal distance from the goal encoder's features alone, through a probe 128 wide
+    /// that the model leaves out: a warm start for the goal encoder, which under NoMaD's
+    /// objective from scratch learns the distance too slowly for 2 cores (docs/results/planner.md).
+    GoalDistance,
+}
+
+impl std::str::FromStr for Objective {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "nomad" => Ok(Self::Nomad),
+            "goal-distance" => Ok(Self::GoalDistance),
+            _ => Err(format!("unknown objective {s:?}: expected nomad or goal-distance")),
+        }
+    }
+}
+
+/// The goal-distance objective's probe width: features → 128 → 1 learned where NoMaD's narrow
+/// head behind the compression did not (docs/results/planner.md).
+const PROBE_WIDTH: usize = 128;
+const PROBE_PREFIX: &str = "goal_distance_probe";
 
 impl Default for TrainConfig {
     fn default() -> Self {
@@ -49,6 +81,7 @@ impl Default for TrainConfig {
             ema_max_decay: 0.9999,
             seed: 0,
             sample: SampleConfig::default(),
+            objective: Objective::Nomad,
         }
     }
 }
@@ -76,6 +109,8 @@ pub struct Trainer {
     pub model_config: NomadConfig,
     pub config: TrainConfig,
     pub model: Nomad,
+    /// The goal-distance objective's probe (`goal_distance_probe.*`, absent otherwise).
+    probe: Option<[Linear; 2]>,
     /// The trainable parameters by name, sorted.
     vars: Vec<(String, Var)>,
     ema: Vec<Tensor>,
@@ -102,13 +137,25 @@ impl Trainer {
         // The model creates (and initializes) exactly the parameters it uses; loaded weights
         // then overwrite them, and tensors it never asks for (classifiers, buffers) stay out.
         let varmap = VarMap::new();
-        let seeded = Box::new(SeededVarMap::new(&varmap, config.seed));
-        let model = c(Nomad::new(model_config.clone(), VarBuilder::from_backend(seeded, DType::F32, Device::Cpu)))?;
+        let vb = VarBuilder::from_backend(Box::new(SeededVarMap::new(&varmap, config.seed)), DType::F32, Device::Cpu);
+        let model = c(Nomad::new(model_config.clone(), vb.clone()))?;
+        let probe = match config.objective {
+            Objective::Nomad => None,
+            Objective::GoalDistance => {
+                let vb = vb.pp(PROBE_PREFIX);
+                let features = model_config.efficientnet.features();
+                Some([c(linear(features, PROBE_WIDTH, vb.pp("0")))?, c(distance_output(PROBE_WIDTH, vb.pp("1")))?])
+            }
+        };
         let vars = named_vars(&varmap);
         if let Some(path) = init {
             let bad = |e: String| PlannerError::Weights(format!("{}: {e}", path.display()));
             let mut loaded = read_weights(path)?;
             for (name, var) in &vars {
+                // A goal-distance run may start from weights without a probe: it starts fresh.
+                if name.starts_with(PROBE_PREFIX) && !loaded.contains_key(name) {
+                    continue;
+                }
                 let tensor = loaded.remove(name).ok_or_else(|| bad(format!("no tensor {name}")))?;
                 if tensor.dims() != var.dims() {
                     return Err(bad(format!("{name} is {:?}, the model wants {:?}", tensor.dims(), var.dims())));
@@ -117,7 +164,7 @@ impl Trainer {
             }
         }
         let ema = vars.iter().map(|(_, v)| c(v.as_tensor().copy()).map(|t| t.detach())).collect::<Result<_, _>>()?;
-        Ok(Self { model_config, config, model, vars, ema, adam: Adam::default(), step: 0 })
+        Ok(Self { model_config, config, model, probe, vars, ema, adam: Adam::default(), step: 0 })
     }
 
     pub fn parameters(&self) -> usize {
@@ -126,7 +173,16 @@ impl Trainer {
 
     /// NoMaD's objective on one batch: (1 − α) × the noise-prediction MSE over samples with an
     /// action label + α × the distance MSE over samples whose goal is visible.
+    /// Under the goal-distance objective, the distance MSE over every sample.
     pub fn losses(&self, batch: &Batch, train: bool, rng: &mut impl Rng) -> Result<(Tensor, Losses), PlannerError> {
+        if let Some([hidden, output]) = &self.probe {
+            let current = c(batch.context.narrow(1, 3 * self.model_config.context, 3))?;
+            let features = c(self.model.goal_features_t(&current, &batch.goal, train))?;
+            let predicted = c(output.forward(&c(hidden.forward(&features)?.relu())?))?;
+            let loss = c(c(predicted.sub(&batch.distance))?.sqr()?.mean_all())?;
+            let distance = f64::from(c(loss.to_scalar::<f32>())?);
+            return Ok((loss, Losses { loss: distance, diffusion: 0.0, distance }));
+        }
         let model = &self.model;
         let b = batch.goal_masked.len();
         let encoding = c(model.encode_t(&batch.context, &batch.goal, &batch.goal_masked, train))?;
@@ -482,6 +538,48 @@ mod tests {
         assert!((eval(&trainer) - eval(&resumed)).abs() < 1e-5, "{} vs {}", eval(&trainer), eval(&resumed));
         let export = trainer.export(BTreeMap::new()).unwrap();
         assert_eq!(export.meta(CONFIG_KEY).unwrap(), serde_json::to_string(&trainer.model_config).unwrap());
+    }
+
+    /// The goal-distance objective fits the distances of a fixed batch and changes nothing but
+    /// the goal encoder and its probe; its export starts a NoMaD run.
+    #[test]
+    fn goal_distance_pretraining_trains_the_goal_encoder_alone() {
+        let config = NomadConfig {
+            dropout: 0.0,
+            efficientnet: EfficientNetConfig { drop_connect: 0.0, ..tiny().efficientnet },
+            ..tiny()
+        };
+        let train = TrainConfig {
+            learning_rate: 1e-3,
+            warmup_steps: 5,
+            objective: Objective::GoalDistance,
+            ..Default::default()
+        };
+        let mut trainer = Trainer::new(config.clone(), train, None).unwrap();
+        let before: Vec<Vec<f32>> =
+            trainer.vars.iter().map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()).collect();
+        let data = Batch::random(&config, 8, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
+        let losses: Vec<f64> = (0..40).map(|_| trainer.step(&data).unwrap().distance).collect();
+        assert!(losses[35..].iter().sum::<f64>() < 0.2 * losses[..5].iter().sum::<f64>(), "{losses:?}");
+        for ((name, var), before) in trainer.vars.iter().zip(&before) {
+            let after: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+            let trained = name.starts_with("vision_encoder.goal_encoder") || name.starts_with(PROBE_PREFIX);
+            // Weight decay alone moves a parameter by lr × 0.01 × itself: far below an update.
+            let moved = after.iter().zip(before).any(|(a, b)| (a - b).abs() > 1e-4);
+            assert_eq!(moved, trained, "{name}");
+        }
+        let dir = std::env::temp_dir().join(format!("quadnav-pretrain-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let weights = dir.join("pretrained.safetensors");
+        let export = trainer.export(BTreeMap::new()).unwrap();
+        export.save_atomic(&weights).unwrap();
+        let nomad = Trainer::new(config, TrainConfig::default(), Some(&weights)).unwrap();
+        assert!(nomad.probe.is_none() && nomad.vars.iter().all(|(name, _)| !name.starts_with(PROBE_PREFIX)));
+        for (name, var) in &nomad.vars {
+            let values: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+            assert_eq!(values.as_slice(), export.f32(name).unwrap(), "{name}");
+        }
+        std::fs::remove_dir_all(&dir).ok();
     }
 }
 
