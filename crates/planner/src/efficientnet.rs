@@ -226,8 +226,8 @@ impl EfficientNet {
         self.forward_t(x, false)
     }
 
-    /// The same, with stochastic depth where `train`.
-    pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+    /// The head convolution's output (B × features × h × w), with stochastic depth where `train`.
+    fn trunk(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let (_, _, h, w) = x.dims4()?;
         let (top, bottom) = same_padding(h, 3, 2);
         let (left, right) = same_padding(w, 3, 2);
@@ -236,6 +236,20 @@ impl EfficientNet {
         for block in &self.blocks {
             x = block.forward(&x, train)?;
         }
-        self.head_norm.forward(&self.head.forward(&x)?)?.mean((2, 3))
+        self.head.forward(&x)
+    }
+
+    /// `forward`, with stochastic depth where `train`.
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        self.head_norm.forward(&self.trunk(x, train)?)?.mean((2, 3))
+    }
+
+    /// The head convolution's output pooled before its GroupNorm. From scratch, GroupNorm right
+    /// before the global average pool leaves features that barely differ between samples: on
+    /// our distance task a plain 4-layer CNN learned with GroupNorm or with pooling, but with
+    /// both stayed at the labels' variance (docs/results/planner.md), so the goal-distance
+    /// pretraining reads the features here.
+    pub fn forward_before_head_norm(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        self.trunk(x, train)?.mean((2, 3))
     }
 }

@@ -249,16 +249,17 @@ impl Nomad {
             .iter()
             .map(|frame| Box::new(move || self.compress_obs.forward(&self.obs_encoder.forward_t(frame, train)?)) as Job)
             .collect();
-        jobs.push(Box::new(move || self.compress_goal.forward(&self.goal_features_t(current, goal, train)?)));
+        let obs_goal = Tensor::cat(&[current, goal], 1)?;
+        jobs.push(Box::new(move || self.compress_goal.forward(&self.goal_encoder.forward_t(&obs_goal, train)?)));
         let mut tokens = crate::plan::spread(jobs)?;
         let goal_token = tokens.pop().expect("the goal job");
         Ok((tokens, goal_token))
     }
 
-    /// The goal encoder's pooled features (B × features) of `current` stacked with `goal`, before
-    /// their compression to the goal token.
-    pub fn goal_features_t(&self, current: &Tensor, goal: &Tensor, train: bool) -> Result<Tensor> {
-        self.goal_encoder.forward_t(&Tensor::cat(&[current, goal], 1)?, train)
+    /// The goal encoder's features (B × features) of `current` stacked with `goal` as the
+    /// goal-distance pretraining reads them: before the encoder's last GroupNorm.
+    pub fn pretraining_goal_features(&self, current: &Tensor, goal: &Tensor, train: bool) -> Result<Tensor> {
+        self.goal_encoder.forward_before_head_norm(&Tensor::cat(&[current, goal], 1)?, train)
     }
 
     /// The transformer over observation tokens (B × frames × encoding, oldest first) and the goal

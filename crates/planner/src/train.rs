@@ -45,9 +45,10 @@ pub enum Objective {
     /// NoMaD's: noise prediction and the temporal distance through the whole model.
     #[default]
     Nomad,
-    /// The temporal distance from the goal encoder's features alone, through a probe 128 wide
-    /// that the model leaves out: a warm start for the goal encoder, which under NoMaD's
-    /// objective from scratch learns the distance too slowly for 2 cores (docs/results/planner.md).
+    /// The temporal distance from the goal encoder's features alone (before its last GroupNorm),
+    /// through a probe 128 wide that the model leaves out: a warm start for the goal encoder,
+    /// which under NoMaD's objective from scratch learns the distance too slowly for 2 cores
+    /// (docs/results/planner.md).
     GoalDistance,
 }
 
@@ -177,7 +178,7 @@ impl Trainer {
     pub fn losses(&self, batch: &Batch, train: bool, rng: &mut impl Rng) -> Result<(Tensor, Losses), PlannerError> {
         if let Some([hidden, output]) = &self.probe {
             let current = c(batch.context.narrow(1, 3 * self.model_config.context, 3))?;
-            let features = c(self.model.goal_features_t(&current, &batch.goal, train))?;
+            let features = c(self.model.pretraining_goal_features(&current, &batch.goal, train))?;
             let predicted = c(output.forward(&c(hidden.forward(&features)?.relu())?))?;
             let loss = c(c(predicted.sub(&batch.distance))?.sqr()?.mean_all())?;
             let distance = f64::from(c(loss.to_scalar::<f32>())?);
@@ -541,7 +542,7 @@ mod tests {
     }
 
     /// The goal-distance objective fits the distances of a fixed batch and changes nothing but
-    /// the goal encoder and its probe; its export starts a NoMaD run.
+    /// the goal encoder (up to its last GroupNorm) and its probe; its export starts a NoMaD run.
     #[test]
     fn goal_distance_pretraining_trains_the_goal_encoder_alone() {
         let config = NomadConfig {
@@ -563,7 +564,9 @@ mod tests {
         assert!(losses[35..].iter().sum::<f64>() < 0.2 * losses[..5].iter().sum::<f64>(), "{losses:?}");
         for ((name, var), before) in trainer.vars.iter().zip(&before) {
             let after: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
-            let trained = name.starts_with("vision_encoder.goal_encoder") || name.starts_with(PROBE_PREFIX);
+            let goal_encoder = name.starts_with("vision_encoder.goal_encoder")
+                && !name.starts_with("vision_encoder.goal_encoder._bn1.");
+            let trained = goal_encoder || name.starts_with(PROBE_PREFIX);
             // Weight decay alone moves a parameter by lr × 0.01 × itself: far below an update.
             let moved = after.iter().zip(before).any(|(a, b)| (a - b).abs() > 1e-4);
             assert_eq!(moved, trained, "{name}");
