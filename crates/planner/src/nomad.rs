@@ -245,11 +245,11 @@ impl Nomad {
         train: bool,
     ) -> Result<(Vec<Tensor>, Tensor)> {
         type Job<'a> = Box<dyn FnOnce() -> Result<Tensor> + Send + 'a>;
+        let obs_goal = Tensor::cat(&[current, goal], 1)?;
         let mut jobs: Vec<Job> = frames
             .iter()
             .map(|frame| Box::new(move || self.compress_obs.forward(&self.obs_encoder.forward_t(frame, train)?)) as Job)
             .collect();
-        let obs_goal = Tensor::cat(&[current, goal], 1)?;
         jobs.push(Box::new(move || self.compress_goal.forward(&self.goal_encoder.forward_t(&obs_goal, train)?)));
         let mut tokens = crate::plan::spread(jobs)?;
         let goal_token = tokens.pop().expect("the goal job");

@@ -132,8 +132,8 @@ fn c<T>(r: candle_core::Result<T>) -> Result<T, PlannerError> {
 }
 
 impl Trainer {
-    /// A fresh model (initialized as PyTorch would, from `config.seed`), or one starting from `init` weights (ours
-    /// or the authors' `nomad.pth`, which must match `model_config`).
+    /// A fresh model (initialized as PyTorch would, from `config.seed`), or one starting from
+    /// `init` weights (ours or the authors' `nomad.pth`, which must match `model_config`).
     pub fn new(model_config: NomadConfig, config: TrainConfig, init: Option<&Path>) -> Result<Self, PlannerError> {
         // The model creates (and initializes) exactly the parameters it uses; loaded weights
         // then overwrite them, and tensors it never asks for (classifiers, buffers) stay out.
