@@ -55,7 +55,9 @@ pub fn plot_columns(csv: &Path, x_column: &str, panels: &[(&str, &[&str])], out:
         }
         let (x0, x1) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
         let (y0, y1) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
-        let pad = ((y1 - y0) * 0.05).max(0.05);
+        // 5 % of the range (of the value for a flat series): a fixed floor would flatten series
+        // as small as a learning rate.
+        let pad = if y1 > y0 { (y1 - y0) * 0.05 } else { (y1.abs() * 0.05).max(1e-3) };
         let mut chart = ChartBuilder::on(area)
             .caption(*label, ("sans-serif", 20))
             .margin(10)
@@ -93,4 +95,28 @@ pub fn learning_curve(run: &Path) -> Result<std::path::PathBuf, LocoError> {
         &out,
     )?;
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A series as small as a learning rate fills its panel's height instead of a flat line.
+    #[test]
+    fn a_small_series_spans_its_panel() {
+        let dir = std::env::temp_dir().join(format!("quadnav-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let csv = dir.join("metrics.csv");
+        let rows: String = (0..100).map(|i| format!("{i},{:e}\n", 5e-4 * f64::from(i) / 100.0)).collect();
+        std::fs::write(&csv, format!("samples,learning_rate\n{rows}")).unwrap();
+        let png = dir.join("curves.png");
+        plot_columns(&csv, "samples", &[("learning rate", &["learning_rate"])], &png).unwrap();
+        let image = image::open(&png).unwrap().to_rgb8();
+        let blue_rows: Vec<u32> = (0..image.height())
+            .filter(|&y| (0..image.width()).any(|x| image.get_pixel(x, y).0 == [0, 0, 255]))
+            .collect();
+        let extent = blue_rows.last().unwrap() - blue_rows.first().unwrap();
+        assert!(extent > image.height() / 2, "the line spans {extent} of {} pixel rows", image.height());
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
