@@ -64,7 +64,8 @@ impl SeededVarMap {
 
 impl SimpleBackend for SeededVarMap {
     fn get(&self, shape: Shape, name: &str, init: Init, dtype: DType, device: &Device) -> Result<Tensor> {
-        if let Some(var) = self.vars.data().lock().expect("the var map is not poisoned").get(name) {
+        let mut vars = self.vars.data().lock().expect("the var map is not poisoned");
+        if let Some(var) = vars.get(name) {
             if var.shape() != &shape {
                 candle_core::bail!("shape mismatch on {name}: {shape:?} <> {:?}", var.shape())
             }
@@ -73,7 +74,7 @@ impl SimpleBackend for SeededVarMap {
         let values = Tensor::from_vec(self.draw(init, &shape), shape, device)?.to_dtype(dtype)?;
         let var = Var::from_tensor(&values)?;
         let tensor = var.as_tensor().clone();
-        self.vars.data().lock().expect("the var map is not poisoned").insert(name.to_string(), var);
+        vars.insert(name.to_string(), var);
         Ok(tensor)
     }
 
