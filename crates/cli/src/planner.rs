@@ -1,6 +1,6 @@
 //! `quadnav planner …`: run, verify and convert NoMaD weights.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
@@ -54,6 +54,10 @@ pub enum PlannerCommand {
         /// Standard deviation of the wandering heading noise (rad; it is clamped at twice this)
         #[arg(long, default_value_t = 0.12)]
         heading_noise: f64,
+        /// Steering error of the walk along the route (rad; 0 walks the route exactly): the walk
+        /// leaves the route and comes back, so the data shows recoveries
+        #[arg(long, default_value_t = 0.5)]
+        drift: f64,
         #[arg(long, default_value = "runs/planner-data")]
         out: PathBuf,
     },
@@ -129,6 +133,9 @@ pub enum PlannerCommand {
         localization: String,
         #[arg(long, default_value = "-")]
         json: String,
+        /// Write a top-down map of each point-robot episode here (the traversal red, the robot green)
+        #[arg(long)]
+        maps: Option<PathBuf>,
     },
     /// Convert a PyTorch state dict (nomad.pth) to safetensors, checking that it loads.
     Convert {
@@ -154,12 +161,13 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             let result = verify(&model, &reference)?;
             write_json(&json, &serde_json::to_value(&result)?)
         }
-        PlannerCommand::Collect { buildings, seed, trajectories, heading_noise, out } => {
+        PlannerCommand::Collect { buildings, seed, trajectories, heading_noise, drift, out } => {
             let config = quadnav_nav::dataset::CollectConfig {
                 buildings,
                 seed,
                 trajectories_per_building: trajectories,
                 heading_noise,
+                drift,
                 ..Default::default()
             };
             let summary = quadnav_nav::dataset::collect(&config, &out, true)?;
@@ -239,12 +247,15 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             cache,
             localization,
             json,
+            maps,
         } => {
             let model = Nomad::load(&weights)?;
             let collect = quadnav_nav::dataset::CollectConfig {
                 buildings,
                 seed,
                 trajectories_per_building: 4,
+                // The expert's own states: the offline metrics measure the route, not recoveries.
+                drift: 0.0,
                 dataset: "quadnav_sim_heldout".into(),
                 ..Default::default()
             };
@@ -264,6 +275,9 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             };
             let point =
                 quadnav_nav::point_robot::evaluate(&model, buildings, seed, episodes_per_building, &config, true)?;
+            if let Some(dir) = &maps {
+                draw_point_robot_maps(&point, dir)?;
+            }
             let report = serde_json::json!({
                 "waypoint_error_m": offline.waypoint_error_m,
                 "distance_mae": offline.distance_mae,
@@ -290,6 +304,22 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// One top-down map per point-robot episode: the prior traversal (red, from its start disc) and
+/// the robot's path (green), `b<building>_e<episode>.png` in `dir`.
+fn draw_point_robot_maps(summary: &quadnav_nav::point_robot::PointSummary, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    for (i, run) in summary.runs.iter().enumerate() {
+        let episode_in_building = summary.runs[..i].iter().filter(|r| r.building_seed == run.building_seed).count();
+        let building = quadnav_world::Building::generate(run.building_seed, quadnav_world::BuildingConfig::default());
+        let mut map = quadnav_world::map::Map::new(&building, &quadnav_world::OccupancyGrid::new(&building, 0.1));
+        map.draw_path(&run.route, 0);
+        map.draw_path(&run.path, 1);
+        let file = dir.join(format!("b{}_e{episode_in_building}.png", run.building_seed));
+        map.image.save(&file).with_context(|| format!("writing {}", file.display()))?;
+    }
+    Ok(())
 }
 
 /// A named model configuration: `full` (the authors') or `cpu` (the narrower one we train).

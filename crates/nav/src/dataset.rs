@@ -17,7 +17,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::NavError;
-use crate::expert::random_route;
+use crate::expert::{drifting_walk, random_route};
 
 #[derive(Clone, Debug, Serialize)]
 pub struct CollectConfig {
@@ -33,6 +33,11 @@ pub struct CollectConfig {
     pub min_route_m: f64,
     /// Standard deviation of the wandering heading noise (rad).
     pub heading_noise: f64,
+    /// Steering error of the walk along the route (rad; 0 walks the route exactly): see
+    /// [`drifting_walk`].
+    pub drift: f64,
+    /// Clearance the drifting walk keeps from walls and furniture (m), under `clearance`.
+    pub drift_clearance: f64,
     /// Share of trajectories in the test split.
     pub test_fraction: f64,
     pub dataset: String,
@@ -49,6 +54,8 @@ impl Default for CollectConfig {
             clearance: 0.4,
             min_route_m: 6.0,
             heading_noise: 0.12,
+            drift: 0.5,
+            drift_clearance: 0.15,
             test_fraction: 0.1,
             dataset: "quadnav_sim".into(),
         }
@@ -77,22 +84,35 @@ fn trajectory_name(building_seed: u64, index: usize) -> String {
     format!("b{building_seed:05}_t{index:03}")
 }
 
+/// A building with its grids: `planning` inflated by the route's clearance, `obstacles` by the
+/// drifting walk's.
+struct Site {
+    building: Building,
+    planning: OccupancyGrid,
+    obstacles: OccupancyGrid,
+}
+
 /// Collects one trajectory into `dir`; returns its frame count.
-fn collect_one(
-    config: &CollectConfig,
-    building: &Building,
-    grid: &OccupancyGrid,
-    index: usize,
-    dir: &Path,
-) -> Result<usize, NavError> {
+fn collect_one(config: &CollectConfig, site: &Site, index: usize, dir: &Path) -> Result<usize, NavError> {
+    let building = &site.building;
     let mut rng = ChaCha8Rng::seed_from_u64(building.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index as u64);
     let robot_seed: u64 = rng.random();
     let robot = sampled(robot_seed)?;
     let spacing = config.speed / config.frame_rate;
-    let expert = random_route(grid, building.goals[0].pos, spacing, config.heading_noise, config.min_route_m, &mut rng)
-        .ok_or_else(|| {
-            NavError::Invalid(format!("no route of {} m in building {}", config.min_route_m, building.seed))
-        })?;
+    let route = random_route(
+        &site.planning,
+        building.goals[0].pos,
+        spacing,
+        config.heading_noise,
+        config.min_route_m,
+        &mut rng,
+    )
+    .ok_or_else(|| NavError::Invalid(format!("no route of {} m in building {}", config.min_route_m, building.seed)))?;
+    let expert = if config.drift > 0.0 {
+        drifting_walk(&site.obstacles, &route.positions, spacing, config.drift, config.heading_noise, &mut rng)
+    } else {
+        route
+    };
     let mut scene = Scene::new(building.clone(), &robot, RenderSettings::default())?;
     let mut camera = Fisheye::paper(scene.robot.sim())?;
     let io = |e: &dyn std::fmt::Display| NavError::Io(format!("{}: {e}", dir.display()));
@@ -140,20 +160,22 @@ pub fn collect(config: &CollectConfig, out: &Path, progress: bool) -> Result<Col
         for _ in 0..threads {
             scope.spawn(|| {
                 // Buildings are generated once per thread and seed.
-                let mut cached: Option<(Building, OccupancyGrid)> = None;
+                let mut cached: Option<Site> = None;
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(&(seed, t)) = todo.get(i) else { break };
                     if failure.lock().expect("not poisoned").is_some() {
                         break;
                     }
-                    if cached.as_ref().is_none_or(|(b, _)| b.seed != seed) {
+                    if cached.as_ref().is_none_or(|site| site.building.seed != seed) {
                         let building = Building::generate(seed, BuildingConfig::default());
-                        let grid = OccupancyGrid::new(&building, 0.1).inflated(config.clearance);
-                        cached = Some((building, grid));
+                        let grid = OccupancyGrid::new(&building, 0.1);
+                        let (planning, obstacles) =
+                            (grid.inflated(config.clearance), grid.inflated(config.drift_clearance));
+                        cached = Some(Site { building, planning, obstacles });
                     }
-                    let (building, grid) = cached.as_ref().expect("just set");
-                    match collect_one(config, building, grid, t, &root.join(trajectory_name(seed, t))) {
+                    let site = cached.as_ref().expect("just set");
+                    match collect_one(config, site, t, &root.join(trajectory_name(seed, t))) {
                         Ok(n) => {
                             let total = frames.fetch_add(n, Ordering::Relaxed) + n;
                             bar.set_message(format!("{total} frames"));

@@ -82,21 +82,101 @@ pub fn route(
     if positions.len() < 2 {
         return None;
     }
-    let step = Normal::new(0.0, heading_noise.max(1e-9) * 0.5).expect("a valid deviation");
-    let mut wander = 0.0;
-    let yaws = (0..positions.len())
+    let yaws = headings(&positions, heading_noise, rng);
+    Some(Route { positions, yaws })
+}
+
+/// The heading at each point: the direction to the next point plus noise of `heading_noise`
+/// radians that wanders (a random walk pulled back toward zero, clamped at twice the noise).
+fn headings(positions: &[[f64; 2]], heading_noise: f64, rng: &mut impl Rng) -> Vec<f64> {
+    let mut wander = Wander::new(heading_noise);
+    (0..positions.len())
         .map(|i| {
             let (a, b) = if i + 1 < positions.len() {
                 (positions[i], positions[i + 1])
             } else {
                 (positions[i - 1], positions[i])
             };
-            wander = 0.8 * wander + step.sample(rng);
-            (b[1] - a[1]).atan2(b[0] - a[0]) + wander.clamp(-2.0 * heading_noise, 2.0 * heading_noise)
+            (b[1] - a[1]).atan2(b[0] - a[0]) + wander.next(rng)
         })
-        .collect();
-    Some(Route { positions, yaws })
+        .collect()
 }
+
+/// Slowly wandering angular noise: a random walk pulled back toward zero, clamped at twice
+/// its deviation.
+struct Wander {
+    step: Normal<f64>,
+    limit: f64,
+    value: f64,
+}
+
+impl Wander {
+    fn new(deviation: f64) -> Self {
+        Self {
+            step: Normal::new(0.0, deviation.max(1e-9) * 0.5).expect("a valid deviation"),
+            limit: 2.0 * deviation,
+            value: 0.0,
+        }
+    }
+
+    fn next(&mut self, rng: &mut impl Rng) -> f64 {
+        self.value = 0.8 * self.value + self.step.sample(rng);
+        self.value.clamp(-self.limit, self.limit)
+    }
+}
+
+/// Points along a poorly steered walk that keeps coming back to `route`: each step of
+/// `spacing` m heads for the route point [`LOOKAHEAD`] points past the nearest one, plus a
+/// wandering error of `drift` radians (about `drift` × 0.5 m of lateral offset at its largest),
+/// so the walk leaves the route and recovers. Steps the error would take onto an occupied cell
+/// of `obstacles` go straight for the lookahead point instead (or, blocked too, back to the route). The headings are the direction
+/// of travel plus `heading_noise`, as in [`route`]. This gives the planner's data actions that
+/// depend on where the robot is, which the route alone never shows (every frame on it).
+pub fn drifting_walk(
+    obstacles: &OccupancyGrid,
+    route: &[[f64; 2]],
+    spacing: f64,
+    drift: f64,
+    heading_noise: f64,
+    rng: &mut impl Rng,
+) -> Route {
+    let Some(&goal) = route.last() else { return Route { positions: Vec::new(), yaws: Vec::new() } };
+    let mut wander = Wander::new(drift);
+    let mut position = route[0];
+    let mut positions = vec![position];
+    let mut nearest = 0;
+    // Three times the route's frames: a walk that cannot finish (pinned by the wander) stops.
+    for _ in 0..3 * route.len() {
+        if (goal[0] - position[0]).hypot(goal[1] - position[1]) <= spacing {
+            break;
+        }
+        nearest = (nearest..(nearest + 2 * LOOKAHEAD).min(route.len()))
+            .min_by(|&a, &b| {
+                let d = |i: usize| (route[i][0] - position[0]).hypot(route[i][1] - position[1]);
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap_or(nearest);
+        let target = route[(nearest + LOOKAHEAD).min(route.len() - 1)];
+        let direction = (target[1] - position[1]).atan2(target[0] - position[0]);
+        let step = |angle: f64| [position[0] + spacing * angle.cos(), position[1] + spacing * angle.sin()];
+        let drifted = step(direction + wander.next(rng));
+        let direct = step(direction);
+        position = if line_is_free(obstacles, position, drifted) {
+            drifted
+        } else if line_is_free(obstacles, position, direct) {
+            direct
+        } else {
+            route[(nearest + 1).min(route.len() - 1)]
+        };
+        positions.push(position);
+    }
+    let yaws = headings(&positions, heading_noise, rng);
+    Route { positions, yaws }
+}
+
+/// Route points ahead of the nearest one that [`drifting_walk`] steers for (0.5 m at 0.125 m a
+/// point).
+const LOOKAHEAD: usize = 4;
 
 /// A route between two cells drawn from those connected to `anchor`, at least `min_length` m
 /// long (100 tries).

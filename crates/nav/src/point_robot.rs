@@ -65,6 +65,8 @@ pub struct PointEpisode {
     /// Moves refused because the straight step crossed a wall or furniture.
     pub collisions: usize,
     pub path: Vec<[f64; 2]>,
+    /// The prior traversal the graph was recorded along (start to goal).
+    pub route: Vec<[f64; 2]>,
 }
 
 /// One episode in `building` with a body drawn from `rng` (for the camera height).
@@ -134,6 +136,7 @@ pub fn episode(
         final_distance_m: distance_to_goal(position),
         collisions,
         path,
+        route: traversal.positions,
     })
 }
 

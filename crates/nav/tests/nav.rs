@@ -1,7 +1,7 @@
 //! Expert routes and planner data collection.
 
 use quadnav_nav::dataset::{CollectConfig, collect};
-use quadnav_nav::expert::{resample, route};
+use quadnav_nav::expert::{drifting_walk, line_is_free, resample, route};
 use quadnav_nav::pickle::traj_data;
 use quadnav_world::{Building, BuildingConfig, OccupancyGrid};
 use rand::SeedableRng;
@@ -29,6 +29,38 @@ fn expert_routes_stay_clear_and_reach_the_goal_at_an_even_spacing() {
         }
     }
     assert_eq!(resample(&[[0.0, 0.0], [1.0, 0.0]], 0.25).len(), 5);
+}
+
+#[test]
+fn a_drifting_walk_leaves_the_route_recovers_and_never_enters_an_obstacle() {
+    let building = Building::generate(7, BuildingConfig::default());
+    let obstacles = OccupancyGrid::new(&building, 0.1).inflated(0.15);
+    let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+    let (mut offsets, mut steps) = (Vec::new(), 0);
+    for goal in &building.goals[1..] {
+        let r = route(&grid, building.goals[0].pos, goal.pos, 0.125, 0.0, &mut rng).unwrap();
+        let walk = drifting_walk(&obstacles, &r.positions, 0.125, 0.5, 0.0, &mut rng);
+        let end = walk.positions.last().unwrap();
+        assert!((end[0] - goal.pos[0]).hypot(end[1] - goal.pos[1]) < 0.3, "ends {end:?}, goal {:?}", goal.pos);
+        assert_eq!(walk.yaws.len(), walk.positions.len());
+        for pair in walk.positions.windows(2) {
+            assert!(line_is_free(&obstacles, pair[0], pair[1]), "{pair:?} crosses an obstacle");
+        }
+        steps += walk.positions.len();
+        offsets.extend(
+            walk.positions
+                .iter()
+                .map(|p| r.positions.iter().map(|q| (q[0] - p[0]).hypot(q[1] - p[1])).fold(f64::INFINITY, f64::min)),
+        );
+    }
+    let mean = offsets.iter().sum::<f64>() / offsets.len() as f64;
+    let largest = offsets.iter().copied().fold(0.0, f64::max);
+    // Off the route by a few centimetres on average and tens at the most: visibly, not lost.
+    assert!(
+        mean > 0.03 && mean < 0.25 && largest > 0.15 && largest < 0.8,
+        "mean {mean}, largest {largest} over {steps}"
+    );
 }
 
 #[test]

@@ -15,6 +15,9 @@ pub struct OfflineMetrics {
     pub waypoint_error_m: f64,
     /// The same for the mean of the K sequences: how spread the samples are.
     pub mean_sample_waypoint_error_m: f64,
+    /// The best of K with the goal masked (NoMaD's exploration mode): about `waypoint_error_m`
+    /// when the waypoints ignore the goal, which a route-following planner cannot afford.
+    pub goal_masked_waypoint_error_m: f64,
     /// Mean |predicted − true| temporal distance (frames) over goals of the same trajectory.
     pub distance_mae: f64,
     /// Mean predicted distance for goals from other trajectories (trained toward the maximum).
@@ -36,13 +39,14 @@ pub fn offline(
     seed: u64,
 ) -> Result<OfflineMetrics, PlannerError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let (mut best, mut mean, mut labelled) = (0.0, 0.0, 0usize);
+    let (mut best, mut mean, mut masked_best, mut labelled) = (0.0, 0.0, 0.0, 0usize);
     let (mut abs_error, mut positives, mut negative_sum, mut negatives) = (0.0, 0usize, 0.0, 0usize);
     let mut predictions = Vec::new();
     for _ in 0..batches {
         let batch = data.batch(batch_size, &mut rng)?;
         let visible = vec![false; batch_size];
         let encoding = model.encode(&batch.context, &batch.goal, &visible)?;
+        let masked_encoding = model.encode(&batch.context, &batch.goal, &vec![true; batch_size])?;
         let predicted = model.distance(&encoding)?.flatten_all()?.to_vec1::<f32>()?;
         let truth = batch.distance.flatten_all()?.to_vec1::<f32>()?;
         predictions.extend(predicted.iter().map(|&p| f64::from(p)));
@@ -58,19 +62,29 @@ pub fn offline(
         let mask = batch.action_mask.to_vec1::<f32>()?;
         let expert = model.waypoints(&batch.actions)?;
         for i in (0..batch_size).filter(|&i| mask[i] > 0.5) {
-            let shape = (k, model.config.horizon, 2);
-            let initial = gaussian(shape, &mut rng)?;
-            let draws = (1..model.scheduler.steps())
-                .map(|_| gaussian(shape, &mut rng))
-                .collect::<candle_core::Result<Vec<_>>>()?;
-            let deltas = model.denoise_in_parallel(&encoding.narrow(0, i, 1)?, &initial, &draws)?;
-            let sampled = model.waypoints(&deltas)?;
-            // Mean Euclidean error over the horizon per sequence, in metres.
-            let errors =
-                sampled.broadcast_sub(&expert.narrow(0, i, 1)?)?.sqr()?.sum(2)?.sqrt()?.mean(1)?.to_vec1::<f32>()?;
-            let errors: Vec<f64> = errors.iter().map(|&e| f64::from(e) * data.spacing).collect();
-            best += errors.iter().copied().fold(f64::INFINITY, f64::min);
-            mean += errors.iter().sum::<f64>() / k as f64;
+            // Mean Euclidean error over the horizon of each of K sequences, in metres.
+            let mut errors = |encoding: &candle_core::Tensor| -> Result<Vec<f64>, PlannerError> {
+                let shape = (k, model.config.horizon, 2);
+                let initial = gaussian(shape, &mut rng)?;
+                let draws = (1..model.scheduler.steps())
+                    .map(|_| gaussian(shape, &mut rng))
+                    .collect::<candle_core::Result<Vec<_>>>()?;
+                let deltas = model.denoise_in_parallel(&encoding.narrow(0, i, 1)?, &initial, &draws)?;
+                let sampled = model.waypoints(&deltas)?;
+                let errors = sampled
+                    .broadcast_sub(&expert.narrow(0, i, 1)?)?
+                    .sqr()?
+                    .sum(2)?
+                    .sqrt()?
+                    .mean(1)?
+                    .to_vec1::<f32>()?;
+                Ok(errors.iter().map(|&e| f64::from(e) * data.spacing).collect())
+            };
+            let minimum = |e: &[f64]| e.iter().copied().fold(f64::INFINITY, f64::min);
+            let goal_directed = errors(&encoding)?;
+            best += minimum(&goal_directed);
+            mean += goal_directed.iter().sum::<f64>() / k as f64;
+            masked_best += minimum(&errors(&masked_encoding)?);
             labelled += 1;
         }
     }
@@ -80,6 +94,7 @@ pub fn offline(
     Ok(OfflineMetrics {
         waypoint_error_m: ratio(best, labelled),
         mean_sample_waypoint_error_m: ratio(mean, labelled),
+        goal_masked_waypoint_error_m: ratio(masked_best, labelled),
         distance_mae: ratio(abs_error, positives),
         negative_distance_mean: ratio(negative_sum, negatives),
         distance_prediction_std: spread,
