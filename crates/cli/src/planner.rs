@@ -127,8 +127,8 @@ pub enum PlannerCommand {
         /// Where the held-out traversals are collected (once; reused after)
         #[arg(long, default_value = "runs/planner-eval-data")]
         cache: PathBuf,
-        /// How the point robot localizes on its graph: `distance` (NoMaD's distance head) or
-        /// `similarity` (image similarity)
+        /// How the point robot localizes on its graph: `distance` (NoMaD's distance head),
+        /// `similarity` (image similarity) or `position` (the true position: an upper bound)
         #[arg(long, default_value = "distance")]
         localization: String,
         #[arg(long, default_value = "-")]

@@ -63,6 +63,7 @@ impl Guide<'_> {
                 let pose = camera.pose(walker.robot_sim());
                 let frame = guide.fisheye.render(walker.robot_sim_mut().sim_mut(), pose)?;
                 guide.navigator.push(&frame)?;
+                guide.navigator.report_position([p[0], p[1]]);
                 let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
                 let sample = &decision.plan.waypoints[0];
                 let w = sample[NOMAD_WAYPOINT.min(sample.len() - 1)];

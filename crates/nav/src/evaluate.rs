@@ -149,6 +149,7 @@ pub fn evaluate(
             Planner::Expert => "expert".into(),
             Planner::Nomad(_, Localization::DistanceHead) => "NoMaD (ours, sim-trained)".into(),
             Planner::Nomad(_, Localization::ImageSimilarity) => "NoMaD (ours), image-similarity localization".into(),
+            Planner::Nomad(_, Localization::TruePosition) => "NoMaD (ours), true-position localization".into(),
         },
         robot: robot.into(),
         episodes: records.len(),

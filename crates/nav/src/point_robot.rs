@@ -32,6 +32,8 @@ pub struct PointRobotConfig {
     pub start_offset_m: f64,
     pub start_yaw_offset: f64,
     pub clearance: f64,
+    /// The body's half-width (m): how close the camera comes to walls and furniture.
+    pub body_radius: f64,
     pub localization: Localization,
 }
 
@@ -48,6 +50,7 @@ impl Default for PointRobotConfig {
             start_offset_m: 0.2,
             start_yaw_offset: 0.3,
             clearance: 0.4,
+            body_radius: 0.15,
             localization: Localization::DistanceHead,
         }
     }
@@ -62,7 +65,7 @@ pub struct PointEpisode {
     pub localized_at_goal: bool,
     pub frames: usize,
     pub final_distance_m: f64,
-    /// Moves refused because the straight step crossed a wall or furniture.
+    /// Steps that ran into a wall or furniture (the robot slid along it, or stayed).
     pub collisions: usize,
     pub path: Vec<[f64; 2]>,
     /// The prior traversal the graph was recorded along (start to goal).
@@ -76,8 +79,9 @@ pub fn episode(
     config: &PointRobotConfig,
     rng: &mut ChaCha8Rng,
 ) -> Result<PointEpisode, NavError> {
-    let grid = OccupancyGrid::new(building, 0.1);
-    let planning_grid = grid.inflated(config.clearance);
+    let free_space = OccupancyGrid::new(building, 0.1);
+    let planning_grid = free_space.inflated(config.clearance);
+    let grid = free_space.inflated(config.body_radius);
     let robot = sampled(rng.random())?;
     let traversal = random_route(&planning_grid, building.goals[0].pos, config.spacing, 0.0, config.min_route_m, rng)
         .ok_or_else(|| NavError::Invalid(format!("no route in building {}", building.seed)))?;
@@ -101,6 +105,7 @@ pub fn episode(
     let distance_to_goal = |p: [f64; 2]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
     while frames_used < budget && distance_to_goal(position) > config.success_radius_m {
         navigator.push(&scene.view(&mut camera, position, yaw)?)?;
+        navigator.report_position(position);
         let decision = navigator.decide(config.samples, rng)?;
         localized_at_goal |= decision.at_goal;
         // NoMaD executes its first sample; each waypoint is one frame of travel later.
@@ -119,6 +124,7 @@ pub fn episode(
                 position = target;
             } else {
                 collisions += 1;
+                position = slide(&grid, position, target);
             }
             path.push(position);
             frames_used += 1;
@@ -138,6 +144,21 @@ pub fn episode(
         path,
         route: traversal.positions,
     })
+}
+
+/// Where a step from `from` toward the blocked `to` ends when the body slides along what it hit,
+/// as a legged robot pushing into a wall does: the longer of the step's free axis-aligned parts
+/// (the buildings' walls and furniture are axis-aligned), or `from` when both are blocked.
+fn slide(grid: &OccupancyGrid, from: [f64; 2], to: [f64; 2]) -> [f64; 2] {
+    let along_x = [to[0], from[1]];
+    let along_y = [from[0], to[1]];
+    let free = |p: [f64; 2]| line_is_free(grid, from, p);
+    match (free(along_x), free(along_y)) {
+        (true, true) if (to[0] - from[0]).abs() >= (to[1] - from[1]).abs() => along_x,
+        (true, true) | (false, true) => along_y,
+        (true, false) => along_x,
+        (false, false) => from,
+    }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -184,4 +205,22 @@ pub fn evaluate(
         mean_collisions: runs.iter().map(|r| r.collisions as f64).sum::<f64>() / n,
         runs,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_step_into_a_wall_slides_along_it() {
+        // 2 m × 2 m at 0.1 m, a wall along x = 1.0–1.1 m.
+        let mut grid = OccupancyGrid { resolution: 0.1, cols: 20, rows: 20, occupied: vec![false; 400] };
+        for r in 0..20 {
+            grid.occupied[r * 20 + 10] = true;
+        }
+        let slid = slide(&grid, [0.9, 0.5], [1.05, 0.6]);
+        assert!((slid[0] - 0.9).abs() < 1e-12 && (slid[1] - 0.6).abs() < 1e-12, "{slid:?}");
+        // Straight into it: nothing to slide along.
+        assert_eq!(slide(&grid, [0.9, 0.5], [1.05, 0.5]), [0.9, 0.5]);
+    }
 }

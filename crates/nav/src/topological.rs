@@ -59,6 +59,10 @@ pub enum Localization {
     /// 32 × 32 grey thumbnails); the sub-goal is always the next node. For weights whose
     /// distance head has not learned (docs/planner.md).
     ImageSimilarity,
+    /// The node nearest the robot's true position (only a simulator knows it); the sub-goal is
+    /// always the next node. An upper bound that tells the waypoints' failures from
+    /// localization's.
+    TruePosition,
 }
 
 impl std::str::FromStr for Localization {
@@ -67,7 +71,10 @@ impl std::str::FromStr for Localization {
         match s {
             "distance" | "distance_head" => Ok(Self::DistanceHead),
             "similarity" | "image_similarity" => Ok(Self::ImageSimilarity),
-            other => Err(NavError::Invalid(format!("unknown localization '{other}' (distance or similarity)"))),
+            "position" | "true_position" => Ok(Self::TruePosition),
+            other => {
+                Err(NavError::Invalid(format!("unknown localization '{other}' (distance, similarity or position)")))
+            }
         }
     }
 }
@@ -93,6 +100,8 @@ pub struct TopologicalNavigator<'a> {
     /// The nodes' thumbnails (image similarity only) and the newest frame's.
     thumbnails: Vec<Vec<f32>>,
     latest: Vec<f32>,
+    /// The robot's true position (true-position localization only).
+    position: Option<[f64; 2]>,
     /// The node the robot was last localized at.
     pub closest: usize,
 }
@@ -112,9 +121,15 @@ impl<'a> TopologicalNavigator<'a> {
     pub fn new(model: &'a Nomad, graph: &'a TopologicalGraph, localization: Localization) -> Self {
         let thumbnails = match localization {
             Localization::ImageSimilarity => graph.images.iter().map(thumbnail).collect(),
-            Localization::DistanceHead => Vec::new(),
+            Localization::DistanceHead | Localization::TruePosition => Vec::new(),
         };
-        Self { planner: StreamingPlanner::new(model), graph, localization, thumbnails, latest: Vec::new(), closest: 0 }
+        let planner = StreamingPlanner::new(model);
+        Self { planner, graph, localization, thumbnails, latest: Vec::new(), position: None, closest: 0 }
+    }
+
+    /// Where the robot truly is, for true-position localization (the others ignore it).
+    pub fn report_position(&mut self, position: [f64; 2]) {
+        self.position = Some(position);
     }
 
     pub fn push(&mut self, frame: &RgbImage) -> Result<(), NavError> {
@@ -126,7 +141,7 @@ impl<'a> TopologicalNavigator<'a> {
 
     /// Localizes among the nodes within `SEARCH_RADIUS` of the last position and plans toward
     /// the closest node, or the one after it once the closest is within `CLOSE_THRESHOLD` (or,
-    /// localizing by image similarity, toward the node after the most similar one).
+    /// localizing by image similarity or true position, toward the node after the nearest).
     pub fn decide(&mut self, samples: usize, rng: &mut impl Rng) -> Result<Decision, NavError> {
         let goal = self.graph.goal();
         let start = self.closest.saturating_sub(SEARCH_RADIUS);
@@ -134,10 +149,20 @@ impl<'a> TopologicalNavigator<'a> {
         let argmin = |d: &[f32]| (0..d.len()).min_by(|&a, &b| d[a].total_cmp(&d[b])).unwrap_or(0);
         let plan_error = |e: quadnav_planner::PlannerError| NavError::Invalid(e.to_string());
         let (nearest, subgoal, distance, plan) = match self.localization {
-            Localization::ImageSimilarity => {
-                let differences: Vec<f32> =
-                    (start..=end).map(|n| difference(&self.latest, &self.thumbnails[n])).collect();
-                let nearest = start + argmin(&differences);
+            Localization::ImageSimilarity | Localization::TruePosition => {
+                let misfit: Vec<f32> = match (self.localization, self.position) {
+                    (Localization::TruePosition, Some(p)) => (start..=end)
+                        .map(|n| {
+                            let q = self.graph.positions[n];
+                            (q[0] - p[0]).hypot(q[1] - p[1]) as f32
+                        })
+                        .collect(),
+                    (Localization::TruePosition, None) => {
+                        return Err(NavError::Invalid("true-position localization without a position".into()));
+                    }
+                    _ => (start..=end).map(|n| difference(&self.latest, &self.thumbnails[n])).collect(),
+                };
+                let nearest = start + argmin(&misfit);
                 let subgoal = (nearest + 1).min(goal);
                 // Only the sub-goal is planned toward, and only the nearest node's distance is
                 // reported: two goal encodings instead of the whole window's.
@@ -158,7 +183,7 @@ impl<'a> TopologicalNavigator<'a> {
         };
         self.closest = nearest;
         let at_goal =
-            nearest == goal && (self.localization == Localization::ImageSimilarity || distance < CLOSE_THRESHOLD);
+            nearest == goal && (self.localization != Localization::DistanceHead || distance < CLOSE_THRESHOLD);
         Ok(Decision { plan, closest: nearest, subgoal, distance, at_goal })
     }
 }

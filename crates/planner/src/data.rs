@@ -131,15 +131,14 @@ impl Dataset {
                 trajectories.push(Trajectory { dir, positions: data.position, yaws: data.yaw });
             }
         }
-        let context = model.context;
         let index: Vec<(usize, usize)> = trajectories
             .iter()
             .enumerate()
-            .flat_map(|(k, t)| (context..t.positions.len().saturating_sub(1)).map(move |i| (k, i)))
+            .flat_map(|(k, t)| (0..t.positions.len().saturating_sub(1)).map(move |i| (k, i)))
             .collect();
         if index.is_empty() {
             return Err(PlannerError::Data(format!(
-                "{}: no {split} trajectories longer than the context",
+                "{}: no {split} trajectories of two frames or more",
                 root.display()
             )));
         }
@@ -222,11 +221,10 @@ impl Dataset {
                 Draw { trajectory, frame, goal, distance, action, masked, negative }
             })
             .collect();
-        let context = self.model.context;
         let loaded: Vec<(Tensor, Tensor)> = draws
             .par_iter()
             .map(|d| {
-                let frames = (d.frame - context..=d.frame)
+                let frames = context_frames(d.frame, self.model.context)
                     .map(|f| self.frame(d.trajectory, f))
                     .collect::<Result<Vec<_>, _>>()?;
                 Ok((Tensor::cat(&frames, 0)?, self.frame(d.goal.0, d.goal.1)?))
@@ -252,13 +250,27 @@ impl Dataset {
     }
 }
 
+/// The frames of the context at `frame`, oldest first. Before the trajectory's first frame it
+/// repeats the first, as for a robot that stood there: NoMaD's loader starts sampling after a
+/// full context instead, but its deployment starts from a context of one standing frame
+/// repeated, which a planner trained that way has never seen.
+fn context_frames(frame: usize, context: usize) -> impl Iterator<Item = usize> {
+    (0..=context).map(move |k| (frame + k).saturating_sub(context))
+}
+
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use rand::SeedableRng;
 
+    #[test]
+    fn a_context_before_the_start_repeats_the_first_frame() {
+        assert_eq!(context_frames(7, 4).collect::<Vec<_>>(), vec![3, 4, 5, 6, 7]);
+        assert_eq!(context_frames(2, 4).collect::<Vec<_>>(), vec![0, 0, 0, 1, 2]);
+    }
+
     /// Two straight trajectories walked along +x at 0.125 m a frame, in NoMaD's layout.
-    fn dataset(dir: &Path) {
+    pub(crate) fn dataset(dir: &Path) {
         for (t, yaw) in [(0, 0.0f64), (1, std::f64::consts::FRAC_PI_2)] {
             let traj = dir.join("sim").join(format!("t{t}"));
             std::fs::create_dir_all(&traj).unwrap();
@@ -287,7 +299,7 @@ mod tests {
         let model = NomadConfig { image_size: 16, ..NomadConfig::default() };
         let data = Dataset::open(&dir, &["train"], &model, SampleConfig::default()).unwrap();
         assert!((data.spacing - 0.125).abs() < 1e-9);
-        assert_eq!(data.len(), 2 * (30 - 1 - model.context));
+        assert_eq!(data.len(), 2 * (30 - 1));
         let batch = data.batch(64, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1)).unwrap();
         assert_eq!(batch.context.dims(), &[64, 12, 16, 16]);
         assert_eq!(batch.goal.dims(), &[64, 3, 16, 16]);

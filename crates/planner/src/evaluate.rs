@@ -1,6 +1,7 @@
 //! Offline evaluation on a dataset: how close the best of K sampled waypoint sequences comes
 //! to the expert's, and how far the predicted temporal distances are from the true ones.
 
+use candle_core::Tensor;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -11,13 +12,12 @@ use crate::{Nomad, PlannerError};
 
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct OfflineMetrics {
-    /// Mean over samples with an action label of the best of K sequences' mean waypoint error (m).
+    /// `waypoints.best_of_k_m`, the headline figure.
     pub waypoint_error_m: f64,
-    /// The same for the mean of the K sequences: how spread the samples are.
-    pub mean_sample_waypoint_error_m: f64,
-    /// The best of K with the goal masked (NoMaD's exploration mode): about `waypoint_error_m`
-    /// when the waypoints ignore the goal, which a route-following planner cannot afford.
-    pub goal_masked_waypoint_error_m: f64,
+    /// Over every sample with an action label.
+    pub waypoints: WaypointErrors,
+    /// Over those where the expert turns: walking straight ahead misses by over [`TURNING_M`].
+    pub turning: WaypointErrors,
     /// Mean |predicted − true| temporal distance (frames) over goals of the same trajectory.
     pub distance_mae: f64,
     /// Mean predicted distance for goals from other trajectories (trained toward the maximum).
@@ -27,6 +27,56 @@ pub struct OfflineMetrics {
     pub distance_prediction_std: f64,
     pub samples: usize,
 }
+
+/// Mean Euclidean waypoint errors over the horizon (m), averaged over samples.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct WaypointErrors {
+    /// The best of K sampled sequences.
+    pub best_of_k_m: f64,
+    /// The mean of the K: how spread the samples are.
+    pub mean_of_k_m: f64,
+    /// The best of K with the goal masked (NoMaD's exploration mode): about `best_of_k_m` when
+    /// the waypoints ignore the goal, which a route-following planner cannot afford.
+    pub goal_masked_best_of_k_m: f64,
+    /// The best of K with every context frame replaced by the current one (a robot that stood
+    /// still, as at an episode's start): how much the waypoints lean on the motion the context
+    /// shows.
+    pub still_context_best_of_k_m: f64,
+    /// Walking straight ahead one frame spacing per waypoint, no network: the bar to clear.
+    pub straight_ahead_m: f64,
+    pub samples: usize,
+}
+
+impl WaypointErrors {
+    /// Adds one sample's figures (in the field order, samples aside).
+    fn add(&mut self, figures: [f64; 5]) {
+        self.best_of_k_m += figures[0];
+        self.mean_of_k_m += figures[1];
+        self.goal_masked_best_of_k_m += figures[2];
+        self.still_context_best_of_k_m += figures[3];
+        self.straight_ahead_m += figures[4];
+        self.samples += 1;
+    }
+
+    /// The sums divided by the sample count (NaN without samples).
+    fn averaged(mut self) -> Self {
+        let n = self.samples as f64;
+        for field in [
+            &mut self.best_of_k_m,
+            &mut self.mean_of_k_m,
+            &mut self.goal_masked_best_of_k_m,
+            &mut self.still_context_best_of_k_m,
+            &mut self.straight_ahead_m,
+        ] {
+            *field = if self.samples > 0 { *field / n } else { f64::NAN };
+        }
+        self
+    }
+}
+
+/// A sample turns when walking straight ahead misses the expert's waypoints by more than this
+/// on average (m).
+pub const TURNING_M: f64 = 0.1;
 
 /// Evaluates `batches` batches of `batch_size` drawn with `seed`, every goal visible, with
 /// `k` sampled sequences per sample.
@@ -39,7 +89,7 @@ pub fn offline(
     seed: u64,
 ) -> Result<OfflineMetrics, PlannerError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let (mut best, mut mean, mut masked_best, mut labelled) = (0.0, 0.0, 0.0, 0usize);
+    let (mut all, mut turning) = (WaypointErrors::default(), WaypointErrors::default());
     let (mut abs_error, mut positives, mut negative_sum, mut negatives) = (0.0, 0usize, 0.0, 0usize);
     let mut predictions = Vec::new();
     for _ in 0..batches {
@@ -47,6 +97,10 @@ pub fn offline(
         let visible = vec![false; batch_size];
         let encoding = model.encode(&batch.context, &batch.goal, &visible)?;
         let masked_encoding = model.encode(&batch.context, &batch.goal, &vec![true; batch_size])?;
+        let frames = model.config.context + 1;
+        let current = batch.context.narrow(1, 3 * (frames - 1), 3)?;
+        let still = Tensor::cat(&vec![&current; frames], 1)?;
+        let still_encoding = model.encode(&still, &batch.goal, &visible)?;
         let predicted = model.distance(&encoding)?.flatten_all()?.to_vec1::<f32>()?;
         let truth = batch.distance.flatten_all()?.to_vec1::<f32>()?;
         predictions.extend(predicted.iter().map(|&p| f64::from(p)));
@@ -61,9 +115,12 @@ pub fn offline(
         }
         let mask = batch.action_mask.to_vec1::<f32>()?;
         let expert = model.waypoints(&batch.actions)?;
+        let horizon = model.config.horizon;
+        let ahead: Vec<f32> = (1..=horizon).flat_map(|k| [k as f32, 0.0]).collect();
+        let ahead = Tensor::from_vec(ahead, (1, horizon, 2), &candle_core::Device::Cpu)?;
         for i in (0..batch_size).filter(|&i| mask[i] > 0.5) {
             // Mean Euclidean error over the horizon of each of K sequences, in metres.
-            let mut errors = |encoding: &candle_core::Tensor| -> Result<Vec<f64>, PlannerError> {
+            let mut errors = |encoding: &Tensor| -> Result<Vec<f64>, PlannerError> {
                 let shape = (k, model.config.horizon, 2);
                 let initial = gaussian(shape, &mut rng)?;
                 let draws = (1..model.scheduler.steps())
@@ -82,22 +139,68 @@ pub fn offline(
             };
             let minimum = |e: &[f64]| e.iter().copied().fold(f64::INFINITY, f64::min);
             let goal_directed = errors(&encoding)?;
-            best += minimum(&goal_directed);
-            mean += goal_directed.iter().sum::<f64>() / k as f64;
-            masked_best += minimum(&errors(&masked_encoding)?);
-            labelled += 1;
+            let off = ahead.sub(&expert.narrow(0, i, 1)?)?.sqr()?.sum(2)?.sqrt()?.mean_all()?;
+            let straight = f64::from(off.to_scalar::<f32>()?) * data.spacing;
+            let figures = [
+                minimum(&goal_directed),
+                goal_directed.iter().sum::<f64>() / k as f64,
+                minimum(&errors(&masked_encoding)?),
+                minimum(&errors(&still_encoding)?),
+                straight,
+            ];
+            all.add(figures);
+            if straight > TURNING_M {
+                turning.add(figures);
+            }
         }
     }
     let ratio = |sum: f64, n: usize| if n > 0 { sum / n as f64 } else { f64::NAN };
     let mean_prediction = ratio(predictions.iter().sum(), predictions.len());
     let spread = ratio(predictions.iter().map(|p| (p - mean_prediction).powi(2)).sum(), predictions.len()).sqrt();
+    let all = all.averaged();
     Ok(OfflineMetrics {
-        waypoint_error_m: ratio(best, labelled),
-        mean_sample_waypoint_error_m: ratio(mean, labelled),
-        goal_masked_waypoint_error_m: ratio(masked_best, labelled),
+        waypoint_error_m: all.best_of_k_m,
+        waypoints: all,
+        turning: turning.averaged(),
         distance_mae: ratio(abs_error, positives),
         negative_distance_mean: ratio(negative_sum, negatives),
         distance_prediction_std: spread,
         samples: batches * batch_size,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::SampleConfig;
+    use crate::nomad::NomadConfig;
+
+    #[test]
+    fn walking_straight_ahead_matches_straight_trajectories() {
+        let dir = std::env::temp_dir().join(format!("quadnav-offline-{}", std::process::id()));
+        crate::data::tests::dataset(&dir);
+        let config = NomadConfig {
+            encoding: 32,
+            feedforward: 64,
+            layers: 1,
+            image_size: 16,
+            efficientnet: crate::efficientnet::EfficientNetConfig { width: 0.25, depth: 0.25, drop_connect: 0.0 },
+            unet_down_dims: vec![16, 32],
+            ..NomadConfig::default()
+        };
+        let vars = candle_nn::VarMap::new();
+        let vb = candle_nn::VarBuilder::from_varmap(&vars, candle_core::DType::F32, &candle_core::Device::Cpu);
+        let model = Nomad::new(config.clone(), vb).unwrap();
+        let data = Dataset::open(&dir, &["train"], &config, SampleConfig::default()).unwrap();
+        let metrics = offline(&model, &data, 1, 16, 2, 3).unwrap();
+        std::fs::remove_dir_all(&dir).ok();
+        let w = &metrics.waypoints;
+        assert!(w.samples > 0 && w.samples <= 16);
+        // Positions repeat past a trajectory's end, so near it the expert stops short.
+        assert!(w.straight_ahead_m < 0.1, "{w:?}");
+        // An untrained planner's samples are noise, far from the expert's metre.
+        assert!(w.best_of_k_m > w.straight_ahead_m && w.mean_of_k_m >= w.best_of_k_m, "{w:?}");
+        assert_eq!(metrics.waypoint_error_m, w.best_of_k_m);
+        assert!(metrics.turning.samples < w.samples);
+    }
 }
