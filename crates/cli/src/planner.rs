@@ -93,8 +93,9 @@ pub enum PlannerCommand {
         distance_weight: f64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// `nomad` (NoMaD's objective) or `goal-distance` (the goal encoder alone on the
-        /// temporal distance: a warm start to pass to a later run's --init)
+        /// `nomad` (NoMaD's objective), `goal-distance` (the goal encoder alone on the temporal
+        /// distance: a warm start to pass to a later run's --init) or `goal-pose` (the distance
+        /// and where the goal was taken, in the robot's frame)
         #[arg(long, default_value = "nomad")]
         objective: quadnav_planner::train::Objective,
         #[arg(long, default_value = "runs/planner")]

@@ -61,6 +61,9 @@ pub struct Batch {
     pub goal: Tensor,
     /// B × 1, frames.
     pub distance: Tensor,
+    /// B × 2: where the goal was taken, in the robot's frame at the current one, in frames of
+    /// travel (zero for negatives, which have no position here).
+    pub goal_position: Tensor,
     /// B × horizon × 2: waypoint deltas normalized to [−1, 1] (NoMaD's action statistics).
     pub actions: Tensor,
     /// B: 1 where the actions are a label for this goal.
@@ -89,6 +92,11 @@ impl Batch {
             distance: Tensor::from_vec(
                 (0..size).map(|i| 20.0 * (i as f32 + 0.5) / size as f32).collect::<Vec<_>>(),
                 (size, 1),
+                cpu,
+            )?,
+            goal_position: Tensor::from_vec(
+                (0..size).flat_map(|i| [20.0 * (i as f32 + 0.5) / size as f32, 0.0]).collect::<Vec<_>>(),
+                (size, 2),
                 cpu,
             )?,
             actions: Tensor::from_vec(actions, (size, model.horizon, 2), cpu)?,
@@ -169,18 +177,23 @@ impl Dataset {
         images::to_tensor(&images::load(&path)?, self.model.image_size)
     }
 
+    /// Frame `j`'s position in the robot's frame at `i`, in frames of travel.
+    fn local(&self, trajectory: &Trajectory, i: usize, j: usize) -> [f64; 2] {
+        let [x0, y0] = trajectory.positions[i];
+        let (sin, cos) = trajectory.yaws[i].sin_cos();
+        let [x, y] = trajectory.positions[j];
+        let (dx, dy) = (x - x0, y - y0);
+        [(cos * dx + sin * dy) / self.spacing, (-sin * dx + cos * dy) / self.spacing]
+    }
+
     /// The `horizon` positions after frame `i` (the last repeated past the end) in the robot's
     /// frame at `i`, in frames of travel, as normalized deltas.
     fn actions(&self, trajectory: &Trajectory, i: usize) -> Vec<f32> {
-        let [x0, y0] = trajectory.positions[i];
-        let (sin, cos) = trajectory.yaws[i].sin_cos();
         let last = trajectory.positions.len() - 1;
         let mut previous = [0.0f64; 2];
         let mut out = Vec::with_capacity(2 * self.model.horizon);
         for k in 1..=self.model.horizon {
-            let [x, y] = trajectory.positions[(i + k).min(last)];
-            let (dx, dy) = (x - x0, y - y0);
-            let local = [(cos * dx + sin * dy) / self.spacing, (-sin * dx + cos * dy) / self.spacing];
+            let local = self.local(trajectory, i, (i + k).min(last));
             for axis in 0..2 {
                 let (lo, hi) = (f64::from(self.model.delta_min[axis]), f64::from(self.model.delta_max[axis]));
                 out.push((2.0 * (local[axis] - previous[axis] - lo) / (hi - lo) - 1.0) as f32);
@@ -233,11 +246,20 @@ impl Dataset {
         let (contexts, goals): (Vec<Tensor>, Vec<Tensor>) = loaded.into_iter().unzip();
         let actions: Vec<f32> =
             draws.iter().flat_map(|d| self.actions(&self.trajectories[d.trajectory], d.frame)).collect();
+        let goal_positions: Vec<f32> = draws
+            .iter()
+            .flat_map(|d| {
+                let local =
+                    if d.negative { [0.0; 2] } else { self.local(&self.trajectories[d.trajectory], d.frame, d.goal.1) };
+                local.map(|v| v as f32)
+            })
+            .collect();
         let cpu = &Device::Cpu;
         Ok(Batch {
             context: Tensor::stack(&contexts, 0)?,
             goal: Tensor::stack(&goals, 0)?,
             distance: Tensor::from_vec(draws.iter().map(|d| d.distance as f32).collect::<Vec<_>>(), (size, 1), cpu)?,
+            goal_position: Tensor::from_vec(goal_positions, (size, 2), cpu)?,
             actions: Tensor::from_vec(actions, (size, self.model.horizon, 2), cpu)?,
             action_mask: Tensor::from_vec(
                 draws.iter().map(|d| f32::from(u8::from(d.action))).collect::<Vec<_>>(),
@@ -314,6 +336,11 @@ pub(crate) mod tests {
             }
         }
         assert!(batch.negative.iter().any(|&n| n) && batch.goal_masked.iter().any(|&m| m));
+        // Walking straight ahead, a goal d frames on is d frames ahead of the robot.
+        for (i, position) in batch.goal_position.to_vec2::<f32>().unwrap().iter().enumerate() {
+            let expected = if batch.negative[i] { [0.0, 0.0] } else { [distance[i], 0.0] };
+            assert!((position[0] - expected[0]).abs() < 1e-4 && position[1].abs() < 1e-4, "sample {i}: {position:?}");
+        }
         // Walking straight ahead one frame at a time, whichever way the trajectory faces: every
         // delta is (1, 0) frames except past the end, where positions repeat (delta 0).
         let forward = [2.0 * (1.0 + 2.5) / 7.5 - 1.0, 0.0];

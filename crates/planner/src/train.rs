@@ -50,6 +50,10 @@ pub enum Objective {
     /// which under NoMaD's objective from scratch learns the distance too slowly for 2 cores
     /// (docs/results/planner.md).
     GoalDistance,
+    /// The same probe also predicting where the goal was taken, in the robot's frame: the
+    /// goal's direction, which NoMaD's waypoints need and the distance alone does not teach
+    /// (docs/results/planner.md).
+    GoalPose,
 }
 
 impl std::str::FromStr for Objective {
@@ -59,15 +63,26 @@ impl std::str::FromStr for Objective {
         match s {
             "nomad" => Ok(Self::Nomad),
             "goal-distance" => Ok(Self::GoalDistance),
-            _ => Err(format!("unknown objective {s:?}: expected nomad or goal-distance")),
+            "goal-pose" => Ok(Self::GoalPose),
+            _ => Err(format!("unknown objective {s:?}: expected nomad, goal-distance or goal-pose")),
         }
     }
 }
 
-/// The goal-distance objective's probe width: features → 128 → 1 learned where NoMaD's narrow
-/// head behind the compression did not (docs/results/planner.md).
+/// The goal probes' width: features → 128 → 1 learned where NoMaD's narrow head behind the
+/// compression did not (docs/results/planner.md).
 const PROBE_WIDTH: usize = 128;
-const PROBE_PREFIX: &str = "goal_distance_probe";
+/// The probes' tensors (NoMaD's weights leave them out): `goal_distance_probe.*` or
+/// `goal_pose_probe.*`.
+const PROBE_SUFFIX: &str = "_probe.";
+
+/// The goal encoder's pretraining head on its features before the last GroupNorm: a hidden
+/// layer, the temporal distance and, for the goal-pose objective, the goal's position.
+struct Probe {
+    hidden: Linear,
+    distance: Linear,
+    position: Option<Linear>,
+}
 
 impl Default for TrainConfig {
     fn default() -> Self {
@@ -110,8 +125,8 @@ pub struct Trainer {
     pub model_config: NomadConfig,
     pub config: TrainConfig,
     pub model: Nomad,
-    /// The goal-distance objective's probe (`goal_distance_probe.*`, absent otherwise).
-    probe: Option<[Linear; 2]>,
+    /// The goal objectives' probe (absent under NoMaD's).
+    probe: Option<Probe>,
     /// The trainable parameters by name, sorted.
     vars: Vec<(String, Var)>,
     ema: Vec<Tensor>,
@@ -140,12 +155,19 @@ impl Trainer {
         let varmap = VarMap::new();
         let vb = VarBuilder::from_backend(Box::new(SeededVarMap::new(&varmap, config.seed)), DType::F32, Device::Cpu);
         let model = c(Nomad::new(model_config.clone(), vb.clone()))?;
+        let features = model_config.efficientnet.features();
         let probe = match config.objective {
             Objective::Nomad => None,
             Objective::GoalDistance => {
-                let vb = vb.pp(PROBE_PREFIX);
-                let features = model_config.efficientnet.features();
-                Some([c(linear(features, PROBE_WIDTH, vb.pp("0")))?, c(distance_output(PROBE_WIDTH, vb.pp("1")))?])
+                let vb = vb.pp("goal_distance_probe");
+                let hidden = c(linear(features, PROBE_WIDTH, vb.pp("0")))?;
+                Some(Probe { hidden, distance: c(distance_output(PROBE_WIDTH, vb.pp("1")))?, position: None })
+            }
+            Objective::GoalPose => {
+                let vb = vb.pp("goal_pose_probe");
+                let hidden = c(linear(features, PROBE_WIDTH, vb.pp("0")))?;
+                let distance = c(distance_output(PROBE_WIDTH, vb.pp("1")))?;
+                Some(Probe { hidden, distance, position: Some(c(linear(PROBE_WIDTH, 2, vb.pp("2")))?) })
             }
         };
         let vars = named_vars(&varmap);
@@ -153,8 +175,8 @@ impl Trainer {
             let bad = |e: String| PlannerError::Weights(format!("{}: {e}", path.display()));
             let mut loaded = read_weights(path)?;
             for (name, var) in &vars {
-                // A goal-distance run may start from weights without a probe: it starts fresh.
-                if name.starts_with(PROBE_PREFIX) && !loaded.contains_key(name) {
+                // A pretraining run may start from weights without its probe: it starts fresh.
+                if name.contains(PROBE_SUFFIX) && !loaded.contains_key(name) {
                     continue;
                 }
                 let tensor = loaded.remove(name).ok_or_else(|| bad(format!("no tensor {name}")))?;
@@ -174,15 +196,24 @@ impl Trainer {
 
     /// NoMaD's objective on one batch: (1 − α) × the noise-prediction MSE over samples with an
     /// action label + α × the distance MSE over samples whose goal is visible.
-    /// Under the goal-distance objective, the distance MSE over every sample.
+    /// Under the goal objectives, the distance MSE over every sample, plus (goal-pose) the
+    /// position's over the goals of the same trajectory; `loss − distance` is the position's.
     pub fn losses(&self, batch: &Batch, train: bool, rng: &mut impl Rng) -> Result<(Tensor, Losses), PlannerError> {
-        if let Some([hidden, output]) = &self.probe {
+        if let Some(probe) = &self.probe {
             let current = c(batch.context.narrow(1, 3 * self.model_config.context, 3))?;
             let features = c(self.model.pretraining_goal_features(&current, &batch.goal, train))?;
-            let predicted = c(output.forward(&c(hidden.forward(&features)?.relu())?))?;
-            let loss = c(c(predicted.sub(&batch.distance))?.sqr()?.mean_all())?;
-            let distance = f64::from(c(loss.to_scalar::<f32>())?);
-            return Ok((loss, Losses { loss: distance, diffusion: 0.0, distance }));
+            let hidden = c(probe.hidden.forward(&features)?.relu())?;
+            let distance_loss = c(c(probe.distance.forward(&hidden)?.sub(&batch.distance))?.sqr()?.mean_all())?;
+            let distance = f64::from(c(distance_loss.to_scalar::<f32>())?);
+            let Some(position) = &probe.position else {
+                return Ok((distance_loss, Losses { loss: distance, diffusion: 0.0, distance }));
+            };
+            let same: Vec<f32> = batch.negative.iter().map(|&n| if n { 0.0 } else { 1.0 }).collect();
+            let same = c(Tensor::from_vec(same, batch.negative.len(), &Device::Cpu))?;
+            let error = c(c(position.forward(&hidden)?.sub(&batch.goal_position))?.sqr()?.mean(1))?;
+            let loss = c(distance_loss + masked_mean(&error, &same)?)?;
+            let total = f64::from(c(loss.to_scalar::<f32>())?);
+            return Ok((loss, Losses { loss: total, diffusion: 0.0, distance }));
         }
         let model = &self.model;
         let b = batch.goal_masked.len();
@@ -541,43 +572,45 @@ mod tests {
         assert_eq!(export.meta(CONFIG_KEY).unwrap(), serde_json::to_string(&trainer.model_config).unwrap());
     }
 
-    /// The goal-distance objective fits the distances of a fixed batch and changes nothing but
-    /// the goal encoder (up to its last GroupNorm) and its probe; its export starts a NoMaD run.
+    /// The goal objectives fit the distances (and positions) of a fixed batch and change
+    /// nothing but the goal encoder (up to its last GroupNorm) and their probe; their export
+    /// starts a NoMaD run.
     #[test]
-    fn goal_distance_pretraining_trains_the_goal_encoder_alone() {
+    fn goal_pretraining_trains_the_goal_encoder_alone() {
+        for objective in [Objective::GoalDistance, Objective::GoalPose] {
+            pretrain_goal_encoder(objective);
+        }
+    }
+
+    fn pretrain_goal_encoder(objective: Objective) {
         let config = NomadConfig {
             dropout: 0.0,
             efficientnet: EfficientNetConfig { drop_connect: 0.0, ..tiny().efficientnet },
             ..tiny()
         };
-        let train = TrainConfig {
-            learning_rate: 1e-3,
-            warmup_steps: 5,
-            objective: Objective::GoalDistance,
-            ..Default::default()
-        };
+        let train = TrainConfig { learning_rate: 1e-3, warmup_steps: 5, objective, ..Default::default() };
         let mut trainer = Trainer::new(config.clone(), train, None).unwrap();
         let before: Vec<Vec<f32>> =
             trainer.vars.iter().map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()).collect();
         let data = Batch::random(&config, 8, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
-        let losses: Vec<f64> = (0..40).map(|_| trainer.step(&data).unwrap().distance).collect();
-        assert!(losses[35..].iter().sum::<f64>() < 0.2 * losses[..5].iter().sum::<f64>(), "{losses:?}");
+        let losses: Vec<f64> = (0..40).map(|_| trainer.step(&data).unwrap().loss).collect();
+        assert!(losses[35..].iter().sum::<f64>() < 0.2 * losses[..5].iter().sum::<f64>(), "{objective:?}: {losses:?}");
         for ((name, var), before) in trainer.vars.iter().zip(&before) {
             let after: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
             let goal_encoder = name.starts_with("vision_encoder.goal_encoder")
                 && !name.starts_with("vision_encoder.goal_encoder._bn1.");
-            let trained = goal_encoder || name.starts_with(PROBE_PREFIX);
+            let trained = goal_encoder || name.contains(PROBE_SUFFIX);
             // Weight decay alone moves a parameter by lr × 0.01 × itself: far below an update.
             let moved = after.iter().zip(before).any(|(a, b)| (a - b).abs() > 1e-4);
-            assert_eq!(moved, trained, "{name}");
+            assert_eq!(moved, trained, "{objective:?}: {name}");
         }
-        let dir = std::env::temp_dir().join(format!("quadnav-pretrain-{}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!("quadnav-pretrain-{objective:?}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let weights = dir.join("pretrained.safetensors");
         let export = trainer.export(BTreeMap::new()).unwrap();
         export.save_atomic(&weights).unwrap();
         let nomad = Trainer::new(config, TrainConfig::default(), Some(&weights)).unwrap();
-        assert!(nomad.probe.is_none() && nomad.vars.iter().all(|(name, _)| !name.starts_with(PROBE_PREFIX)));
+        assert!(nomad.probe.is_none() && nomad.vars.iter().all(|(name, _)| !name.contains(PROBE_SUFFIX)));
         for (name, var) in &nomad.vars {
             let values: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
             assert_eq!(values.as_slice(), export.f32(name).unwrap(), "{name}");
