@@ -127,11 +127,12 @@ impl Wander {
 
 /// Points along a poorly steered walk that keeps coming back to `route`: each step of
 /// `spacing` m heads for the route point [`LOOKAHEAD`] points past the nearest one, plus a
-/// wandering error of `drift` radians (about `drift` × 0.5 m of lateral offset at its largest),
-/// so the walk leaves the route and recovers. Steps the error would take onto an occupied cell
-/// of `obstacles` go straight for the lookahead point instead (or, blocked too, back to the route). The headings are the direction
-/// of travel plus `heading_noise`, as in [`route`]. This gives the planner's data actions that
-/// depend on where the robot is, which the route alone never shows (every frame on it).
+/// wandering error of `drift` radians, so the walk leaves the route and recovers (at 0.5 rad:
+/// 0.14 m off on average, up to about 0.5 m). Where the error would step onto an occupied cell
+/// of `obstacles` the step goes straight for the lookahead point instead (or, blocked too,
+/// back onto the route). The headings are the direction of travel plus `heading_noise`, as in
+/// [`route`]. This gives the planner's data actions that depend on where the robot is, which
+/// the route alone never shows (every frame on it).
 pub fn drifting_walk(
     obstacles: &OccupancyGrid,
     route: &[[f64; 2]],
