@@ -1,5 +1,7 @@
 //! Offline evaluation on a dataset: how close the best of K sampled waypoint sequences comes
-//! to the expert's, and how far the predicted temporal distances are from the true ones.
+//! to the expert's, beside walking straight ahead, the goal masked and a still context (so a
+//! planner that ignores its goal shows), and how far the predicted temporal distances are from
+//! the true ones.
 
 use candle_core::Tensor;
 use rand::SeedableRng;
