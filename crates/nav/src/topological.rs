@@ -204,4 +204,27 @@ mod tests {
         let exact = TopologicalGraph::from_traversal(&frames[..9], &positions[..9], 4);
         assert_eq!(exact.images.len(), 3);
     }
+
+    #[test]
+    fn true_position_localization_searches_near_the_last_node_and_plans_for_the_next() {
+        use rand::SeedableRng;
+        let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../planner/tests/fixtures/nomad_weights_f16.safetensors");
+        let model = Nomad::load(&weights).unwrap();
+        let frames: Vec<RgbImage> = (0..10).map(|i| RgbImage::from_pixel(8, 8, image::Rgb([i * 20, 0, 0]))).collect();
+        let positions: Vec<[f64; 2]> = (0..10).map(|i| [i as f64, 0.0]).collect();
+        let graph = TopologicalGraph::from_traversal(&frames, &positions, 1);
+        let mut navigator = TopologicalNavigator::new(&model, &graph, Localization::TruePosition);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        navigator.push(&frames[0]).unwrap();
+        assert!(navigator.decide(2, &mut rng).is_err(), "no position reported");
+        navigator.report_position([2.9, 0.3]);
+        let decision = navigator.decide(2, &mut rng).unwrap();
+        assert_eq!((decision.closest, decision.subgoal, decision.at_goal), (3, 4, false));
+        // The goal is further than the search radius from node 3: the nearest node within it.
+        navigator.report_position([9.1, 0.0]);
+        assert_eq!(navigator.decide(2, &mut rng).unwrap().closest, 3 + SEARCH_RADIUS);
+        let decision = navigator.decide(2, &mut rng).unwrap();
+        assert_eq!((decision.closest, decision.subgoal, decision.at_goal), (9, 9, true));
+    }
 }
