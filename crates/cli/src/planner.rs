@@ -91,6 +91,10 @@ pub enum PlannerCommand {
         /// α, the distance loss's weight (NoMaD's 1e-4)
         #[arg(long, default_value_t = 1e-4)]
         distance_weight: f64,
+        /// β, the weight of an auxiliary loss on where the goal was taken, predicted from the
+        /// context encoding (0: NoMaD's objective)
+        #[arg(long, default_value_t = 0.0)]
+        goal_pose_weight: f64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// `nomad` (NoMaD's objective), `goal-distance` (the goal encoder alone on the temporal
@@ -193,6 +197,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             dropout,
             drop_connect,
             distance_weight,
+            goal_pose_weight,
             seed,
             objective,
             out,
@@ -208,6 +213,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 learning_rate: lr,
                 warmup_steps,
                 distance_weight,
+                goal_pose_weight,
                 seed,
                 objective,
                 ..Default::default()

@@ -29,6 +29,12 @@ pub struct TrainConfig {
     pub steps: usize,
     /// α: the distance loss's weight (NoMaD's 1e-4).
     pub distance_weight: f64,
+    /// β: under NoMaD's objective, the weight of an auxiliary loss on where the goal was taken
+    /// (the batches' `goal_position`), predicted from the context encoding by a training-only
+    /// probe (`encoding_pose_probe.*`): the goal's direction where the diffusion policy reads
+    /// it (docs/results/planner.md, fifth session). 0, the default, is NoMaD's objective.
+    #[serde(default)]
+    pub goal_pose_weight: f64,
     /// diffusers' `EMAModel` power: decay = 1 − (1 + step)^−power, at most `ema_max_decay`.
     pub ema_power: f64,
     pub ema_max_decay: f64,
@@ -72,8 +78,8 @@ impl std::str::FromStr for Objective {
 /// The goal probes' width: features → 128 → 1 learned where NoMaD's narrow head behind the
 /// compression did not (docs/results/planner.md).
 const PROBE_WIDTH: usize = 128;
-/// The probes' tensors (NoMaD's weights leave them out): `goal_distance_probe.*` or
-/// `goal_pose_probe.*`.
+/// The probes' tensors (NoMaD's weights leave them out): `goal_distance_probe.*`,
+/// `goal_pose_probe.*` or `encoding_pose_probe.*`.
 const PROBE_SUFFIX: &str = "_probe.";
 
 /// The goal encoder's pretraining head on its features before the last GroupNorm: a hidden
@@ -93,6 +99,7 @@ impl Default for TrainConfig {
             warmup_steps: 200,
             steps: 10_000,
             distance_weight: 1e-4,
+            goal_pose_weight: 0.0,
             ema_power: 0.75,
             ema_max_decay: 0.9999,
             seed: 0,
@@ -127,6 +134,8 @@ pub struct Trainer {
     pub model: Nomad,
     /// The goal objectives' probe (absent under NoMaD's).
     probe: Option<Probe>,
+    /// The goal-pose auxiliary probe on the context encoding (with `goal_pose_weight` > 0).
+    encoding_probe: Option<[Linear; 2]>,
     /// The trainable parameters by name, sorted.
     vars: Vec<(String, Var)>,
     ema: Vec<Tensor>,
@@ -170,6 +179,13 @@ impl Trainer {
                 Some(Probe { hidden, distance, position: Some(c(linear(PROBE_WIDTH, 2, vb.pp("2")))?) })
             }
         };
+        let encoding_probe = if config.objective == Objective::Nomad && config.goal_pose_weight > 0.0 {
+            let vb = vb.pp("encoding_pose_probe");
+            let hidden = c(linear(model_config.encoding, PROBE_WIDTH, vb.pp("0")))?;
+            Some([hidden, c(linear(PROBE_WIDTH, 2, vb.pp("1")))?])
+        } else {
+            None
+        };
         let vars = named_vars(&varmap);
         if let Some(path) = init {
             let bad = |e: String| PlannerError::Weights(format!("{}: {e}", path.display()));
@@ -187,7 +203,7 @@ impl Trainer {
             }
         }
         let ema = vars.iter().map(|(_, v)| c(v.as_tensor().copy()).map(|t| t.detach())).collect::<Result<_, _>>()?;
-        Ok(Self { model_config, config, model, probe, vars, ema, adam: Adam::default(), step: 0 })
+        Ok(Self { model_config, config, model, probe, encoding_probe, vars, ema, adam: Adam::default(), step: 0 })
     }
 
     pub fn parameters(&self) -> usize {
@@ -195,7 +211,8 @@ impl Trainer {
     }
 
     /// NoMaD's objective on one batch: (1 − α) × the noise-prediction MSE over samples with an
-    /// action label + α × the distance MSE over samples whose goal is visible.
+    /// action label + α × the distance MSE over samples whose goal is visible (+ β × the
+    /// goal position's, with `goal_pose_weight` β > 0; only `loss` includes it).
     /// Under the goal objectives, the distance MSE over every sample, plus (goal-pose) the
     /// position's over the goals of the same trajectory; `loss − distance` is the position's.
     pub fn losses(&self, batch: &Batch, train: bool, rng: &mut impl Rng) -> Result<(Tensor, Losses), PlannerError> {
@@ -243,7 +260,16 @@ impl Trainer {
         let diffusion_loss = masked_mean(&per_sample, &batch.action_mask)?;
 
         let alpha = self.config.distance_weight;
-        let loss = c((&diffusion_loss * (1.0 - alpha))? + (&distance_loss * alpha)?)?;
+        let mut loss = c((&diffusion_loss * (1.0 - alpha))? + (&distance_loss * alpha)?)?;
+        if let Some([hidden, output]) = &self.encoding_probe {
+            // Goals visible and of the same trajectory: the others have no position to predict.
+            let known: Vec<f32> =
+                batch.goal_masked.iter().zip(&batch.negative).map(|(&m, &n)| if m || n { 0.0 } else { 1.0 }).collect();
+            let known = c(Tensor::from_vec(known, b, &Device::Cpu))?;
+            let predicted = c(output.forward(&c(hidden.forward(&encoding)?.relu())?))?;
+            let error = c(c(predicted.sub(&batch.goal_position))?.sqr()?.mean(1))?;
+            loss = c(loss + (masked_mean(&error, &known)? * self.config.goal_pose_weight)?)?;
+        }
         let scalar = |t: &Tensor| -> Result<f64, PlannerError> { Ok(f64::from(c(t.to_scalar::<f32>())?)) };
         let losses =
             Losses { loss: scalar(&loss)?, diffusion: scalar(&diffusion_loss)?, distance: scalar(&distance_loss)? };
@@ -580,6 +606,34 @@ mod tests {
         for objective in [Objective::GoalDistance, Objective::GoalPose] {
             pretrain_goal_encoder(objective);
         }
+    }
+
+    /// The goal-pose auxiliary loss adds only to `loss`, exists only when weighted, and its
+    /// probe fits a fixed batch's goal positions.
+    #[test]
+    fn the_goal_pose_auxiliary_loss_trains_its_probe_only_when_weighted() {
+        let config = NomadConfig {
+            dropout: 0.0,
+            efficientnet: EfficientNetConfig { drop_connect: 0.0, ..tiny().efficientnet },
+            ..tiny()
+        };
+        let data = Batch::random(&config, 8, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
+        let plain = Trainer::new(config.clone(), TrainConfig::default(), None).unwrap();
+        assert!(plain.encoding_probe.is_none() && plain.vars.iter().all(|(n, _)| !n.contains(PROBE_SUFFIX)));
+        let train = TrainConfig { goal_pose_weight: 1.0, learning_rate: 1e-3, warmup_steps: 5, ..Default::default() };
+        let mut trainer = Trainer::new(config, train, None).unwrap();
+        let (_, with) = trainer.losses(&data, false, &mut step_rng(0, 0, 1)).unwrap();
+        let (_, without) = plain.losses(&data, false, &mut step_rng(0, 0, 1)).unwrap();
+        assert_eq!((with.diffusion, with.distance), (without.diffusion, without.distance));
+        let alpha = trainer.config.distance_weight;
+        let auxiliary = |l: &Losses| l.loss - (1.0 - alpha) * l.diffusion - alpha * l.distance;
+        let first = auxiliary(&with);
+        assert!(first > 10.0, "positions of 1–19 frames from an untrained probe: {first}");
+        for _ in 0..60 {
+            trainer.step(&data).unwrap();
+        }
+        let (_, after) = trainer.losses(&data, false, &mut step_rng(0, 0, 1)).unwrap();
+        assert!(auxiliary(&after) < 0.2 * first, "{first} → {}", auxiliary(&after));
     }
 
     fn pretrain_goal_encoder(objective: Objective) {
