@@ -150,17 +150,14 @@ impl<'a> TopologicalNavigator<'a> {
         let plan_error = |e: quadnav_planner::PlannerError| NavError::Invalid(e.to_string());
         let (nearest, subgoal, distance, plan) = match self.localization {
             Localization::ImageSimilarity | Localization::TruePosition => {
-                let misfit: Vec<f32> = match (self.localization, self.position) {
-                    (Localization::TruePosition, Some(p)) => (start..=end)
-                        .map(|n| {
-                            let q = self.graph.positions[n];
-                            (q[0] - p[0]).hypot(q[1] - p[1]) as f32
-                        })
-                        .collect(),
-                    (Localization::TruePosition, None) => {
-                        return Err(NavError::Invalid("true-position localization without a position".into()));
-                    }
-                    _ => (start..=end).map(|n| difference(&self.latest, &self.thumbnails[n])).collect(),
+                let misfit: Vec<f32> = if self.localization == Localization::TruePosition {
+                    let p = self
+                        .position
+                        .ok_or_else(|| NavError::Invalid("true-position localization without a position".into()))?;
+                    let away = |q: [f64; 2]| (q[0] - p[0]).hypot(q[1] - p[1]) as f32;
+                    (start..=end).map(|n| away(self.graph.positions[n])).collect()
+                } else {
+                    (start..=end).map(|n| difference(&self.latest, &self.thumbnails[n])).collect()
                 };
                 let nearest = start + argmin(&misfit);
                 let subgoal = (nearest + 1).min(goal);

@@ -94,6 +94,10 @@ pub fn offline(
     let (mut all, mut turning) = (WaypointErrors::default(), WaypointErrors::default());
     let (mut abs_error, mut positives, mut negative_sum, mut negatives) = (0.0, 0usize, 0.0, 0usize);
     let mut predictions = Vec::new();
+    // Walking straight ahead: waypoint k at (k, 0) frames.
+    let horizon = model.config.horizon;
+    let ahead: Vec<f32> = (1..=horizon).flat_map(|k| [k as f32, 0.0]).collect();
+    let ahead = Tensor::from_vec(ahead, (1, horizon, 2), &candle_core::Device::Cpu)?;
     for _ in 0..batches {
         let batch = data.batch(batch_size, &mut rng)?;
         let visible = vec![false; batch_size];
@@ -117,9 +121,6 @@ pub fn offline(
         }
         let mask = batch.action_mask.to_vec1::<f32>()?;
         let expert = model.waypoints(&batch.actions)?;
-        let horizon = model.config.horizon;
-        let ahead: Vec<f32> = (1..=horizon).flat_map(|k| [k as f32, 0.0]).collect();
-        let ahead = Tensor::from_vec(ahead, (1, horizon, 2), &candle_core::Device::Cpu)?;
         for i in (0..batch_size).filter(|&i| mask[i] > 0.5) {
             // Mean Euclidean error over the horizon of each of K sequences, in metres.
             let mut errors = |encoding: &Tensor| -> Result<Vec<f64>, PlannerError> {

@@ -225,10 +225,8 @@ impl Trainer {
             let Some(position) = &probe.position else {
                 return Ok((distance_loss, Losses { loss: distance, diffusion: 0.0, distance }));
             };
-            let same: Vec<f32> = batch.negative.iter().map(|&n| if n { 0.0 } else { 1.0 }).collect();
-            let same = c(Tensor::from_vec(same, batch.negative.len(), &Device::Cpu))?;
-            let error = c(c(position.forward(&hidden)?.sub(&batch.goal_position))?.sqr()?.mean(1))?;
-            let loss = c(distance_loss + masked_mean(&error, &same)?)?;
+            // The probe reads the goal whether or not NoMaD's transformer would mask it.
+            let loss = c(distance_loss + goal_position_loss(&position.forward(&hidden)?, batch, false)?)?;
             let total = f64::from(c(loss.to_scalar::<f32>())?);
             return Ok((loss, Losses { loss: total, diffusion: 0.0, distance }));
         }
@@ -262,13 +260,8 @@ impl Trainer {
         let alpha = self.config.distance_weight;
         let mut loss = c((&diffusion_loss * (1.0 - alpha))? + (&distance_loss * alpha)?)?;
         if let Some([hidden, output]) = &self.encoding_probe {
-            // Goals visible and of the same trajectory: the others have no position to predict.
-            let known: Vec<f32> =
-                batch.goal_masked.iter().zip(&batch.negative).map(|(&m, &n)| if m || n { 0.0 } else { 1.0 }).collect();
-            let known = c(Tensor::from_vec(known, b, &Device::Cpu))?;
             let predicted = c(output.forward(&c(hidden.forward(&encoding)?.relu())?))?;
-            let error = c(c(predicted.sub(&batch.goal_position))?.sqr()?.mean(1))?;
-            loss = c(loss + (masked_mean(&error, &known)? * self.config.goal_pose_weight)?)?;
+            loss = c(loss + (goal_position_loss(&predicted, batch, true)? * self.config.goal_pose_weight)?)?;
         }
         let scalar = |t: &Tensor| -> Result<f64, PlannerError> { Ok(f64::from(c(t.to_scalar::<f32>())?)) };
         let losses =
@@ -381,6 +374,21 @@ fn masked_mean(values: &Tensor, mask: &Tensor) -> Result<Tensor, PlannerError> {
     let total = c(values.mul(mask)?.sum_all())?;
     let count = c(mask.sum_all()?.affine(1.0, 1e-2 * b))?;
     c(total.div(&count))
+}
+
+/// The mean squared coordinate error of `predicted` (B × 2) against the goals' positions, over
+/// goals of the same trajectory (negatives have no position) and, with `visible_only`, whose
+/// goal the model saw.
+fn goal_position_loss(predicted: &Tensor, batch: &Batch, visible_only: bool) -> Result<Tensor, PlannerError> {
+    let known: Vec<f32> = batch
+        .negative
+        .iter()
+        .zip(&batch.goal_masked)
+        .map(|(&negative, &masked)| f32::from(u8::from(!(negative || visible_only && masked))))
+        .collect();
+    let known = c(Tensor::from_vec(known, batch.negative.len(), &Device::Cpu))?;
+    let error = c(c(predicted.sub(&batch.goal_position))?.sqr()?.mean(1))?;
+    masked_mean(&error, &known)
 }
 
 /// A training run's folder and its schedule.
