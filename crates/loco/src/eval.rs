@@ -133,6 +133,26 @@ pub fn evaluate_all(
         .collect()
 }
 
+/// How many episodes each environment still contributes. Each runs a fixed share: taking the
+/// first episodes to finish instead over-counts falls, which end sooner than successes (on the
+/// stairs that cost the Go2 preset 10 points of success rate).
+struct Quota {
+    left: Vec<usize>,
+}
+
+impl Quota {
+    fn new(episodes: usize, envs: usize) -> Self {
+        Self { left: (0..envs).map(|e| episodes / envs + usize::from(e < episodes % envs)).collect() }
+    }
+
+    /// Whether an episode that environment `env` finished counts.
+    fn take(&mut self, env: usize) -> bool {
+        let counts = self.left[env] > 0;
+        self.left[env] -= usize::from(counts);
+        counts
+    }
+}
+
 pub fn evaluate(
     policy_path: &Path,
     robot: &str,
@@ -145,6 +165,7 @@ pub fn evaluate(
     let envs = episodes.clamp(1, 64);
     let mut env = VecEnv::new(eval_config(&base, robot, terrain, seed, envs))?;
     let policy = Policy::load(policy_path, Some(&layout(&env)))?;
+    let mut quota = Quota::new(episodes, envs);
     let mut done = Vec::new();
     let mut diverged = 0;
     while done.len() < episodes {
@@ -153,7 +174,7 @@ pub fn evaluate(
         for info in &env.finished {
             if info.ending == Ending::Diverged {
                 diverged += 1;
-            } else if done.len() < episodes {
+            } else if quota.take(info.env) {
                 done.push(info.clone());
             }
         }
@@ -170,4 +191,19 @@ pub fn evaluate(
         diverged,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Quota;
+
+    #[test]
+    fn an_environment_that_finishes_early_contributes_only_its_share() {
+        let mut quota = Quota::new(10, 4);
+        // Environment 3 ends episode after episode (a body that falls at once).
+        let fast: usize = (0..10).map(|_| usize::from(quota.take(3))).sum();
+        assert_eq!(fast, 2);
+        let others: usize = (0..3).map(|e| (0..10).filter(|_| quota.take(e)).count()).sum();
+        assert_eq!(fast + others, 10);
+    }
 }
