@@ -2,7 +2,8 @@
 //! `DIR/<dataset>/<trajectory>/{0,1,…}.jpg` with `traj_data.pkl` (positions and yaws, what the
 //! authors' loaders read) and `traj_data.json` (the same, for us), and
 //! `DIR/data_splits/<dataset>/{train,test}/traj_names.txt`. Collection is resumable (a
-//! trajectory whose `traj_data.pkl` exists is kept) and runs on all cores.
+//! trajectory whose `traj_data.pkl` exists is kept) and runs on all cores; `DIR/collect.json`
+//! records the settings, and a resumed collection must use the same ones.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -14,12 +15,12 @@ use quadnav_world::sensors::Fisheye;
 use quadnav_world::{Building, BuildingConfig, OccupancyGrid, Scene};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::NavError;
 use crate::expert::{drifting_walk, random_route};
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CollectConfig {
     /// Buildings `seed`, `seed + 1`, … (keep them apart from the evaluation buildings' seeds).
     pub buildings: usize,
@@ -138,6 +139,7 @@ fn collect_one(config: &CollectConfig, site: &Site, index: usize, dir: &Path) ->
 
 pub fn collect(config: &CollectConfig, out: &Path, progress: bool) -> Result<CollectSummary, NavError> {
     let started = std::time::Instant::now();
+    keep_settings(config, out)?;
     let root = out.join(&config.dataset);
     let jobs: Vec<(u64, usize)> = (0..config.buildings)
         .flat_map(|b| (0..config.trajectories_per_building).map(move |t| (config.seed + b as u64, t)))
@@ -198,6 +200,34 @@ pub fn collect(config: &CollectConfig, out: &Path, progress: bool) -> Result<Col
         frames: frames.into_inner(),
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// The settings file of a data folder.
+pub const SETTINGS: &str = "collect.json";
+
+/// Records `config` in `out`, or checks it against the one recorded there: resuming with other
+/// settings would mix two kinds of walks in one folder. Only the counts may grow.
+fn keep_settings(config: &CollectConfig, out: &Path) -> Result<(), NavError> {
+    let path = out.join(SETTINGS);
+    let io = |e: std::io::Error| NavError::Io(format!("{}: {e}", path.display()));
+    if let Ok(text) = std::fs::read_to_string(&path) {
+        let recorded: CollectConfig = serde_json::from_str(&text)
+            .map_err(|e| NavError::Invalid(format!("{}: not collection settings: {e}", path.display())))?;
+        let counts_as_now = CollectConfig {
+            buildings: config.buildings,
+            trajectories_per_building: config.trajectories_per_building,
+            ..recorded.clone()
+        };
+        if &counts_as_now != config {
+            return Err(NavError::Invalid(format!(
+                "{} was collected with other settings ({text}); collect into another folder or with the same ones",
+                out.display()
+            )));
+        }
+    }
+    std::fs::create_dir_all(out).map_err(io)?;
+    let text = serde_json::to_string_pretty(config).expect("settings serialize");
+    std::fs::write(&path, text).map_err(io)
 }
 
 /// Train/test split by trajectory (every k-th to test), as NoMaD's `data_splits` folders.

@@ -104,6 +104,11 @@ fn collection_writes_nomad_layout_and_resumes() {
     assert_eq!((train.trim(), test.trim()), ("b00500_t000", "b00500_t001"));
     let again = collect(&config, &out, false).unwrap();
     assert_eq!(again.new_trajectories, 0, "complete trajectories are kept");
+    let other = CollectConfig { drift: 0.0, ..config.clone() };
+    let refused = collect(&other, &out, false).unwrap_err().to_string();
+    assert!(refused.contains("other settings"), "{refused}");
+    let more = CollectConfig { trajectories_per_building: 3, ..config };
+    assert_eq!(collect(&more, &out, false).unwrap().new_trajectories, 1, "a collection may grow");
     std::fs::remove_dir_all(&out).ok();
 }
 
