@@ -300,13 +300,14 @@ pub fn run(command: PlannerCommand) -> Result<()> {
         }
         PlannerCommand::Convert { input, output, f16 } => {
             Nomad::load(&input)?;
-            let dtype = if f16 { candle_core::DType::F16 } else { candle_core::DType::F32 };
-            let tensors = read_weights(&input)?
-                .into_iter()
-                .map(|(k, t)| Ok((k, t.to_dtype(dtype)?)))
-                .collect::<Result<std::collections::HashMap<_, _>>>()?;
-            candle_core::safetensors::save(&tensors, &output)
-                .with_context(|| format!("writing {}", output.display()))?;
+            let tensors = read_weights(&input)?;
+            quadnav_planner::nomad::write_weights(
+                &output,
+                &tensors,
+                f16,
+                quadnav_planner::nomad::weights_metadata(&input)?,
+            )?;
+            Nomad::load(&output)?;
             println!("wrote {} tensors to {}", tensors.len(), output.display());
             Ok(())
         }

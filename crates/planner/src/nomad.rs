@@ -143,6 +143,49 @@ pub fn read_weights(path: &Path) -> std::result::Result<HashMap<String, Tensor>,
     tensors.into_iter().map(|(name, t)| Ok((name, t.to_dtype(DType::F32).map_err(bad)?))).collect()
 }
 
+/// A safetensors file's metadata (empty for PyTorch files and files without any).
+pub fn weights_metadata(path: &Path) -> std::result::Result<HashMap<String, String>, PlannerError> {
+    if path.extension().and_then(|e| e.to_str()) != Some("safetensors") || !path.exists() {
+        return Ok(HashMap::new());
+    }
+    let bytes = std::fs::read(path).map_err(|e| PlannerError::Weights(format!("{}: {e}", path.display())))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| PlannerError::Weights(format!("{}: {e}", path.display())))?;
+    Ok(header.metadata().clone().unwrap_or_default())
+}
+
+/// Writes `tensors` as f32 or (`half`) f16 with `metadata`, which keeps a narrower
+/// configuration loadable and the training provenance with the weights.
+pub fn write_weights(
+    path: &Path,
+    tensors: &HashMap<String, Tensor>,
+    half: bool,
+    metadata: HashMap<String, String>,
+) -> std::result::Result<(), PlannerError> {
+    let bad = |e| weights_error(path, e);
+    let mut encoded = Vec::with_capacity(tensors.len());
+    for (name, t) in tensors {
+        let flat = t.flatten_all().map_err(bad)?;
+        let (dtype, bytes): (safetensors::Dtype, Vec<u8>) = if half {
+            let values = flat.to_dtype(DType::F16).and_then(|t| t.to_vec1::<half::f16>()).map_err(bad)?;
+            (safetensors::Dtype::F16, values.iter().flat_map(|v| v.to_le_bytes()).collect())
+        } else {
+            let values = flat.to_dtype(DType::F32).and_then(|t| t.to_vec1::<f32>()).map_err(bad)?;
+            (safetensors::Dtype::F32, values.iter().flat_map(|v| v.to_le_bytes()).collect())
+        };
+        encoded.push((name.clone(), dtype, t.dims().to_vec(), bytes));
+    }
+    let views = encoded
+        .iter()
+        .map(|(name, dtype, shape, bytes)| {
+            safetensors::tensor::TensorView::new(*dtype, shape.clone(), bytes).map(|v| (name.clone(), v))
+        })
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(|e| PlannerError::Weights(format!("{}: {e}", path.display())))?;
+    safetensors::serialize_to_file(views, Some(metadata), path)
+        .map_err(|e| PlannerError::Weights(format!("{}: {e}", path.display())))
+}
+
 /// The configuration in a safetensors file's metadata; the authors' for PyTorch files and
 /// files without one.
 pub fn weights_config(path: &Path) -> std::result::Result<NomadConfig, PlannerError> {
@@ -347,6 +390,28 @@ impl Nomad {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn half_precision_weights_keep_their_metadata_and_values() {
+        use candle_core::{Device, Tensor};
+        let path = std::env::temp_dir().join(format!("quadnav-weights-{}.safetensors", std::process::id()));
+        let values = [0.1f32, -2.5, 1e-3, 300.0, 0.0, 7.25];
+        let tensors = std::collections::HashMap::from([(
+            "layer.weight".to_string(),
+            Tensor::from_slice(&values, (2, 3), &Device::Cpu).unwrap(),
+        )]);
+        let metadata = std::collections::HashMap::from([(super::CONFIG_KEY.to_string(), "{}".to_string())]);
+        super::write_weights(&path, &tensors, true, metadata.clone()).unwrap();
+        assert_eq!(super::weights_metadata(&path).unwrap(), metadata);
+        let bytes = std::fs::read(&path).unwrap();
+        let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        assert_eq!(file.tensor("layer.weight").unwrap().dtype(), safetensors::Dtype::F16);
+        let back = super::read_weights(&path).unwrap()["layer.weight"].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for (a, b) in values.iter().zip(&back) {
+            assert!((a - b).abs() <= 1e-3 * a.abs().max(1.0), "{a} became {b}");
+        }
+        std::fs::remove_file(&path).ok();
+    }
+
     /// The sinusoids a model trained from scratch uses are the authors' buffer (to the float16
     /// rounding of the reference file).
     #[test]
