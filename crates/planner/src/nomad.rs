@@ -189,13 +189,7 @@ pub fn write_weights(
 /// The configuration in a safetensors file's metadata; the authors' for PyTorch files and
 /// files without one.
 pub fn weights_config(path: &Path) -> std::result::Result<NomadConfig, PlannerError> {
-    if path.extension().and_then(|e| e.to_str()) != Some("safetensors") || !path.exists() {
-        return Ok(NomadConfig::default());
-    }
-    let bytes = std::fs::read(path).map_err(|e| PlannerError::Weights(format!("{}: {e}", path.display())))?;
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
-        .map_err(|e| PlannerError::Weights(format!("{}: {e}", path.display())))?;
-    match header.metadata().as_ref().and_then(|m| m.get(CONFIG_KEY)) {
+    match weights_metadata(path)?.get(CONFIG_KEY) {
         Some(json) => serde_json::from_str(json)
             .map_err(|e| PlannerError::Weights(format!("{}: its {CONFIG_KEY} metadata: {e}", path.display()))),
         None => Ok(NomadConfig::default()),
