@@ -67,6 +67,10 @@ pub struct PointEpisode {
     pub final_distance_m: f64,
     /// Steps that ran into a wall or furniture (the robot slid along it, or stayed).
     pub collisions: usize,
+    /// Mean over the plans of how many nodes the navigator's localization was from the node
+    /// taken nearest the robot's true position (0 for true-position localization while the
+    /// robot stays within its search window).
+    pub localization_error_nodes: f64,
     pub path: Vec<[f64; 2]>,
     /// The prior traversal the graph was recorded along (start to goal).
     pub route: Vec<[f64; 2]>,
@@ -101,6 +105,7 @@ pub fn episode(
     let mut navigator = TopologicalNavigator::new(model, &graph, config.localization);
     let budget = (config.time_factor * traversal.positions.len() as f64).ceil() as usize;
     let (mut frames_used, mut collisions, mut localized_at_goal) = (0, 0, false);
+    let (mut localization_error, mut plans) = (0.0, 0usize);
     let mut path = vec![position];
     let distance_to_goal = |p: [f64; 2]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
     while frames_used < budget && distance_to_goal(position) > config.success_radius_m {
@@ -108,6 +113,8 @@ pub fn episode(
         navigator.report_position(position);
         let decision = navigator.decide(config.samples, rng)?;
         localized_at_goal |= decision.at_goal;
+        localization_error += decision.closest.abs_diff(graph.nearest_node(position, 0..=graph.goal())) as f64;
+        plans += 1;
         // NoMaD executes its first sample; each waypoint is one frame of travel later.
         let waypoints = &decision.plan.waypoints[0];
         let (origin, heading) = (position, yaw);
@@ -141,6 +148,7 @@ pub fn episode(
         frames: frames_used,
         final_distance_m: distance_to_goal(position),
         collisions,
+        localization_error_nodes: localization_error / plans.max(1) as f64,
         path,
         route: traversal.positions,
     })
@@ -167,6 +175,7 @@ pub struct PointSummary {
     pub episodes: usize,
     pub mean_route_m: f64,
     pub mean_collisions: f64,
+    pub mean_localization_error_nodes: f64,
     pub runs: Vec<PointEpisode>,
 }
 
@@ -203,6 +212,7 @@ pub fn evaluate(
         episodes: runs.len(),
         mean_route_m: runs.iter().map(|r| r.route_m).sum::<f64>() / n,
         mean_collisions: runs.iter().map(|r| r.collisions as f64).sum::<f64>() / n,
+        mean_localization_error_nodes: runs.iter().map(|r| r.localization_error_nodes).sum::<f64>() / n,
         runs,
     })
 }

@@ -41,6 +41,15 @@ impl TopologicalGraph {
     pub fn goal(&self) -> usize {
         self.images.len() - 1
     }
+
+    /// The node among `nodes` taken nearest `position`.
+    pub fn nearest_node(&self, position: [f64; 2], nodes: std::ops::RangeInclusive<usize>) -> usize {
+        let away = |n: &usize| {
+            let q = self.positions[*n];
+            (q[0] - position[0]).hypot(q[1] - position[1])
+        };
+        nodes.min_by(|a, b| away(a).total_cmp(&away(b))).unwrap_or(0)
+    }
 }
 
 /// NoMaD's `navigate.py` constants: nodes searched on each side of the last localization, and
@@ -150,16 +159,16 @@ impl<'a> TopologicalNavigator<'a> {
         let plan_error = |e: quadnav_planner::PlannerError| NavError::Invalid(e.to_string());
         let (nearest, subgoal, distance, plan) = match self.localization {
             Localization::ImageSimilarity | Localization::TruePosition => {
-                let misfit: Vec<f32> = if self.localization == Localization::TruePosition {
+                let nearest = if self.localization == Localization::TruePosition {
                     let p = self
                         .position
                         .ok_or_else(|| NavError::Invalid("true-position localization without a position".into()))?;
-                    let away = |q: [f64; 2]| (q[0] - p[0]).hypot(q[1] - p[1]) as f32;
-                    (start..=end).map(|n| away(self.graph.positions[n])).collect()
+                    self.graph.nearest_node(p, start..=end)
                 } else {
-                    (start..=end).map(|n| difference(&self.latest, &self.thumbnails[n])).collect()
+                    let misfit: Vec<f32> =
+                        (start..=end).map(|n| difference(&self.latest, &self.thumbnails[n])).collect();
+                    start + argmin(&misfit)
                 };
-                let nearest = start + argmin(&misfit);
                 let subgoal = (nearest + 1).min(goal);
                 // Only the sub-goal is planned toward, and only the nearest node's distance is
                 // reported: two goal encodings instead of the whole window's.
@@ -198,6 +207,8 @@ mod tests {
         assert_eq!(firsts, vec![0, 4, 8, 9]);
         assert_eq!(graph.positions.last(), Some(&[9.0, 0.0]));
         assert_eq!(graph.goal(), 3);
+        assert_eq!(graph.nearest_node([4.2, 0.1], 0..=3), 1);
+        assert_eq!(graph.nearest_node([4.2, 0.1], 2..=3), 2, "only the nodes asked");
         let exact = TopologicalGraph::from_traversal(&frames[..9], &positions[..9], 4);
         assert_eq!(exact.images.len(), 3);
     }
