@@ -148,9 +148,8 @@ pub fn weights_metadata(path: &Path) -> std::result::Result<HashMap<String, Stri
     if path.extension().and_then(|e| e.to_str()) != Some("safetensors") || !path.exists() {
         return Ok(HashMap::new());
     }
-    let bytes = std::fs::read(path).map_err(|e| PlannerError::Weights(format!("{}: {e}", path.display())))?;
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
-        .map_err(|e| PlannerError::Weights(format!("{}: {e}", path.display())))?;
+    let bytes = std::fs::read(path).map_err(|e| file_error(path, e))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| file_error(path, e))?;
     Ok(header.metadata().clone().unwrap_or_default())
 }
 
@@ -181,9 +180,8 @@ pub fn write_weights(
             safetensors::tensor::TensorView::new(*dtype, shape.clone(), bytes).map(|v| (name.clone(), v))
         })
         .collect::<std::result::Result<Vec<_>, _>>()
-        .map_err(|e| PlannerError::Weights(format!("{}: {e}", path.display())))?;
-    safetensors::serialize_to_file(views, Some(metadata), path)
-        .map_err(|e| PlannerError::Weights(format!("{}: {e}", path.display())))
+        .map_err(|e| file_error(path, e))?;
+    safetensors::serialize_to_file(views, Some(metadata), path).map_err(|e| file_error(path, e))
 }
 
 /// The configuration in a safetensors file's metadata; the authors' for PyTorch files and
@@ -194,6 +192,11 @@ pub fn weights_config(path: &Path) -> std::result::Result<NomadConfig, PlannerEr
             .map_err(|e| PlannerError::Weights(format!("{}: its {CONFIG_KEY} metadata: {e}", path.display()))),
         None => Ok(NomadConfig::default()),
     }
+}
+
+/// An error reading or writing the weight file at `path`, named with it.
+fn file_error(path: &Path, error: impl std::fmt::Display) -> PlannerError {
+    PlannerError::Weights(format!("{}: {error}", path.display()))
 }
 
 /// A weight file's error for people: the message (which names the tensor), without the
