@@ -95,6 +95,10 @@ pub enum PlannerCommand {
         /// context encoding (0: NoMaD's objective)
         #[arg(long, default_value_t = 0.0)]
         goal_pose_weight: f64,
+        /// How often the goal is drawn from the frames behind the current one, labelled as a
+        /// negative (0: NoMaD's sampling)
+        #[arg(long, default_value_t = 0.0)]
+        behind_probability: f64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// `nomad` (NoMaD's objective), `goal-distance` (the goal encoder alone on the temporal
@@ -129,6 +133,10 @@ pub enum PlannerCommand {
         /// Batches of 32 for the offline metrics
         #[arg(long, default_value_t = 8)]
         offline_batches: usize,
+        /// Frames of the held-out walks localized on their own graphs (the offline
+        /// localization measure)
+        #[arg(long, default_value_t = 128)]
+        localization_frames: usize,
         /// Where the held-out traversals are collected (once; reused after)
         #[arg(long, default_value = "runs/planner-eval-data")]
         cache: PathBuf,
@@ -198,6 +206,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             drop_connect,
             distance_weight,
             goal_pose_weight,
+            behind_probability,
             seed,
             objective,
             out,
@@ -216,6 +225,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 goal_pose_weight,
                 seed,
                 objective,
+                sample: quadnav_planner::data::SampleConfig { behind_probability, ..Default::default() },
                 ..Default::default()
             };
             let mut provenance = std::collections::BTreeMap::new();
@@ -251,6 +261,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             seed,
             episodes_per_building,
             offline_batches,
+            localization_frames,
             cache,
             localization,
             json,
@@ -280,6 +291,14 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 localization: localization.parse()?,
                 ..Default::default()
             };
+            let offline_localization = quadnav_planner::evaluate::localization(
+                &model,
+                &data,
+                config.node_every,
+                quadnav_nav::topological::SEARCH_RADIUS,
+                localization_frames,
+                seed,
+            )?;
             let point =
                 quadnav_nav::point_robot::evaluate(&model, buildings, seed, episodes_per_building, &config, true)?;
             if let Some(dir) = &maps {
@@ -293,6 +312,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 "buildings": buildings,
                 "seed": seed,
                 "offline": offline,
+                "offline_localization": offline_localization,
                 "point_robot": point,
                 "point_robot_config": config,
             });

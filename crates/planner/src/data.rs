@@ -22,12 +22,24 @@ pub struct SampleConfig {
     pub min_action_distance: usize,
     pub max_action_distance: usize,
     pub goal_mask_probability: f64,
+    /// How often the goal is a frame up to `max_distance` behind the current one, labelled
+    /// `max_distance` with no actions, as a negative is. Deployment asks the distance head
+    /// about the nodes behind the robot too, and NoMaD's sampling (0, the default) never shows
+    /// it one, so they can look nearest (docs/results/planner.md, seventh session).
+    #[serde(default)]
+    pub behind_probability: f64,
 }
 
 impl Default for SampleConfig {
     /// `nomad.yaml`'s.
     fn default() -> Self {
-        Self { max_distance: 20, min_action_distance: 3, max_action_distance: 20, goal_mask_probability: 0.5 }
+        Self {
+            max_distance: 20,
+            min_action_distance: 3,
+            max_action_distance: 20,
+            goal_mask_probability: 0.5,
+            behind_probability: 0.0,
+        }
     }
 }
 
@@ -172,7 +184,18 @@ impl Dataset {
         self.trajectories.len()
     }
 
-    fn frame(&self, trajectory: usize, frame: usize) -> Result<Tensor, PlannerError> {
+    /// Every usable (trajectory, current frame), as batches draw them.
+    pub(crate) fn index(&self) -> &[(usize, usize)] {
+        &self.index
+    }
+
+    /// Frames in `trajectory`.
+    pub(crate) fn frames_in(&self, trajectory: usize) -> usize {
+        self.trajectories[trajectory].positions.len()
+    }
+
+    /// Frame `frame` of `trajectory` (3 × H × W, ImageNet-normalized).
+    pub(crate) fn frame(&self, trajectory: usize, frame: usize) -> Result<Tensor, PlannerError> {
         let path = self.trajectories[trajectory].dir.join(format!("{frame}.jpg"));
         images::to_tensor(&images::load(&path)?, self.model.image_size)
     }
@@ -218,6 +241,20 @@ impl Dataset {
         let draws: Vec<Draw> = (0..size)
             .map(|_| {
                 let (trajectory, frame) = self.index[rng.random_range(0..self.index.len())];
+                if frame > 0 && rng.random_bool(s.behind_probability) {
+                    let goal = frame - rng.random_range(1..=s.max_distance.min(frame));
+                    let masked = rng.random_bool(s.goal_mask_probability);
+                    let (action, negative) = (false, false);
+                    return Draw {
+                        trajectory,
+                        frame,
+                        goal: (trajectory, goal),
+                        distance: s.max_distance,
+                        action,
+                        masked,
+                        negative,
+                    };
+                }
                 let reach = s.max_distance.min(self.trajectories[trajectory].positions.len() - 1 - frame);
                 // One extra category beyond 0..=reach stands for a negative (NoMaD's negative mining).
                 let offset = rng.random_range(0..=reach + 1);
@@ -276,7 +313,7 @@ impl Dataset {
 /// repeats the first, as for a robot that stood there: NoMaD's loader starts sampling after a
 /// full context instead, but its deployment starts from a context of one standing frame
 /// repeated, which a planner trained that way has never seen.
-fn context_frames(frame: usize, context: usize) -> impl Iterator<Item = usize> {
+pub(crate) fn context_frames(frame: usize, context: usize) -> impl Iterator<Item = usize> {
     (0..=context).map(move |k| (frame + k).saturating_sub(context))
 }
 
@@ -352,6 +389,21 @@ pub(crate) mod tests {
                 };
                 assert!(close(forward) || close(still), "{delta:?}");
             }
+        }
+        // Goals behind: labelled as far as a negative, no actions, but their position is known.
+        let sample = SampleConfig { behind_probability: 1.0, ..SampleConfig::default() };
+        let behind = Dataset::open(&dir, &["train"], &model, sample).unwrap();
+        let batch = behind.batch(32, &mut rand_chacha::ChaCha8Rng::seed_from_u64(2)).unwrap();
+        let distance = batch.distance.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let mask = batch.action_mask.to_vec1::<f32>().unwrap();
+        let positions = batch.goal_position.to_vec2::<f32>().unwrap();
+        // Walking straight ahead, a goal k frames behind is at (−k, 0); only a draw at the first
+        // frame, which has nothing behind it, is drawn as NoMaD draws.
+        let behind: Vec<usize> = (0..32).filter(|&i| positions[i][0] <= -1.0).collect();
+        assert!(behind.len() >= 28, "{} of 32 behind", behind.len());
+        for i in behind {
+            assert!(!batch.negative[i] && mask[i] == 0.0 && distance[i] == 20.0, "sample {i}");
+            assert!(positions[i][0] >= -20.0 && positions[i][1].abs() < 1e-4, "sample {i}");
         }
         std::fs::remove_dir_all(&dir).ok();
         let missing = Dataset::open(&dir, &["train"], &model, SampleConfig::default());

@@ -4,7 +4,7 @@
 //! the true ones.
 
 use candle_core::Tensor;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
@@ -172,6 +172,66 @@ pub fn offline(
     })
 }
 
+/// Localization along held-out walks, as the topological navigator localizes on the graph of
+/// a walk it follows exactly: a node every `node_every` frames, the nodes within `radius` of
+/// the frame's own node searched, and the one with the smallest predicted distance picked.
+/// Off the route it can only be worse, so a head that fails here fails the point robot.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct LocalizationMetrics {
+    /// Mean |picked − true| (nodes); the true node is the last one at or behind the frame.
+    pub mean_error_nodes: f64,
+    /// Picked the true node or the next one: what the navigator plans toward from there.
+    pub at_or_next_rate: f64,
+    /// Picked a node behind the true one.
+    pub behind_rate: f64,
+    pub frames: usize,
+}
+
+/// [`LocalizationMetrics`] over `frames` frames drawn with `seed`.
+pub fn localization(
+    model: &Nomad,
+    data: &Dataset,
+    node_every: usize,
+    radius: usize,
+    frames: usize,
+    seed: u64,
+) -> Result<LocalizationMetrics, PlannerError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let every = node_every.max(1);
+    let (mut error, mut at_or_next, mut behind) = (0usize, 0usize, 0usize);
+    for _ in 0..frames {
+        let (trajectory, frame) = data.index()[rng.random_range(0..data.index().len())];
+        let last = data.frames_in(trajectory) - 1;
+        // Nodes at frames 0, every, 2·every, … and always the last frame.
+        let nodes = last.div_ceil(every) + 1;
+        let node_frame = |n: usize| (n * every).min(last);
+        let truth = frame / every;
+        let window: Vec<usize> = (truth.saturating_sub(radius)..=(truth + radius).min(nodes - 1)).collect();
+        let context = crate::data::context_frames(frame, model.config.context)
+            .map(|f| Ok(data.frame(trajectory, f)?.unsqueeze(0)?))
+            .collect::<Result<Vec<_>, PlannerError>>()?;
+        let goals =
+            window.iter().map(|&n| data.frame(trajectory, node_frame(n))).collect::<Result<Vec<_>, PlannerError>>()?;
+        let current = context.last().expect("a context").repeat((window.len(), 1, 1, 1))?;
+        let (obs_tokens, goal_tokens) = model.tokens(&context, &current, &Tensor::stack(&goals, 0)?)?;
+        let obs_tokens = Tensor::stack(&obs_tokens, 1)?.repeat((window.len(), 1, 1))?;
+        let encoding = model.encode_tokens(&obs_tokens, &goal_tokens, &vec![false; window.len()])?;
+        let distances = model.distance(&encoding)?.flatten_all()?.to_vec1::<f32>()?;
+        let best = (0..distances.len()).min_by(|&a, &b| distances[a].total_cmp(&distances[b])).unwrap_or(0);
+        let picked = window[best];
+        error += picked.abs_diff(truth);
+        at_or_next += usize::from(picked == truth || picked == truth + 1);
+        behind += usize::from(picked < truth);
+    }
+    let n = frames.max(1) as f64;
+    Ok(LocalizationMetrics {
+        mean_error_nodes: error as f64 / n,
+        at_or_next_rate: at_or_next as f64 / n,
+        behind_rate: behind as f64 / n,
+        frames,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -196,7 +256,6 @@ mod tests {
         let model = Nomad::new(config.clone(), vb).unwrap();
         let data = Dataset::open(&dir, &["train"], &config, SampleConfig::default()).unwrap();
         let metrics = offline(&model, &data, 1, 16, 2, 3).unwrap();
-        std::fs::remove_dir_all(&dir).ok();
         let w = &metrics.waypoints;
         assert!(w.samples > 0 && w.samples <= 16);
         // Positions repeat past a trajectory's end, so near it the expert stops short.
@@ -205,5 +264,12 @@ mod tests {
         assert!(w.best_of_k_m > w.straight_ahead_m && w.mean_of_k_m >= w.best_of_k_m, "{w:?}");
         assert_eq!(metrics.waypoint_error_m, w.best_of_k_m);
         assert!(metrics.turning.samples < w.samples);
+        let local = localization(&model, &data, 4, 2, 12, 5).unwrap();
+        assert_eq!(local.frames, 12);
+        assert!(local.mean_error_nodes <= 2.0 && local.at_or_next_rate + local.behind_rate <= 1.0, "{local:?}");
+        // With no node but the frame's own to search, localization cannot miss.
+        let only_own = localization(&model, &data, 4, 0, 12, 5).unwrap();
+        assert_eq!((only_own.mean_error_nodes, only_own.at_or_next_rate, only_own.behind_rate), (0.0, 1.0, 0.0));
+        std::fs::remove_dir_all(&dir).ok();
     }
 }
