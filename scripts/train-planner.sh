@@ -2,9 +2,9 @@
 # The planner run on record (docs/results/planner.md, seventh session). Planner data from
 # buildings 0-7 (the evaluations use 1000 and up): wandering walks for the goal encoder's warm
 # start on the temporal distance, recovery walks (--drift) for the goal-pose warm start and for
-# NoMaD's objective with the auxiliary goal-pose loss. Every stage also shows the distance head
-# goals behind the current frame as negatives (--behind-probability), as localization on a
-# topological graph asks it about them. Each command resumes where it stopped; about 15 minutes
+# NoMaD's objective with the auxiliary goal-pose loss. The last two stages also show the distance
+# head goals behind the current frame as negatives (--behind-probability), as localization on a
+# topological graph asks it about them (the distance pretraining stalls with them). Each command resumes where it stopped; about 15 minutes
 # of collection, 35 of distance pretraining, 15 of goal-pose pretraining and 55 of training on
 # 2 cores.
 set -euo pipefail
@@ -14,7 +14,7 @@ q=./target/release/quadnav
 $q planner collect --buildings 8 --seed 0 --trajectories 15 --heading-noise 0.5 --out runs/data/sim-wander
 $q planner collect --buildings 8 --seed 0 --trajectories 20 --heading-noise 0.3 --drift 0.5 --out runs/data/sim-drift
 $q planner train --data runs/data/sim-wander --objective goal-distance --lr 1e-3 --warmup-steps 100 \
-    --drop-connect 0 --distance-weight 1 --behind-probability 0.3 --epochs 5 --checkpoint-every 200 \
+    --drop-connect 0 --distance-weight 1 --epochs 5 --checkpoint-every 200 \
     --out runs/planner-goal-pretrain --resume
 $q planner train --data runs/data/sim-drift --objective goal-pose --init runs/planner-goal-pretrain/nomad.safetensors \
     --lr 1e-3 --warmup-steps 100 --drop-connect 0 --distance-weight 1 --behind-probability 0.3 --epochs 2 \
