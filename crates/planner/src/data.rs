@@ -241,18 +241,19 @@ impl Dataset {
         let draws: Vec<Draw> = (0..size)
             .map(|_| {
                 let (trajectory, frame) = self.index[rng.random_range(0..self.index.len())];
-                if frame > 0 && rng.random_bool(s.behind_probability) {
+                // Drawn only where asked for, so NoMaD's sampling keeps its random stream.
+                if s.behind_probability > 0.0 && frame > 0 && rng.random_bool(s.behind_probability) {
                     let goal = frame - rng.random_range(1..=s.max_distance.min(frame));
                     let masked = rng.random_bool(s.goal_mask_probability);
-                    let (action, negative) = (false, false);
+                    let goal = (trajectory, goal);
                     return Draw {
                         trajectory,
                         frame,
-                        goal: (trajectory, goal),
+                        goal,
                         distance: s.max_distance,
-                        action,
+                        action: false,
                         masked,
-                        negative,
+                        negative: false,
                     };
                 }
                 let reach = s.max_distance.min(self.trajectories[trajectory].positions.len() - 1 - frame);
