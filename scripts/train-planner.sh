@@ -4,9 +4,10 @@
 # start on the temporal distance, recovery walks (--drift) for the goal-pose warm start and for
 # NoMaD's objective with the auxiliary goal-pose loss. The last two stages also show the distance
 # head goals behind the current frame as negatives (--behind-probability), as localization on a
-# topological graph asks it about them (the distance pretraining stalls with them). Each command resumes where it stopped; about 15 minutes
-# of collection, 25 of distance pretraining, 9 of goal-pose pretraining and 45 of training on
-# 2 cores.
+# topological graph asks it about them (the distance pretraining stalls with them). Its
+# waypoints do not read the goal yet, so it is kept as a warm start (training/planner/), not
+# shipped. Each command resumes where it stopped; about 15 minutes of collection, 25 of distance
+# pretraining, 9 of goal-pose pretraining and 75 of training on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release -p quadnav-cli
@@ -22,5 +23,10 @@ $q planner train --data runs/data/sim-drift --objective goal-pose --init runs/pl
 $q planner train --data runs/data/sim-drift --init runs/planner-goal-pose/nomad.safetensors --epochs 1.2 --lr 5e-4 \
     --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 --behind-probability 0.2 \
     --checkpoint-every 200 --out runs/planner-behind --resume
+# The same run extended (the cosine schedule stretched to 3 epochs from step 1,328), stopped where
+# training/planner/nomad.safetensors was exported.
+$q planner train --data runs/data/sim-drift --init runs/planner-goal-pose/nomad.safetensors --epochs 3 --lr 5e-4 \
+    --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 --behind-probability 0.2 \
+    --checkpoint-every 200 --until-step 2400 --out runs/planner-behind --resume
 $q planner eval --weights runs/planner-behind/nomad.safetensors --buildings 5 --episodes-per-building 2 \
     --offline-batches 32 --json runs/planner-behind/eval.json
