@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
-# The planner run on record (docs/results/planner.md, seventh session). Planner data from
+# The planner run on record (docs/results/planner.md, eighth session). Planner data from
 # buildings 0-7 (the evaluations use 1000 and up): wandering walks for the goal encoder's warm
 # start on the temporal distance, recovery walks (--drift) for the goal-pose warm start and for
-# NoMaD's objective with the auxiliary goal-pose loss. The last two stages also show the distance
-# head goals behind the current frame as negatives (--behind-probability), as localization on a
-# topological graph asks it about them (the distance pretraining stalls with them). Its
-# waypoints do not read the goal yet, so it is kept as a warm start (training/planner/), not
-# shipped. Each command resumes where it stopped; about 15 minutes of collection, 25 of distance
-# pretraining, 9 of goal-pose pretraining and 75 of training on 2 cores.
+# NoMaD's objective with the auxiliary goal-pose loss. Goals behind the current frame are shown
+# to the distance head as negatives (--behind-probability), as localization on a topological
+# graph asks it about them; the goal-pose losses leave them out (the seventh session's binary,
+# commit ef2fbb1, which ran stages 2 and 3, still had them in, and its probes never learned the
+# goal's position, so stage 4 redoes the goal-pose warm start without them). Each command
+# resumes where it stopped; about 15 minutes of collection, 25 of distance pretraining, 16 of
+# goal-pose pretraining and 160 of training on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release -p quadnav-cli
@@ -28,5 +29,15 @@ $q planner train --data runs/data/sim-drift --init runs/planner-goal-pose/nomad.
 $q planner train --data runs/data/sim-drift --init runs/planner-goal-pose/nomad.safetensors --epochs 3 --lr 5e-4 \
     --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 --behind-probability 0.2 \
     --checkpoint-every 200 --until-step 2400 --out runs/planner-behind --resume
-$q planner eval --weights runs/planner-behind/nomad.safetensors --buildings 5 --episodes-per-building 2 \
-    --offline-batches 32 --json runs/planner-behind/eval.json
+$q planner train --data runs/data/sim-drift --objective goal-pose --init runs/planner-behind/nomad.safetensors \
+    --lr 1e-3 --warmup-steps 100 --drop-connect 0 --distance-weight 1 --epochs 1 \
+    --checkpoint-every 200 --out runs/planner-pose-re --resume
+# Begun with --epochs 1.5, stretched to 2.5 from its checkpoint at step 1,000.
+$q planner train --data runs/data/sim-drift --init runs/planner-pose-re/nomad.safetensors --epochs 1.5 --lr 5e-4 \
+    --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 --behind-probability 0.2 \
+    --checkpoint-every 200 --until-step 1000 --out runs/planner-c8 --resume
+$q planner train --data runs/data/sim-drift --init runs/planner-pose-re/nomad.safetensors --epochs 2.5 --lr 5e-4 \
+    --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 --behind-probability 0.2 \
+    --checkpoint-every 200 --out runs/planner-c8 --resume
+$q planner eval --weights runs/planner-c8/nomad.safetensors --buildings 5 --episodes-per-building 2 \
+    --offline-batches 32 --json runs/planner-c8/eval.json

@@ -116,6 +116,10 @@ pub enum PlannerCommand {
         /// Stop after this step (the end of a stage; continue with --resume)
         #[arg(long)]
         until_step: Option<usize>,
+        /// Leave the parameters whose names start with this at their initialization instead of
+        /// loading them from --init (repeatable; `noise_pred_net`: a fresh diffusion policy)
+        #[arg(long)]
+        fresh: Vec<String>,
     },
     /// Evaluate weights in held-out buildings: the best-of-8 waypoint error and the distance
     /// error on expert traversals, and the goal-reaching rate of a kinematic point robot
@@ -213,6 +217,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             resume,
             checkpoint_every,
             until_step,
+            fresh,
         } => {
             let mut model_config = model_config(&config)?;
             model_config.dropout = dropout.unwrap_or(model_config.dropout);
@@ -225,6 +230,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 goal_pose_weight,
                 seed,
                 objective,
+                fresh,
                 sample: quadnav_planner::data::SampleConfig { behind_probability, ..Default::default() },
                 ..Default::default()
             };

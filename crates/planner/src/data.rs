@@ -83,6 +83,8 @@ pub struct Batch {
     pub goal_masked: Vec<bool>,
     /// Goals drawn from another trajectory.
     pub negative: Vec<bool>,
+    /// Goals drawn from the frames behind the current one (`behind_probability`).
+    pub behind: Vec<bool>,
 }
 
 impl Batch {
@@ -115,6 +117,7 @@ impl Batch {
             action_mask: Tensor::ones(size, candle_core::DType::F32, cpu)?,
             goal_masked: (0..size).map(|i| i % 2 == 0).collect(),
             negative: vec![false; size],
+            behind: vec![false; size],
         })
     }
 }
@@ -236,6 +239,7 @@ impl Dataset {
             action: bool,
             masked: bool,
             negative: bool,
+            behind: bool,
         }
         let s = &self.sample;
         let draws: Vec<Draw> = (0..size)
@@ -254,6 +258,7 @@ impl Dataset {
                         action: false,
                         masked,
                         negative: false,
+                        behind: true,
                     };
                 }
                 let reach = s.max_distance.min(self.trajectories[trajectory].positions.len() - 1 - frame);
@@ -269,7 +274,7 @@ impl Dataset {
                 };
                 let action = !negative && distance > s.min_action_distance && distance < s.max_action_distance;
                 let masked = rng.random_bool(s.goal_mask_probability);
-                Draw { trajectory, frame, goal, distance, action, masked, negative }
+                Draw { trajectory, frame, goal, distance, action, masked, negative, behind: false }
             })
             .collect();
         let loaded: Vec<(Tensor, Tensor)> = draws
@@ -306,6 +311,7 @@ impl Dataset {
             )?,
             goal_masked: draws.iter().map(|d| d.masked).collect(),
             negative: draws.iter().map(|d| d.negative).collect(),
+            behind: draws.iter().map(|d| d.behind).collect(),
         })
     }
 }
@@ -374,6 +380,7 @@ pub(crate) mod tests {
             }
         }
         assert!(batch.negative.iter().any(|&n| n) && batch.goal_masked.iter().any(|&m| m));
+        assert!(!batch.behind.iter().any(|&b| b));
         // Walking straight ahead, a goal d frames on is d frames ahead of the robot.
         for (i, position) in batch.goal_position.to_vec2::<f32>().unwrap().iter().enumerate() {
             let expected = if batch.negative[i] { [0.0, 0.0] } else { [distance[i], 0.0] };
@@ -403,7 +410,7 @@ pub(crate) mod tests {
         let behind: Vec<usize> = (0..32).filter(|&i| positions[i][0] <= -1.0).collect();
         assert!(behind.len() >= 28, "{} of 32 behind", behind.len());
         for i in behind {
-            assert!(!batch.negative[i] && mask[i] == 0.0 && distance[i] == 20.0, "sample {i}");
+            assert!(batch.behind[i] && !batch.negative[i] && mask[i] == 0.0 && distance[i] == 20.0, "sample {i}");
             assert!(positions[i][0] >= -20.0 && positions[i][1].abs() < 1e-4, "sample {i}");
         }
         std::fs::remove_dir_all(&dir).ok();

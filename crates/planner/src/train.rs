@@ -42,6 +42,12 @@ pub struct TrainConfig {
     pub sample: SampleConfig,
     #[serde(default)]
     pub objective: Objective,
+    /// Name prefixes of parameters left at their initialization when loading `--init` weights:
+    /// `noise_pred_net` retrains the diffusion policy over a loaded encoder, as one trained
+    /// while the encoding did not carry the goal kept ignoring it once it did
+    /// (docs/results/planner.md, eighth session).
+    #[serde(default)]
+    pub fresh: Vec<String>,
 }
 
 /// What a run minimizes.
@@ -105,6 +111,7 @@ impl Default for TrainConfig {
             seed: 0,
             sample: SampleConfig::default(),
             objective: Objective::Nomad,
+            fresh: Vec::new(),
         }
     }
 }
@@ -192,7 +199,9 @@ impl Trainer {
             let mut loaded = read_weights(path)?;
             for (name, var) in &vars {
                 // A pretraining run may start from weights without its probe: it starts fresh.
-                if name.contains(PROBE_SUFFIX) && !loaded.contains_key(name) {
+                if name.contains(PROBE_SUFFIX) && !loaded.contains_key(name)
+                    || config.fresh.iter().any(|prefix| name.starts_with(prefix.as_str()))
+                {
                     continue;
                 }
                 let tensor = loaded.remove(name).ok_or_else(|| bad(format!("no tensor {name}")))?;
@@ -377,14 +386,13 @@ fn masked_mean(values: &Tensor, mask: &Tensor) -> Result<Tensor, PlannerError> {
 }
 
 /// The mean squared coordinate error of `predicted` (B × 2) against the goals' positions, over
-/// goals of the same trajectory (negatives have no position) and, with `visible_only`, whose
-/// goal the model saw.
+/// goals ahead on the same trajectory and, with `visible_only`, whose goal the model saw.
+/// Negatives have no position; goals behind have one but are left out, as the waypoints only
+/// ever head for goals ahead: with them in, the seventh session's probes never learned the
+/// position (test loss 44 against 12 without; docs/results/planner.md).
 fn goal_position_loss(predicted: &Tensor, batch: &Batch, visible_only: bool) -> Result<Tensor, PlannerError> {
-    let known: Vec<f32> = batch
-        .negative
-        .iter()
-        .zip(&batch.goal_masked)
-        .map(|(&negative, &masked)| f32::from(u8::from(!(negative || visible_only && masked))))
+    let known: Vec<f32> = (0..batch.negative.len())
+        .map(|i| f32::from(u8::from(!(batch.negative[i] || batch.behind[i] || visible_only && batch.goal_masked[i]))))
         .collect();
     let known = c(Tensor::from_vec(known, batch.negative.len(), &Device::Cpu))?;
     let error = c(c(predicted.sub(&batch.goal_position))?.sqr()?.mean(1))?;
@@ -616,8 +624,8 @@ mod tests {
         }
     }
 
-    /// The goal-pose auxiliary loss adds only to `loss`, exists only when weighted, and its
-    /// probe fits a fixed batch's goal positions.
+    /// The goal-pose auxiliary loss adds only to `loss`, exists only when weighted, leaves goals
+    /// behind out, and its probe fits a fixed batch's goal positions.
     #[test]
     fn the_goal_pose_auxiliary_loss_trains_its_probe_only_when_weighted() {
         let config = NomadConfig {
@@ -637,6 +645,10 @@ mod tests {
         let auxiliary = |l: &Losses| l.loss - (1.0 - alpha) * l.diffusion - alpha * l.distance;
         let first = auxiliary(&with);
         assert!(first > 10.0, "positions of 1–19 frames from an untrained probe: {first}");
+        let mut behind = Batch::random(&trainer.model_config, 8, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
+        behind.behind = vec![true; 8];
+        let (_, behind) = trainer.losses(&behind, false, &mut step_rng(0, 0, 1)).unwrap();
+        assert!(auxiliary(&behind).abs() < 1e-6, "goals behind teach no position: {}", auxiliary(&behind));
         for _ in 0..60 {
             trainer.step(&data).unwrap();
         }
@@ -671,11 +683,24 @@ mod tests {
         let weights = dir.join("pretrained.safetensors");
         let export = trainer.export(BTreeMap::new()).unwrap();
         export.save_atomic(&weights).unwrap();
-        let nomad = Trainer::new(config, TrainConfig::default(), Some(&weights)).unwrap();
+        let nomad = Trainer::new(config.clone(), TrainConfig::default(), Some(&weights)).unwrap();
         assert!(nomad.probe.is_none() && nomad.vars.iter().all(|(name, _)| !name.contains(PROBE_SUFFIX)));
         for (name, var) in &nomad.vars {
             let values: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
             assert_eq!(values.as_slice(), export.f32(name).unwrap(), "{name}");
+        }
+        // Parameters asked for fresh keep their seeded initialization; the rest load.
+        let fresh = TrainConfig { fresh: vec!["vision_encoder.goal_encoder".into()], ..Default::default() };
+        let partly = Trainer::new(config, fresh, Some(&weights)).unwrap();
+        let initial: BTreeMap<&String, &Vec<f32>> = trainer.vars.iter().map(|(n, _)| n).zip(&before).collect();
+        for (name, var) in &partly.vars {
+            let values: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+            let expected = if name.starts_with("vision_encoder.goal_encoder") {
+                initial[name].as_slice()
+            } else {
+                export.f32(name).unwrap()
+            };
+            assert_eq!(values.as_slice(), expected, "{name}");
         }
         std::fs::remove_dir_all(&dir).ok();
     }
