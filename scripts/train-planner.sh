@@ -8,7 +8,7 @@
 # commit ef2fbb1, which ran stages 2 and 3, still had them in, and its probes never learned the
 # goal's position, so stage 4 redoes the goal-pose warm start without them). Each command
 # resumes where it stopped; about 15 minutes of collection, 25 of distance pretraining, 16 of
-# goal-pose pretraining and 160 of training on 2 cores.
+# goal-pose pretraining and 200 of training on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release -p quadnav-cli
@@ -32,12 +32,17 @@ $q planner train --data runs/data/sim-drift --init runs/planner-goal-pose/nomad.
 $q planner train --data runs/data/sim-drift --objective goal-pose --init runs/planner-behind/nomad.safetensors \
     --lr 1e-3 --warmup-steps 100 --drop-connect 0 --distance-weight 1 --epochs 1 \
     --checkpoint-every 200 --out runs/planner-pose-re --resume
-# Begun with --epochs 1.5, stretched to 2.5 from its checkpoint at step 1,000.
+# Begun with --epochs 1.5, stretched to 2.5 from its checkpoint at step 1,000, stopped at step
+# 1,600: its diffusion policy, trained on encodings without the goal, kept ignoring it.
 $q planner train --data runs/data/sim-drift --init runs/planner-pose-re/nomad.safetensors --epochs 1.5 --lr 5e-4 \
     --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 --behind-probability 0.2 \
     --checkpoint-every 200 --until-step 1000 --out runs/planner-c8 --resume
 $q planner train --data runs/data/sim-drift --init runs/planner-pose-re/nomad.safetensors --epochs 2.5 --lr 5e-4 \
     --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 --behind-probability 0.2 \
-    --checkpoint-every 200 --out runs/planner-c8 --resume
-$q planner eval --weights runs/planner-c8/nomad.safetensors --buildings 5 --episodes-per-building 2 \
-    --offline-batches 32 --json runs/planner-c8/eval.json
+    --checkpoint-every 200 --until-step 1600 --out runs/planner-c8 --resume
+# The same objective with a fresh diffusion policy over that encoder.
+$q planner train --data runs/data/sim-drift --init runs/planner-c8/nomad.safetensors --fresh noise_pred_net \
+    --epochs 2 --lr 5e-4 --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 \
+    --behind-probability 0.2 --checkpoint-every 200 --out runs/planner-c8-fresh --resume
+$q planner eval --weights runs/planner-c8-fresh/nomad.safetensors --buildings 5 --episodes-per-building 2 \
+    --offline-batches 32 --json runs/planner-c8-fresh/eval.json

@@ -388,8 +388,8 @@ fn masked_mean(values: &Tensor, mask: &Tensor) -> Result<Tensor, PlannerError> {
 /// The mean squared coordinate error of `predicted` (B × 2) against the goals' positions, over
 /// goals ahead on the same trajectory and, with `visible_only`, whose goal the model saw.
 /// Negatives have no position; goals behind have one but are left out, as the waypoints only
-/// ever head for goals ahead: with them in, the seventh session's probes never learned the
-/// position (test loss 44 against 12 without; docs/results/planner.md).
+/// ever head for goals ahead: with them in, the goal-pose stage never learned the position
+/// (test loss 44, against 15 without them; docs/results/planner.md, eighth session).
 fn goal_position_loss(predicted: &Tensor, batch: &Batch, visible_only: bool) -> Result<Tensor, PlannerError> {
     let known: Vec<f32> = (0..batch.negative.len())
         .map(|i| f32::from(u8::from(!(batch.negative[i] || batch.behind[i] || visible_only && batch.goal_masked[i]))))
