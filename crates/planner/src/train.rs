@@ -197,6 +197,11 @@ impl Trainer {
         if let Some(path) = init {
             let bad = |e: String| PlannerError::Weights(format!("{}: {e}", path.display()));
             let mut loaded = read_weights(path)?;
+            if let Some(prefix) =
+                config.fresh.iter().find(|p| !vars.iter().any(|(name, _)| name.starts_with(p.as_str())))
+            {
+                return Err(PlannerError::Weights(format!("--fresh {prefix}: no parameter's name starts with it")));
+            }
             for (name, var) in &vars {
                 // A pretraining run may start from weights without its probe: it starts fresh.
                 if name.contains(PROBE_SUFFIX) && !loaded.contains_key(name)
@@ -691,7 +696,7 @@ mod tests {
         }
         // Parameters asked for fresh keep their seeded initialization; the rest load.
         let fresh = TrainConfig { fresh: vec!["vision_encoder.goal_encoder".into()], ..Default::default() };
-        let partly = Trainer::new(config, fresh, Some(&weights)).unwrap();
+        let partly = Trainer::new(config.clone(), fresh, Some(&weights)).unwrap();
         let initial: BTreeMap<&String, &Vec<f32>> = trainer.vars.iter().map(|(n, _)| n).zip(&before).collect();
         for (name, var) in &partly.vars {
             let values: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
@@ -702,6 +707,10 @@ mod tests {
             };
             assert_eq!(values.as_slice(), expected, "{name}");
         }
+        let typo = TrainConfig { fresh: vec!["noise_pred".into(), "no_such_net".into()], ..Default::default() };
+        assert!(
+            matches!(Trainer::new(config, typo, Some(&weights)), Err(PlannerError::Weights(e)) if e.contains("no_such_net"))
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 }
