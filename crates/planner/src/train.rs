@@ -194,14 +194,16 @@ impl Trainer {
             None
         };
         let vars = named_vars(&varmap);
+        // A prefix that keeps nothing out of loaded weights is a mistake, not a no-op.
+        if let Some(prefix) =
+            config.fresh.iter().find(|p| init.is_none() || !vars.iter().any(|(name, _)| name.starts_with(p.as_str())))
+        {
+            let why = if init.is_none() { "there are no --init weights" } else { "no parameter's name starts with it" };
+            return Err(PlannerError::Weights(format!("--fresh {prefix}: {why}")));
+        }
         if let Some(path) = init {
             let bad = |e: String| PlannerError::Weights(format!("{}: {e}", path.display()));
             let mut loaded = read_weights(path)?;
-            if let Some(prefix) =
-                config.fresh.iter().find(|p| !vars.iter().any(|(name, _)| name.starts_with(p.as_str())))
-            {
-                return Err(PlannerError::Weights(format!("--fresh {prefix}: no parameter's name starts with it")));
-            }
             for (name, var) in &vars {
                 // A pretraining run may start from weights without its probe: it starts fresh.
                 if name.contains(PROBE_SUFFIX) && !loaded.contains_key(name)
@@ -709,7 +711,11 @@ mod tests {
         }
         let typo = TrainConfig { fresh: vec!["noise_pred".into(), "no_such_net".into()], ..Default::default() };
         assert!(
-            matches!(Trainer::new(config, typo, Some(&weights)), Err(PlannerError::Weights(e)) if e.contains("no_such_net"))
+            matches!(Trainer::new(config.clone(), typo, Some(&weights)), Err(PlannerError::Weights(e)) if e.contains("no_such_net"))
+        );
+        let nothing_to_load = TrainConfig { fresh: vec!["noise_pred_net".into()], ..Default::default() };
+        assert!(
+            matches!(Trainer::new(config, nothing_to_load, None), Err(PlannerError::Weights(e)) if e.contains("--init"))
         );
         std::fs::remove_dir_all(&dir).ok();
     }
