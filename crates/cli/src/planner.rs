@@ -99,6 +99,11 @@ pub enum PlannerCommand {
         /// negative (0: NoMaD's sampling)
         #[arg(long, default_value_t = 0.0)]
         behind_probability: f64,
+        /// How often the goal is a frame of another walk in the same building, taken where this
+        /// one passes within 20 frames, labelled with the frames until it passes there (0:
+        /// NoMaD's sampling, every goal from the same walk)
+        #[arg(long, default_value_t = 0.0)]
+        crossing_probability: f64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// `nomad` (NoMaD's objective), `goal-distance` (the goal encoder alone on the temporal
@@ -137,8 +142,8 @@ pub enum PlannerCommand {
         /// Batches of 32 for the offline metrics
         #[arg(long, default_value_t = 8)]
         offline_batches: usize,
-        /// Frames of the held-out walks localized on their own graphs (the offline
-        /// localization measure)
+        /// Frames of the held-out walks localized on their own walk's graph, and as many on
+        /// the graph of another walk that passes them (the offline localization measures)
         #[arg(long, default_value_t = 128)]
         localization_frames: usize,
         /// Where the held-out traversals are collected (once; reused after)
@@ -211,6 +216,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             distance_weight,
             goal_pose_weight,
             behind_probability,
+            crossing_probability,
             seed,
             objective,
             out,
@@ -231,7 +237,11 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 seed,
                 objective,
                 fresh,
-                sample: quadnav_planner::data::SampleConfig { behind_probability, ..Default::default() },
+                sample: quadnav_planner::data::SampleConfig {
+                    behind_probability,
+                    crossing_probability,
+                    ..Default::default()
+                },
                 ..Default::default()
             };
             let mut provenance = std::collections::BTreeMap::new();
@@ -297,14 +307,19 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 localization: localization.parse()?,
                 ..Default::default()
             };
-            let offline_localization = quadnav_planner::evaluate::localization(
-                &model,
-                &data,
-                config.node_every,
-                quadnav_nav::topological::SEARCH_RADIUS,
-                localization_frames,
-                seed,
-            )?;
+            let localize = |graph| {
+                quadnav_planner::evaluate::localization(
+                    &model,
+                    &data,
+                    graph,
+                    config.node_every,
+                    quadnav_nav::topological::SEARCH_RADIUS,
+                    localization_frames,
+                    seed,
+                )
+            };
+            let offline_localization = localize(quadnav_planner::evaluate::LocalizationGraph::OwnWalk)?;
+            let crossed_localization = localize(quadnav_planner::evaluate::LocalizationGraph::OtherWalk)?;
             let point =
                 quadnav_nav::point_robot::evaluate(&model, buildings, seed, episodes_per_building, &config, true)?;
             if let Some(dir) = &maps {
@@ -319,6 +334,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 "seed": seed,
                 "offline": offline,
                 "offline_localization": offline_localization,
+                "crossed_localization": crossed_localization,
                 "point_robot": point,
                 "point_robot_config": config,
             });

@@ -28,7 +28,19 @@ pub struct SampleConfig {
     /// it one, so they can look nearest (docs/results/planner.md, seventh session).
     #[serde(default)]
     pub behind_probability: f64,
+    /// How often the goal is a frame of another trajectory in the same building, taken where
+    /// this one passes within `max_distance` frames (within `CROSSING_RADIUS_M`, facing the
+    /// same way within `CROSSING_YAW`), labelled with the frames until it passes there. The
+    /// deployment's graph is recorded along another walk than the robot's own, which NoMaD's
+    /// sampling (0, the default) never shows: every goal there is a frame of the same walk.
+    #[serde(default)]
+    pub crossing_probability: f64,
 }
+
+/// How near (m) and how alike in heading (rad) a frame of another trajectory must be to where
+/// this one passes for a crossed goal.
+pub const CROSSING_RADIUS_M: f64 = 0.3;
+pub const CROSSING_YAW: f64 = 0.5;
 
 impl Default for SampleConfig {
     /// `nomad.yaml`'s.
@@ -39,6 +51,7 @@ impl Default for SampleConfig {
             max_action_distance: 20,
             goal_mask_probability: 0.5,
             behind_probability: 0.0,
+            crossing_probability: 0.0,
         }
     }
 }
@@ -47,12 +60,30 @@ impl Default for SampleConfig {
 struct TrajData {
     position: Vec<[f64; 2]>,
     yaw: Vec<f64>,
+    /// Ours (`quadnav planner collect`); the authors' datasets have none.
+    #[serde(default)]
+    building_seed: Option<u64>,
 }
 
 struct Trajectory {
     dir: PathBuf,
     positions: Vec<[f64; 2]>,
     yaws: Vec<f64>,
+    /// The other trajectories walked in the same building (crossed goals).
+    neighbours: Vec<usize>,
+}
+
+/// One drawn sample: the current frame, the goal (trajectory, frame) and its labels.
+struct Draw {
+    trajectory: usize,
+    frame: usize,
+    goal: (usize, usize),
+    distance: usize,
+    action: bool,
+    masked: bool,
+    negative: bool,
+    behind: bool,
+    crossed: bool,
 }
 
 pub struct Dataset {
@@ -85,6 +116,8 @@ pub struct Batch {
     pub negative: Vec<bool>,
     /// Goals drawn from the frames behind the current one (`behind_probability`).
     pub behind: Vec<bool>,
+    /// Goals drawn from another trajectory where this one passes (`crossing_probability`).
+    pub crossed: Vec<bool>,
 }
 
 impl Batch {
@@ -118,6 +151,7 @@ impl Batch {
             goal_masked: (0..size).map(|i| i % 2 == 0).collect(),
             negative: vec![false; size],
             behind: vec![false; size],
+            crossed: vec![false; size],
         })
     }
 }
@@ -129,6 +163,15 @@ fn io_error(path: &Path, e: impl std::fmt::Display) -> PlannerError {
 impl Dataset {
     /// The trajectories of `splits` (e.g. ["train"]) of every dataset under `root`.
     pub fn open(root: &Path, splits: &[&str], model: &NomadConfig, sample: SampleConfig) -> Result<Self, PlannerError> {
+        for (name, p) in [
+            ("goal mask", sample.goal_mask_probability),
+            ("behind", sample.behind_probability),
+            ("crossing", sample.crossing_probability),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(PlannerError::Data(format!("the {name} probability is {p}, not within 0–1")));
+            }
+        }
         let split_dir = root.join("data_splits");
         let datasets = std::fs::read_dir(&split_dir).map_err(|e| io_error(&split_dir, e))?;
         let mut lists = Vec::new();
@@ -139,7 +182,7 @@ impl Dataset {
             }
         }
         let split = splits.join("+");
-        let mut trajectories = Vec::new();
+        let (mut trajectories, mut buildings) = (Vec::new(), Vec::new());
         for (dataset, names) in lists {
             let text = std::fs::read_to_string(&names).map_err(|e| io_error(&names, e))?;
             for name in text.lines().map(str::trim).filter(|l| !l.is_empty()) {
@@ -151,8 +194,14 @@ impl Dataset {
                 if data.position.len() != data.yaw.len() {
                     return Err(io_error(&json, "positions and yaws differ in length"));
                 }
-                trajectories.push(Trajectory { dir, positions: data.position, yaws: data.yaw });
+                trajectories.push(Trajectory { dir, positions: data.position, yaws: data.yaw, neighbours: Vec::new() });
+                buildings.push(data.building_seed);
             }
+        }
+        for (k, trajectory) in trajectories.iter_mut().enumerate() {
+            trajectory.neighbours = (0..buildings.len())
+                .filter(|&other| other != k && buildings[k].is_some() && buildings[other] == buildings[k])
+                .collect();
         }
         let index: Vec<(usize, usize)> = trajectories
             .iter()
@@ -205,9 +254,14 @@ impl Dataset {
 
     /// Frame `j`'s position in the robot's frame at `i`, in frames of travel.
     fn local(&self, trajectory: &Trajectory, i: usize, j: usize) -> [f64; 2] {
+        self.local_point(trajectory, i, trajectory.positions[j])
+    }
+
+    /// `point` (world frame) in the robot's frame at frame `i`, in frames of travel.
+    fn local_point(&self, trajectory: &Trajectory, i: usize, point: [f64; 2]) -> [f64; 2] {
         let [x0, y0] = trajectory.positions[i];
         let (sin, cos) = trajectory.yaws[i].sin_cos();
-        let [x, y] = trajectory.positions[j];
+        let [x, y] = point;
         let (dx, dy) = (x - x0, y - y0);
         [(cos * dx + sin * dy) / self.spacing, (-sin * dx + cos * dy) / self.spacing]
     }
@@ -229,18 +283,47 @@ impl Dataset {
         out
     }
 
+    /// The frames of the other trajectories in the same building taken where `trajectory`
+    /// passes over `frames` (within `CROSSING_RADIUS_M` of its nearest frame there, facing the
+    /// same way within `CROSSING_YAW`, beside it rather than before the first or past the
+    /// last): each (other, its frame) with the nearest of `frames`.
+    pub(crate) fn crossings(
+        &self,
+        trajectory: usize,
+        frames: std::ops::RangeInclusive<usize>,
+    ) -> Vec<((usize, usize), usize)> {
+        let own = &self.trajectories[trajectory];
+        let mut found = Vec::new();
+        for &other in &own.neighbours {
+            let theirs = &self.trajectories[other];
+            for (j, (&q, &yaw)) in theirs.positions.iter().zip(&theirs.yaws).enumerate() {
+                let away = |k: &usize| (own.positions[*k][0] - q[0]).hypot(own.positions[*k][1] - q[1]);
+                let Some(k) = frames.clone().min_by(|a, b| away(a).total_cmp(&away(b))) else { continue };
+                let turn =
+                    (yaw - own.yaws[k] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+                // Along the heading at k, in frames: within half a frame of it.
+                let along = self.local_point(own, k, q)[0];
+                if away(&k) < CROSSING_RADIUS_M && turn.abs() < CROSSING_YAW && along.abs() <= 0.5 + 1e-9 {
+                    found.push(((other, j), k));
+                }
+            }
+        }
+        found
+    }
+
+    /// A crossed goal for `frame` of `trajectory`, drawn uniformly among the crossings within
+    /// `max_distance` frames ahead, labelled with the frames until the robot passes there.
+    fn crossed_goal(&self, trajectory: usize, frame: usize, rng: &mut impl Rng) -> Option<((usize, usize), usize)> {
+        let reach = self.sample.max_distance.min(self.frames_in(trajectory) - 1 - frame);
+        let found = self.crossings(trajectory, frame..=frame + reach);
+        (!found.is_empty()).then(|| {
+            let (goal, k) = found[rng.random_range(0..found.len())];
+            (goal, k - frame)
+        })
+    }
+
     /// A batch of `size` samples drawn uniformly over (trajectory, frame).
     pub fn batch(&self, size: usize, rng: &mut impl Rng) -> Result<Batch, PlannerError> {
-        struct Draw {
-            trajectory: usize,
-            frame: usize,
-            goal: (usize, usize),
-            distance: usize,
-            action: bool,
-            masked: bool,
-            negative: bool,
-            behind: bool,
-        }
         let s = &self.sample;
         let draws: Vec<Draw> = (0..size)
             .map(|_| {
@@ -259,6 +342,23 @@ impl Dataset {
                         masked,
                         negative: false,
                         behind: true,
+                        crossed: false,
+                    };
+                }
+                if s.crossing_probability > 0.0
+                    && rng.random_bool(s.crossing_probability)
+                    && let Some((goal, distance)) = self.crossed_goal(trajectory, frame, rng)
+                {
+                    return Draw {
+                        trajectory,
+                        frame,
+                        goal,
+                        distance,
+                        action: distance > s.min_action_distance && distance < s.max_action_distance,
+                        masked: rng.random_bool(s.goal_mask_probability),
+                        negative: false,
+                        behind: false,
+                        crossed: true,
                     };
                 }
                 let reach = s.max_distance.min(self.trajectories[trajectory].positions.len() - 1 - frame);
@@ -274,7 +374,7 @@ impl Dataset {
                 };
                 let action = !negative && distance > s.min_action_distance && distance < s.max_action_distance;
                 let masked = rng.random_bool(s.goal_mask_probability);
-                Draw { trajectory, frame, goal, distance, action, masked, negative, behind: false }
+                Draw { trajectory, frame, goal, distance, action, masked, negative, behind: false, crossed: false }
             })
             .collect();
         let loaded: Vec<(Tensor, Tensor)> = draws
@@ -292,8 +392,12 @@ impl Dataset {
         let goal_positions: Vec<f32> = draws
             .iter()
             .flat_map(|d| {
-                let local =
-                    if d.negative { [0.0; 2] } else { self.local(&self.trajectories[d.trajectory], d.frame, d.goal.1) };
+                let goal = self.trajectories[d.goal.0].positions[d.goal.1];
+                let local = if d.negative {
+                    [0.0; 2]
+                } else {
+                    self.local_point(&self.trajectories[d.trajectory], d.frame, goal)
+                };
                 local.map(|v| v as f32)
             })
             .collect();
@@ -312,6 +416,7 @@ impl Dataset {
             goal_masked: draws.iter().map(|d| d.masked).collect(),
             negative: draws.iter().map(|d| d.negative).collect(),
             behind: draws.iter().map(|d| d.behind).collect(),
+            crossed: draws.iter().map(|d| d.crossed).collect(),
         })
     }
 }
@@ -416,5 +521,51 @@ pub(crate) mod tests {
         std::fs::remove_dir_all(&dir).ok();
         let missing = Dataset::open(&dir, &["train"], &model, SampleConfig::default());
         assert!(matches!(missing, Err(PlannerError::Data(_))));
+    }
+
+    #[test]
+    fn crossed_goals_come_from_walks_of_the_same_building_where_this_one_passes() {
+        // Along +x at 0.125 m a frame: t0 and t1 (0.1 m to its left, 5 frames further on) in
+        // building 0, t2 on t0's very path in building 1, t3 on t1's path facing the other way.
+        let dir = std::env::temp_dir().join(format!("quadnav-crossed-{}", std::process::id()));
+        let walks =
+            [(0, 0.0, 0.0, 0.0), (0, 0.625, 0.1, 0.0), (1, 0.0, 0.0, 0.0), (0, 0.625, 0.1, std::f64::consts::PI)];
+        for (t, (building, x0, y, yaw)) in walks.into_iter().enumerate() {
+            let traj = dir.join("sim").join(format!("t{t}"));
+            std::fs::create_dir_all(&traj).unwrap();
+            let n = 30;
+            let position: Vec<[f64; 2]> = (0..n).map(|i| [x0 + 0.125 * i as f64, y]).collect();
+            let json = serde_json::json!({ "position": position, "yaw": vec![yaw; n], "building_seed": building });
+            std::fs::write(traj.join("traj_data.json"), json.to_string()).unwrap();
+            for i in 0..n {
+                image::RgbImage::new(16, 16).save(traj.join(format!("{i}.jpg"))).unwrap();
+            }
+        }
+        let split = dir.join("data_splits").join("sim").join("train");
+        std::fs::create_dir_all(&split).unwrap();
+        std::fs::write(split.join("traj_names.txt"), "t0\nt1\nt2\nt3\n").unwrap();
+        let model = NomadConfig { image_size: 16, ..NomadConfig::default() };
+        let sample = SampleConfig { crossing_probability: 1.0, ..SampleConfig::default() };
+        let data = Dataset::open(&dir, &["train"], &model, sample).unwrap();
+        let batch = data.batch(128, &mut rand_chacha::ChaCha8Rng::seed_from_u64(3)).unwrap();
+        let distance = batch.distance.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let mask = batch.action_mask.to_vec1::<f32>().unwrap();
+        let positions = batch.goal_position.to_vec2::<f32>().unwrap();
+        let crossed: Vec<usize> = (0..128).filter(|&i| batch.crossed[i]).collect();
+        // t3 (reversed) and t2 (alone in its building) have nothing to cross: only t0's and
+        // t1's draws can be crossed, and most of theirs are.
+        assert!(crossed.len() >= 40, "{} of 128 crossed", crossed.len());
+        for i in crossed {
+            // The goal is t1's frame seen from t0 (0.8 frames to the left) or t0's from t1
+            // (to the right), never t2's (on t0's path) or t3's (facing away), and its label is
+            // the frames until the robot is nearest it.
+            assert!((positions[i][1].abs() - 0.8).abs() < 1e-4, "sample {i}: {:?}", positions[i]);
+            assert!((positions[i][0] - distance[i]).abs() <= 0.5 + 1e-4, "sample {i}: {:?}", positions[i]);
+            assert!(!batch.negative[i] && !batch.behind[i] && (0.0..=20.0).contains(&distance[i]));
+            assert_eq!(mask[i] > 0.5, distance[i] > 3.0 && distance[i] < 20.0, "sample {i}");
+        }
+        let bad = SampleConfig { crossing_probability: 1.5, ..SampleConfig::default() };
+        assert!(matches!(Dataset::open(&dir, &["train"], &model, bad), Err(PlannerError::Data(_))));
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -172,10 +172,9 @@ pub fn offline(
     })
 }
 
-/// Localization along held-out walks, as the topological navigator localizes on the graph of
-/// a walk it follows exactly: a node every `node_every` frames, the nodes within `radius` of
-/// the frame's own node searched, and the one with the smallest predicted distance picked.
-/// Off the route it can only be worse, so a head that fails here fails the point robot.
+/// Localization along held-out walks, as the topological navigator localizes on a graph: a
+/// node every `node_every` frames, the nodes within `radius` of the frame's own node searched,
+/// and the one with the smallest predicted distance picked.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct LocalizationMetrics {
     /// Mean |picked − true| (nodes); the true node is the last one at or behind the frame.
@@ -187,31 +186,61 @@ pub struct LocalizationMetrics {
     pub frames: usize,
 }
 
-/// [`LocalizationMetrics`] over `frames` frames drawn with `seed`.
+/// Which graph [`localization`] localizes a held-out frame on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LocalizationGraph {
+    /// The frame's own walk: the robot follows the recorded route exactly.
+    OwnWalk,
+    /// Another walk in the same building where it passes the frame (`Dataset::crossings`), as
+    /// in deployment, where the graph was recorded on another walk than the robot's.
+    OtherWalk,
+}
+
+/// [`LocalizationMetrics`] over `frames` frames drawn with `seed` (for `OtherWalk`, among the
+/// frames another walk passes; none when there are none).
 pub fn localization(
     model: &Nomad,
     data: &Dataset,
+    graph: LocalizationGraph,
     node_every: usize,
     radius: usize,
     frames: usize,
     seed: u64,
 ) -> Result<LocalizationMetrics, PlannerError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let crossed: Vec<((usize, usize), (usize, usize))> = match graph {
+        LocalizationGraph::OwnWalk => Vec::new(),
+        LocalizationGraph::OtherWalk => data
+            .index()
+            .iter()
+            .flat_map(|&(t, f)| data.crossings(t, f..=f).into_iter().map(move |(other, _)| ((t, f), other)))
+            .collect(),
+    };
+    let mut draws = Vec::with_capacity(frames);
+    for _ in 0..frames {
+        draws.push(match graph {
+            LocalizationGraph::OwnWalk => {
+                let own = data.index()[rng.random_range(0..data.index().len())];
+                (own, own)
+            }
+            LocalizationGraph::OtherWalk if crossed.is_empty() => break,
+            LocalizationGraph::OtherWalk => crossed[rng.random_range(0..crossed.len())],
+        });
+    }
     let every = node_every.max(1);
     let (mut error, mut at_or_next, mut behind) = (0usize, 0usize, 0usize);
-    for _ in 0..frames {
-        let (trajectory, frame) = data.index()[rng.random_range(0..data.index().len())];
-        let last = data.frames_in(trajectory) - 1;
+    for &((trajectory, frame), (walk, place)) in &draws {
+        let last = data.frames_in(walk) - 1;
         // Nodes at frames 0, every, 2·every, … and always the last frame.
         let nodes = last.div_ceil(every) + 1;
         let node_frame = |n: usize| (n * every).min(last);
-        let truth = frame / every;
+        let truth = place / every;
         let window: Vec<usize> = (truth.saturating_sub(radius)..=(truth + radius).min(nodes - 1)).collect();
         let context = crate::data::context_frames(frame, model.config.context)
             .map(|f| Ok(data.frame(trajectory, f)?.unsqueeze(0)?))
             .collect::<Result<Vec<_>, PlannerError>>()?;
         let goals =
-            window.iter().map(|&n| data.frame(trajectory, node_frame(n))).collect::<Result<Vec<_>, PlannerError>>()?;
+            window.iter().map(|&n| data.frame(walk, node_frame(n))).collect::<Result<Vec<_>, PlannerError>>()?;
         let current = context.last().expect("a context").repeat((window.len(), 1, 1, 1))?;
         let (obs_tokens, goal_tokens) = model.tokens(&context, &current, &Tensor::stack(&goals, 0)?)?;
         let obs_tokens = Tensor::stack(&obs_tokens, 1)?.repeat((window.len(), 1, 1))?;
@@ -223,12 +252,12 @@ pub fn localization(
         at_or_next += usize::from(picked == truth || picked == truth + 1);
         behind += usize::from(picked < truth);
     }
-    let n = frames.max(1) as f64;
+    let n = draws.len().max(1) as f64;
     Ok(LocalizationMetrics {
         mean_error_nodes: error as f64 / n,
         at_or_next_rate: at_or_next as f64 / n,
         behind_rate: behind as f64 / n,
-        frames,
+        frames: draws.len(),
     })
 }
 
@@ -264,12 +293,15 @@ mod tests {
         assert!(w.best_of_k_m > w.straight_ahead_m && w.mean_of_k_m >= w.best_of_k_m, "{w:?}");
         assert_eq!(metrics.waypoint_error_m, w.best_of_k_m);
         assert!(metrics.turning.samples < w.samples);
-        let local = localization(&model, &data, 4, 2, 12, 5).unwrap();
+        let local = localization(&model, &data, LocalizationGraph::OwnWalk, 4, 2, 12, 5).unwrap();
         assert_eq!(local.frames, 12);
         assert!(local.mean_error_nodes <= 2.0 && local.at_or_next_rate + local.behind_rate <= 1.0, "{local:?}");
         // With no node but the frame's own to search, localization cannot miss.
-        let only_own = localization(&model, &data, 4, 0, 12, 5).unwrap();
+        let only_own = localization(&model, &data, LocalizationGraph::OwnWalk, 4, 0, 12, 5).unwrap();
         assert_eq!((only_own.mean_error_nodes, only_own.at_or_next_rate, only_own.behind_rate), (0.0, 1.0, 0.0));
+        // The fixture's two walks face different ways and have no building: nothing crosses.
+        let crossed = localization(&model, &data, LocalizationGraph::OtherWalk, 4, 2, 12, 5).unwrap();
+        assert_eq!(crossed.frames, 0);
         std::fs::remove_dir_all(&dir).ok();
     }
 }
