@@ -474,8 +474,7 @@ pub(crate) mod tests {
         let batch = data.batch(64, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1)).unwrap();
         assert_eq!(batch.context.dims(), &[64, 12, 16, 16]);
         assert_eq!(batch.goal.dims(), &[64, 3, 16, 16]);
-        let distance = batch.distance.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let mask = batch.action_mask.to_vec1::<f32>().unwrap();
+        let (distance, mask, positions) = labels(&batch);
         for i in 0..64 {
             assert!((0.0..=20.0).contains(&distance[i]));
             if batch.negative[i] {
@@ -487,7 +486,7 @@ pub(crate) mod tests {
         assert!(batch.negative.iter().any(|&n| n) && batch.goal_masked.iter().any(|&m| m));
         assert!(!batch.behind.iter().any(|&b| b));
         // Walking straight ahead, a goal d frames on is d frames ahead of the robot.
-        for (i, position) in batch.goal_position.to_vec2::<f32>().unwrap().iter().enumerate() {
+        for (i, position) in positions.iter().enumerate() {
             let expected = if batch.negative[i] { [0.0, 0.0] } else { [distance[i], 0.0] };
             assert!((position[0] - expected[0]).abs() < 1e-4 && position[1].abs() < 1e-4, "sample {i}: {position:?}");
         }
@@ -507,9 +506,7 @@ pub(crate) mod tests {
         let sample = SampleConfig { behind_probability: 1.0, ..SampleConfig::default() };
         let behind = Dataset::open(&dir, &["train"], &model, sample).unwrap();
         let batch = behind.batch(32, &mut rand_chacha::ChaCha8Rng::seed_from_u64(2)).unwrap();
-        let distance = batch.distance.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let mask = batch.action_mask.to_vec1::<f32>().unwrap();
-        let positions = batch.goal_position.to_vec2::<f32>().unwrap();
+        let (distance, mask, positions) = labels(&batch);
         // Walking straight ahead, a goal k frames behind is at (−k, 0); only a draw at the first
         // frame, which has nothing behind it, is drawn as NoMaD draws.
         let behind: Vec<usize> = (0..32).filter(|&i| positions[i][0] <= -1.0).collect();
@@ -521,6 +518,15 @@ pub(crate) mod tests {
         std::fs::remove_dir_all(&dir).ok();
         let missing = Dataset::open(&dir, &["train"], &model, SampleConfig::default());
         assert!(matches!(missing, Err(PlannerError::Data(_))));
+    }
+
+    /// A batch's distance labels, action mask and goal positions.
+    fn labels(batch: &Batch) -> (Vec<f32>, Vec<f32>, Vec<Vec<f32>>) {
+        (
+            batch.distance.flatten_all().unwrap().to_vec1().unwrap(),
+            batch.action_mask.to_vec1().unwrap(),
+            batch.goal_position.to_vec2().unwrap(),
+        )
     }
 
     #[test]
@@ -548,9 +554,7 @@ pub(crate) mod tests {
         let sample = SampleConfig { crossing_probability: 1.0, ..SampleConfig::default() };
         let data = Dataset::open(&dir, &["train"], &model, sample).unwrap();
         let batch = data.batch(128, &mut rand_chacha::ChaCha8Rng::seed_from_u64(3)).unwrap();
-        let distance = batch.distance.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let mask = batch.action_mask.to_vec1::<f32>().unwrap();
-        let positions = batch.goal_position.to_vec2::<f32>().unwrap();
+        let (distance, mask, positions) = labels(&batch);
         let crossed: Vec<usize> = (0..128).filter(|&i| batch.crossed[i]).collect();
         // t3 (reversed) and t2 (alone in its building) have nothing to cross: only t0's and
         // t1's draws can be crossed, and most of theirs are.
