@@ -20,8 +20,9 @@ pub enum NavCommand {
         /// NoMaD weights (ours, trained in simulated buildings)
         #[arg(long, default_value = "assets/planner/nomad-sim.safetensors")]
         weights: PathBuf,
-        /// How NoMaD localizes on its graph: `distance` (its distance head), `similarity` (image
-        /// similarity) or `position` (the true position: an upper bound)
+        /// How NoMaD localizes on its graph: `distance` (its distance head), `filtered` (the head
+        /// in a Bayes filter with odometry), `similarity` (image similarity) or `position` (the
+        /// true position: an upper bound)
         #[arg(long, default_value = "distance")]
         localization: String,
         /// random (a body from the paper's ranges per episode), go2, a1 or a robot file

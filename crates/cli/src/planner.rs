@@ -150,7 +150,8 @@ pub enum PlannerCommand {
         #[arg(long, default_value = "runs/planner-eval-data")]
         cache: PathBuf,
         /// How the point robot localizes on its graph: `distance` (NoMaD's distance head),
-        /// `similarity` (image similarity) or `position` (the true position: an upper bound)
+        /// `filtered` (the head in a Bayes filter with odometry), `similarity` (image
+        /// similarity) or `position` (the true position: an upper bound)
         #[arg(long, default_value = "distance")]
         localization: String,
         #[arg(long, default_value = "-")]

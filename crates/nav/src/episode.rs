@@ -33,6 +33,8 @@ pub struct NomadGuide<'a> {
     pub spacing: f64,
     pub samples: usize,
     pub rng: ChaCha8Rng,
+    /// Where the robot was at the last plan (its odometry, for filtered localization).
+    pub last_position: Option<[f64; 2]>,
 }
 
 /// The waypoint of NoMaD's first sample the controller heads for: four frames ahead, 0.5 m at
@@ -64,6 +66,10 @@ impl Guide<'_> {
                 let frame = guide.fisheye.render(walker.robot_sim_mut().sim_mut(), pose)?;
                 guide.navigator.push(&frame)?;
                 guide.navigator.report_position([p[0], p[1]]);
+                if let Some(q) = guide.last_position.replace([p[0], p[1]]) {
+                    let node_length = guide.spacing * crate::evaluate::NODE_EVERY as f64;
+                    guide.navigator.report_travel((p[0] - q[0]).hypot(p[1] - q[1]) / node_length);
+                }
                 let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
                 let sample = &decision.plan.waypoints[0];
                 let w = sample[NOMAD_WAYPOINT.min(sample.len() - 1)];

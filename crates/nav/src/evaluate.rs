@@ -99,6 +99,7 @@ pub fn nomad_guide<'a>(
         spacing: NOMAD_SPACING_M,
         samples: 8,
         rng: ChaCha8Rng::seed_from_u64(seed),
+        last_position: None,
     })))
 }
 
@@ -148,6 +149,7 @@ pub fn evaluate(
         planner: match planner {
             Planner::Expert => "expert".into(),
             Planner::Nomad(_, Localization::DistanceHead) => "NoMaD (ours, sim-trained)".into(),
+            Planner::Nomad(_, Localization::Filtered) => "NoMaD (ours), filtered distance-head localization".into(),
             Planner::Nomad(_, Localization::ImageSimilarity) => "NoMaD (ours), image-similarity localization".into(),
             Planner::Nomad(_, Localization::TruePosition) => "NoMaD (ours), true-position localization".into(),
         },

@@ -71,6 +71,9 @@ pub struct PointEpisode {
     /// taken nearest the robot's true position (0 for true-position localization while the
     /// robot stays within its search window).
     pub localization_error_nodes: f64,
+    /// At each plan: the node the navigator localized at and the node taken nearest the
+    /// robot's true position (whether it runs ahead of the robot or lags behind).
+    pub localized: Vec<[usize; 2]>,
     pub path: Vec<[f64; 2]>,
     /// The prior traversal the graph was recorded along (start to goal).
     pub route: Vec<[f64; 2]>,
@@ -105,7 +108,7 @@ pub fn episode(
     let mut navigator = TopologicalNavigator::new(model, &graph, config.localization);
     let budget = (config.time_factor * traversal.positions.len() as f64).ceil() as usize;
     let (mut frames_used, mut collisions, mut localized_at_goal) = (0, 0, false);
-    let (mut localization_error, mut plans) = (0.0, 0usize);
+    let mut localized = Vec::new();
     let mut path = vec![position];
     let distance_to_goal = |p: [f64; 2]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
     while frames_used < budget && distance_to_goal(position) > config.success_radius_m {
@@ -113,8 +116,7 @@ pub fn episode(
         navigator.report_position(position);
         let decision = navigator.decide(config.samples, rng)?;
         localized_at_goal |= decision.at_goal;
-        localization_error += decision.closest.abs_diff(graph.nearest_node(position, 0..=graph.goal())) as f64;
-        plans += 1;
+        localized.push([decision.closest, graph.nearest_node(position, 0..=graph.goal())]);
         // NoMaD executes its first sample; each waypoint is one frame of travel later.
         let waypoints = &decision.plan.waypoints[0];
         let (origin, heading) = (position, yaw);
@@ -133,6 +135,8 @@ pub fn episode(
                 collisions += 1;
                 position = slide(&grid, position, target);
             }
+            let step = (position[0] - path[path.len() - 1][0]).hypot(position[1] - path[path.len() - 1][1]);
+            navigator.report_travel(step / (config.spacing * config.node_every as f64));
             path.push(position);
             frames_used += 1;
             if k + 1 < config.frames_per_plan.min(waypoints.len()) {
@@ -148,7 +152,9 @@ pub fn episode(
         frames: frames_used,
         final_distance_m: distance_to_goal(position),
         collisions,
-        localization_error_nodes: localization_error / plans.max(1) as f64,
+        localization_error_nodes: localized.iter().map(|[a, b]| a.abs_diff(*b) as f64).sum::<f64>()
+            / localized.len().max(1) as f64,
+        localized,
         path,
         route: traversal.positions,
     })

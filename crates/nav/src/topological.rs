@@ -64,6 +64,13 @@ pub enum Localization {
     /// NoMaD's: the distance head's prediction to each node nearby; the closest wins, and the
     /// sub-goal moves on once it is within `CLOSE_THRESHOLD` frames.
     DistanceHead,
+    /// The distance head's predictions as the observations of a Bayes filter over the nodes
+    /// (not NoMaD's): a belief moved on by the odometry's travel at each plan
+    /// (`report_travel`) and weighed by exp(−distance / `FILTER_SCALE`), its most probable node
+    /// the robot's. One wrong argmin no longer moves the robot's node, which NoMaD's
+    /// localization lets run ahead of the robot or fall behind it, and a sub-goal behind the
+    /// robot turns it around.
+    Filtered,
     /// The node whose image differs least from the current frame (mean squared difference of
     /// 32 × 32 grey thumbnails); the sub-goal is always the next node. For weights whose
     /// distance head has not learned (docs/planner.md).
@@ -79,13 +86,51 @@ impl std::str::FromStr for Localization {
     fn from_str(s: &str) -> Result<Self, NavError> {
         match s {
             "distance" | "distance_head" => Ok(Self::DistanceHead),
+            "filtered" => Ok(Self::Filtered),
             "similarity" | "image_similarity" => Ok(Self::ImageSimilarity),
             "position" | "true_position" => Ok(Self::TruePosition),
-            other => {
-                Err(NavError::Invalid(format!("unknown localization '{other}' (distance, similarity or position)")))
-            }
+            other => Err(NavError::Invalid(format!(
+                "unknown localization '{other}' (distance, filtered, similarity or position)"
+            ))),
         }
     }
+}
+
+/// The spread (nodes) of how far the robot's node moves between two plans around the advance
+/// its odometry reports: the robot may have walked across the route, or back along it.
+const MOTION_SPREAD: f64 = 0.6;
+/// Frames of predicted distance that make a node e times less likely (about the distance
+/// head's mean error on held-out walks).
+const FILTER_SCALE: f32 = 4.0;
+/// The distance the head is trained to give goals it cannot reach (NoMaD's largest label).
+const FAR: f32 = 20.0;
+
+/// The belief over `belief.len()` nodes after the robot travelled `advance` nodes' length.
+fn predict(belief: &[f64], advance: f64) -> Vec<f64> {
+    let n = belief.len() as isize;
+    let reach = advance.ceil() as isize + 2;
+    let steps: Vec<(isize, f64)> =
+        (-2..=reach).map(|k| (k, (-(k as f64 - advance).powi(2) / (2.0 * MOTION_SPREAD.powi(2))).exp())).collect();
+    let total: f64 = steps.iter().map(|(_, w)| w).sum();
+    let mut moved = vec![0.0; belief.len()];
+    for (i, p) in belief.iter().enumerate() {
+        for &(step, w) in &steps {
+            moved[(i as isize + step).clamp(0, n - 1) as usize] += p * w / total;
+        }
+    }
+    moved
+}
+
+/// Weighs `belief` by the predicted distances to the nodes from `start` on (the others, and
+/// any prediction that is not a number, as if predicted `far`) and normalizes it. Every
+/// likelihood is at least exp(−far / `FILTER_SCALE`), so the belief never vanishes.
+fn observe(belief: &mut [f64], start: usize, distances: &[f32], far: f32) {
+    for (n, p) in belief.iter_mut().enumerate() {
+        let d = n.checked_sub(start).and_then(|k| distances.get(k)).copied().filter(|d| d.is_finite());
+        *p *= f64::from((-d.unwrap_or(far).clamp(0.0, far) / FILTER_SCALE).exp());
+    }
+    let total: f64 = belief.iter().sum();
+    belief.iter_mut().for_each(|p| *p /= total);
 }
 
 const THUMBNAIL: u32 = 32;
@@ -111,6 +156,10 @@ pub struct TopologicalNavigator<'a> {
     latest: Vec<f32>,
     /// The robot's true position (true-position localization only).
     position: Option<[f64; 2]>,
+    /// The probability of each node being the robot's, and the distance travelled since the
+    /// last plan in nodes' lengths (filtered localization only).
+    belief: Vec<f64>,
+    travelled: f64,
     /// The node the robot was last localized at.
     pub closest: usize,
 }
@@ -130,15 +179,34 @@ impl<'a> TopologicalNavigator<'a> {
     pub fn new(model: &'a Nomad, graph: &'a TopologicalGraph, localization: Localization) -> Self {
         let thumbnails = match localization {
             Localization::ImageSimilarity => graph.images.iter().map(thumbnail).collect(),
-            Localization::DistanceHead | Localization::TruePosition => Vec::new(),
+            Localization::DistanceHead | Localization::Filtered | Localization::TruePosition => Vec::new(),
         };
         let planner = StreamingPlanner::new(model);
-        Self { planner, graph, localization, thumbnails, latest: Vec::new(), position: None, closest: 0 }
+        // The robot starts at the first node.
+        let mut belief = vec![0.0; graph.images.len()];
+        belief[0] = 1.0;
+        Self {
+            planner,
+            graph,
+            localization,
+            thumbnails,
+            latest: Vec::new(),
+            position: None,
+            belief,
+            travelled: 0.0,
+            closest: 0,
+        }
     }
 
     /// Where the robot truly is, for true-position localization (the others ignore it).
     pub fn report_position(&mut self, position: [f64; 2]) {
         self.position = Some(position);
+    }
+
+    /// How far the robot walked since the last report (its odometry), in lengths of the path
+    /// between two nodes; filtered localization moves its belief on by as much.
+    pub fn report_travel(&mut self, nodes: f64) {
+        self.travelled += nodes;
     }
 
     pub fn push(&mut self, frame: &RgbImage) -> Result<(), NavError> {
@@ -186,10 +254,32 @@ impl<'a> TopologicalNavigator<'a> {
                 let nearest = argmin(&distances);
                 (start + nearest, start + pick(&distances), distances[nearest], plan)
             }
+            Localization::Filtered => {
+                let moved = predict(&self.belief, std::mem::take(&mut self.travelled));
+                let most_likely = |b: &[f64]| (0..b.len()).max_by(|&x, &y| b[x].total_cmp(&b[y])).unwrap_or(0);
+                let centre = most_likely(&moved);
+                let (start, end) = (centre.saturating_sub(SEARCH_RADIUS), (centre + SEARCH_RADIUS).min(goal));
+                self.belief = moved;
+                let belief = &mut self.belief;
+                // (the robot's node, the sub-goal, the predicted distance to the robot's node)
+                let mut located = (0, 0, FAR);
+                let pick = |d: &[f32]| {
+                    observe(belief, start, d, FAR);
+                    let node = most_likely(belief);
+                    let distance = node.checked_sub(start).and_then(|k| d.get(k)).copied().unwrap_or(FAR);
+                    let subgoal = (node + usize::from(distance < CLOSE_THRESHOLD)).clamp(start, end);
+                    located = (node, subgoal, distance);
+                    subgoal - start
+                };
+                let window = &self.graph.images[start..=end];
+                let (_, plan) = self.planner.plan_among(window, pick, samples, rng).map_err(plan_error)?;
+                let (node, subgoal, distance) = located;
+                (node, subgoal, distance, plan)
+            }
         };
         self.closest = nearest;
-        let at_goal =
-            nearest == goal && (self.localization != Localization::DistanceHead || distance < CLOSE_THRESHOLD);
+        let by_head = matches!(self.localization, Localization::DistanceHead | Localization::Filtered);
+        let at_goal = nearest == goal && (!by_head || distance < CLOSE_THRESHOLD);
         Ok(Decision { plan, closest: nearest, subgoal, distance, at_goal })
     }
 }
@@ -197,6 +287,28 @@ impl<'a> TopologicalNavigator<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_filter_moves_its_belief_by_the_odometry_and_weighs_it_by_the_head() {
+        let mean = |b: &[f64]| b.iter().enumerate().map(|(i, p)| i as f64 * p).sum::<f64>();
+        let mut belief = vec![0.0; 12];
+        belief[2] = 1.0;
+        // Standing still, the belief spreads but stays; walking 3 nodes' length moves it on 3.
+        let still = predict(&belief, 0.0);
+        assert!((still.iter().sum::<f64>() - 1.0).abs() < 1e-12 && (mean(&still) - 2.0).abs() < 0.1);
+        let walked = predict(&belief, 3.0);
+        assert!((walked.iter().sum::<f64>() - 1.0).abs() < 1e-12 && (mean(&walked) - 5.0).abs() < 0.1);
+        // The head sees node 6 near (window from node 4): the belief moves toward it, but one
+        // observation does not outweigh the odometry.
+        let mut observed = walked.clone();
+        observe(&mut observed, 4, &[10.0, 10.0, 1.0, 10.0], FAR);
+        assert!((observed.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        assert!(observed[6] > walked[6] && mean(&observed) > mean(&walked) && mean(&observed) < 6.0);
+        // A prediction that is not a number counts as far, as do the nodes outside the window.
+        let mut odd = walked.clone();
+        observe(&mut odd, 4, &[f32::NAN, 10.0, 1.0, 10.0], FAR);
+        assert!(odd.iter().all(|p| p.is_finite()) && odd[4] < observed[4]);
+    }
 
     #[test]
     fn a_node_every_few_frames_and_always_the_last() {
