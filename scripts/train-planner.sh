@@ -44,5 +44,10 @@ $q planner train --data runs/data/sim-drift --init runs/planner-pose-re/nomad.sa
 $q planner train --data runs/data/sim-drift --init runs/planner-c8/nomad.safetensors --fresh noise_pred_net \
     --epochs 2 --lr 5e-4 --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 \
     --behind-probability 0.2 --checkpoint-every 200 --out runs/planner-c8-fresh --resume
-$q planner eval --weights runs/planner-c8-fresh/nomad.safetensors --buildings 5 --episodes-per-building 2 \
-    --offline-batches 32 --json runs/planner-c8-fresh/eval.json
+# Crossed goals (frames of other walks in the same building where this one passes), from stage 6's
+# export (the committed warm start was its f16 copy).
+$q planner train --data runs/data/sim-drift --init runs/planner-c8-fresh/nomad.safetensors --epochs 2 --lr 3e-4 \
+    --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 --behind-probability 0.2 \
+    --crossing-probability 0.5 --checkpoint-every 200 --out runs/planner-c9x --resume
+$q planner eval --weights runs/planner-c9x/nomad.safetensors --buildings 5 --episodes-per-building 2 \
+    --offline-batches 32 --localization-frames 512 --json runs/planner-c9x/eval.json
