@@ -191,7 +191,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
         _ => Guide::Expert(&grid),
     };
     let planner_name = guide.name();
-    let result = episode(&mut walker, &mut guide, goal.pos, 1.0, 180.0, Some(&videos))?;
+    let result = episode(&mut walker, &mut guide, &grid, goal.pos, 1.0, 180.0, Some(&videos))?;
     let mut map = quadnav_world::map::Map::new(&building, &quadnav_world::OccupancyGrid::new(&building, 0.1));
     map.draw_path(&result.path, 1);
     map.image.save(dir.join("navigation_map.png"))?;

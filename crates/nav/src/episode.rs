@@ -92,7 +92,8 @@ impl Guide<'_> {
 pub const PLAN_EVERY: usize = 12;
 /// The waypoint the expert heads for: this far along its route (m).
 const LOOKAHEAD_M: f64 = 1.0;
-/// Stuck: less than this progress toward the goal (m) over the window (s).
+/// Stuck: less than this progress toward the goal (m along its shortest route) over the
+/// window (s).
 const STUCK_PROGRESS_M: f64 = 0.5;
 const STUCK_WINDOW_S: f64 = 20.0;
 
@@ -119,12 +120,34 @@ pub struct Videos {
     pub chase: PathBuf,
 }
 
+/// Metres still to walk from `p` to the goal along `field` (`grid`'s shortest routes to it). A
+/// robot nearer an obstacle than the grid's inflation stands on an occupied cell, so the
+/// nearest reachable cell within half a metre stands in for it, and `fallback` where none is.
+fn route_distance(grid: &OccupancyGrid, field: &[f64], p: [f64; 2], fallback: f64) -> f64 {
+    const REACH: i64 = 5;
+    let (col, row) = ((p[0] / grid.resolution).floor() as i64, (p[1] / grid.resolution).floor() as i64);
+    let mut best = f64::INFINITY;
+    for r in row - REACH..=row + REACH {
+        for c in col - REACH..=col + REACH {
+            if r < 0 || c < 0 || r as usize >= grid.rows || c as usize >= grid.cols {
+                continue;
+            }
+            let remaining = field[r as usize * grid.cols + c as usize];
+            let centre = [(c as f64 + 0.5) * grid.resolution, (r as f64 + 0.5) * grid.resolution];
+            best = best.min(remaining + (centre[0] - p[0]).hypot(centre[1] - p[1]));
+        }
+    }
+    if best.is_finite() { best } else { fallback }
+}
+
 /// Drives the walker to `goal` with waypoints from `guide` until it is within `stop_m` of the
-/// goal, falls, is stuck or runs out of `max_seconds` of simulated time. The simulation waits
-/// for each plan, so planning never costs the control loop simulated time.
+/// goal, falls, is stuck (no progress along the shortest route on `grid`) or runs out of
+/// `max_seconds` of simulated time. The simulation waits for each plan, so planning never
+/// costs the control loop simulated time.
 pub fn episode(
     walker: &mut Walker,
     guide: &mut Guide,
+    grid: &OccupancyGrid,
     goal: [f64; 2],
     stop_m: f64,
     max_seconds: f64,
@@ -141,6 +164,7 @@ pub fn episode(
         None => None,
     };
     let distance = |p: [f64; 3]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
+    let field = grid.distances_from(goal[0], goal[1]);
     let mut result = EpisodeResult {
         reached_5m: false,
         reached_1m: false,
@@ -166,9 +190,10 @@ pub fn episode(
         }
         if step % PLAN_EVERY == 0 {
             result.path.push([p[0], p[1]]);
-            progress.push(d);
+            progress.push(route_distance(grid, &field, [p[0], p[1]], d));
             let window = (STUCK_WINDOW_S / (PLAN_EVERY as f64 * POLICY_DT)) as usize;
-            if progress.len() > window && progress[progress.len() - 1 - window] - d < STUCK_PROGRESS_M {
+            let now = progress[progress.len() - 1];
+            if progress.len() > window && progress[progress.len() - 1 - window] - now < STUCK_PROGRESS_M {
                 result.stuck = true;
                 break;
             }
@@ -242,4 +267,34 @@ impl Recording {
 /// `videos` in `dir` named after `name`.
 pub fn videos_in(dir: &Path, name: &str) -> Videos {
     Videos { fisheye: dir.join(format!("{name}_fisheye.gif")), chase: dir.join(format!("{name}_chase.gif")) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn progress_is_measured_along_the_route_round_a_wall() {
+        // 3 m × 3 m at 0.1 m, a wall along x = 1.5 m from y = 0 to 2.5 m; the goal behind it.
+        let mut grid = OccupancyGrid { resolution: 0.1, cols: 30, rows: 30, occupied: vec![false; 900] };
+        for r in 0..25 {
+            grid.occupied[r * 30 + 15] = true;
+        }
+        let goal = [2.5, 0.5];
+        let field = grid.distances_from(goal[0], goal[1]);
+        let here = [0.5, 0.5];
+        let straight = (here[0] - goal[0]).hypot(here[1] - goal[1]);
+        let around = route_distance(&grid, &field, here, straight);
+        // Up past the wall's end and down again: about 2 × 2.1 m + 1 m, not the 2 m straight.
+        assert!(around > 4.5 && around < 5.6, "{around}");
+        // Walking up beside the wall brings the robot closer along the route, though not in a
+        // straight line.
+        let higher = route_distance(&grid, &field, [0.5, 2.0], straight);
+        assert!(higher < around - 1.0, "{higher} vs {around}");
+        // On the wall itself the nearest free cell stands in; with no grid cell reachable, the
+        // fallback.
+        assert!(route_distance(&grid, &field, [1.55, 1.0], 9.0).is_finite());
+        let nowhere = vec![f64::INFINITY; 900];
+        assert_eq!(route_distance(&grid, &nowhere, here, 7.0), 7.0);
+    }
 }

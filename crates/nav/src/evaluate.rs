@@ -133,11 +133,13 @@ pub fn evaluate(
             let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             let mut walker = Walker::new(policy, &name, building, start, yaw, e as u64)?;
             let result = match planner {
-                Planner::Expert => episode(&mut walker, &mut Guide::Expert(grid), goal.pos, 1.0, TIME_LIMIT_S, None)?,
+                Planner::Expert => {
+                    episode(&mut walker, &mut Guide::Expert(grid), grid, goal.pos, 1.0, TIME_LIMIT_S, None)?
+                }
                 Planner::Nomad(model, localization) => {
                     let graph = goal_graph(building, grid, walker.robot(), start, goal)?;
                     let mut guide = nomad_guide(model, &graph, localization, &walker, rng.random())?;
-                    episode(&mut walker, &mut guide, goal.pos, 1.0, TIME_LIMIT_S, None)?
+                    episode(&mut walker, &mut guide, grid, goal.pos, 1.0, TIME_LIMIT_S, None)?
                 }
             };
             Ok(EpisodeRecord { building_seed: building.seed, robot: name, goal: goal.name.clone(), start, result })

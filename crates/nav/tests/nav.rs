@@ -122,7 +122,7 @@ fn the_shipped_policy_follows_an_expert_route_through_the_building() {
     let (start, goal) = (building.goals[0].pos, building.goals[1].pos);
     let initial = (start[0] - goal[0]).hypot(start[1] - goal[1]);
     let mut walker = Walker::new(&policy, "go2", &building, start, 0.0, 1).unwrap();
-    let result = episode(&mut walker, &mut Guide::Expert(&grid), goal, 0.5, 25.0, None).unwrap();
+    let result = episode(&mut walker, &mut Guide::Expert(&grid), &grid, goal, 0.5, 25.0, None).unwrap();
     assert!(!result.fell, "the robot fell: {result:?}");
     // Measured: 33.5 → 12.8 m (0.8 m/s, turning from a start facing +x).
     let left = result.final_distance_m;
@@ -145,7 +145,7 @@ fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
         })
         .unwrap();
     let mut walker = Walker::new(&policy, "a1", &building, start, 0.0, 2).unwrap();
-    let result = episode(&mut walker, &mut Guide::Expert(&grid), nearest.pos, 0.5, 60.0, None).unwrap();
+    let result = episode(&mut walker, &mut Guide::Expert(&grid), &grid, nearest.pos, 0.5, 60.0, None).unwrap();
     assert!(result.reached_1m && !result.fell && !result.stuck, "{result:?}");
     assert!(result.collisions <= 1, "{} collisions", result.collisions);
     assert!(result.path.len() > 10);
@@ -185,7 +185,7 @@ fn a_nomad_guided_episode_closes_the_loop() {
     assert_eq!(graph.positions.last(), Some(&goal.pos), "the goal image ends the graph");
     assert!(graph.images.len() > 3);
     let mut guide = nomad_guide(&model, &graph, Localization::ImageSimilarity, &walker, 1).unwrap();
-    let result = episode(&mut walker, &mut guide, goal.pos, 0.5, 4.0, None).unwrap();
+    let result = episode(&mut walker, &mut guide, &grid, goal.pos, 0.5, 4.0, None).unwrap();
     assert_eq!(result.path.len(), 17, "a plan every 0.24 s for 4 s");
     let moved = (result.path[16][0] - start.pos[0]).hypot(result.path[16][1] - start.pos[1]);
     assert!(moved > 0.1 && !result.fell, "moved {moved:.2} m: {result:?}");
