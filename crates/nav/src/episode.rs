@@ -276,10 +276,7 @@ mod tests {
     #[test]
     fn progress_is_measured_along_the_route_round_a_wall() {
         // 3 m × 3 m at 0.1 m, a wall along x = 1.5 m from y = 0 to 2.5 m; the goal behind it.
-        let mut grid = OccupancyGrid { resolution: 0.1, cols: 30, rows: 30, occupied: vec![false; 900] };
-        for r in 0..25 {
-            grid.occupied[r * 30 + 15] = true;
-        }
+        let grid = crate::walled_grid(30, 15, 0..25);
         let goal = [2.5, 0.5];
         let field = grid.distances_from(goal[0], goal[1]);
         let here = [0.5, 0.5];

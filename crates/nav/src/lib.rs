@@ -29,3 +29,18 @@ pub enum NavError {
     #[error("{0}")]
     Invalid(String),
 }
+
+/// A square grid of `cells` × `cells` at 0.1 m with a wall in column `wall` over `rows` (tests).
+#[cfg(test)]
+pub(crate) fn walled_grid(cells: usize, wall: usize, rows: std::ops::Range<usize>) -> quadnav_world::OccupancyGrid {
+    let mut grid = quadnav_world::OccupancyGrid {
+        resolution: 0.1,
+        cols: cells,
+        rows: cells,
+        occupied: vec![false; cells * cells],
+    };
+    for r in rows {
+        grid.occupied[r * cells + wall] = true;
+    }
+    grid
+}

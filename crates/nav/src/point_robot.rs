@@ -230,10 +230,7 @@ mod tests {
     #[test]
     fn a_step_into_a_wall_slides_along_it() {
         // 2 m × 2 m at 0.1 m, a wall along x = 1.0–1.1 m.
-        let mut grid = OccupancyGrid { resolution: 0.1, cols: 20, rows: 20, occupied: vec![false; 400] };
-        for r in 0..20 {
-            grid.occupied[r * 20 + 10] = true;
-        }
+        let grid = crate::walled_grid(20, 10, 0..20);
         let slid = slide(&grid, [0.9, 0.5], [1.05, 0.6]);
         assert!((slid[0] - 0.9).abs() < 1e-12 && (slid[1] - 0.6).abs() < 1e-12, "{slid:?}");
         // Straight into it: nothing to slide along.
