@@ -122,12 +122,12 @@ fn predict(belief: &[f64], advance: f64) -> Vec<f64> {
 }
 
 /// Weighs `belief` by the predicted distances to the nodes from `start` on (the others, and
-/// any prediction that is not a number, as if predicted `far`) and normalizes it. Every
-/// likelihood is at least exp(−far / `FILTER_SCALE`), so the belief never vanishes.
-fn observe(belief: &mut [f64], start: usize, distances: &[f32], far: f32) {
+/// any prediction that is not a number, as if predicted `FAR`) and normalizes it. Every
+/// likelihood is at least exp(−`FAR` / `FILTER_SCALE`), so the belief never vanishes.
+fn observe(belief: &mut [f64], start: usize, distances: &[f32]) {
     for (n, p) in belief.iter_mut().enumerate() {
         let d = n.checked_sub(start).and_then(|k| distances.get(k)).copied().filter(|d| d.is_finite());
-        *p *= f64::from((-d.unwrap_or(far).clamp(0.0, far) / FILTER_SCALE).exp());
+        *p *= f64::from((-d.unwrap_or(FAR).clamp(0.0, FAR) / FILTER_SCALE).exp());
     }
     let total: f64 = belief.iter().sum();
     belief.iter_mut().for_each(|p| *p /= total);
@@ -264,7 +264,7 @@ impl<'a> TopologicalNavigator<'a> {
                 // (the robot's node, the sub-goal, the predicted distance to the robot's node)
                 let mut located = (0, 0, FAR);
                 let pick = |d: &[f32]| {
-                    observe(belief, start, d, FAR);
+                    observe(belief, start, d);
                     let node = most_likely(belief);
                     let distance = node.checked_sub(start).and_then(|k| d.get(k)).copied().unwrap_or(FAR);
                     let subgoal = (node + usize::from(distance < CLOSE_THRESHOLD)).clamp(start, end);
@@ -301,12 +301,12 @@ mod tests {
         // The head sees node 6 near (window from node 4): the belief moves toward it, but one
         // observation does not outweigh the odometry.
         let mut observed = walked.clone();
-        observe(&mut observed, 4, &[10.0, 10.0, 1.0, 10.0], FAR);
+        observe(&mut observed, 4, &[10.0, 10.0, 1.0, 10.0]);
         assert!((observed.iter().sum::<f64>() - 1.0).abs() < 1e-12);
         assert!(observed[6] > walked[6] && mean(&observed) > mean(&walked) && mean(&observed) < 6.0);
         // A prediction that is not a number counts as far, as do the nodes outside the window.
         let mut odd = walked.clone();
-        observe(&mut odd, 4, &[f32::NAN, 10.0, 1.0, 10.0], FAR);
+        observe(&mut odd, 4, &[f32::NAN, 10.0, 1.0, 10.0]);
         assert!(odd.iter().all(|p| p.is_finite()) && odd[4] < observed[4]);
     }
 
