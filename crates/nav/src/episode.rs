@@ -67,8 +67,7 @@ impl Guide<'_> {
                 guide.navigator.push(&frame)?;
                 guide.navigator.report_position([p[0], p[1]]);
                 if let Some(q) = guide.last_position.replace([p[0], p[1]]) {
-                    let node_length = guide.spacing * crate::evaluate::NODE_EVERY as f64;
-                    guide.navigator.report_travel((p[0] - q[0]).hypot(p[1] - q[1]) / node_length);
+                    guide.navigator.report_travel((p[0] - q[0]).hypot(p[1] - q[1]));
                 }
                 let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
                 let sample = &decision.plan.waypoints[0];
@@ -124,19 +123,15 @@ pub struct Videos {
 /// robot nearer an obstacle than the grid's inflation stands on an occupied cell, so the
 /// nearest reachable cell within half a metre stands in for it, and `fallback` where none is.
 fn route_distance(grid: &OccupancyGrid, field: &[f64], p: [f64; 2], fallback: f64) -> f64 {
-    const REACH: i64 = 5;
-    let (col, row) = ((p[0] / grid.resolution).floor() as i64, (p[1] / grid.resolution).floor() as i64);
-    let mut best = f64::INFINITY;
-    for r in row - REACH..=row + REACH {
-        for c in col - REACH..=col + REACH {
-            if r < 0 || c < 0 || r as usize >= grid.rows || c as usize >= grid.cols {
-                continue;
-            }
-            let remaining = field[r as usize * grid.cols + c as usize];
-            let centre = [(c as f64 + 0.5) * grid.resolution, (r as f64 + 0.5) * grid.resolution];
-            best = best.min(remaining + (centre[0] - p[0]).hypot(centre[1] - p[1]));
-        }
-    }
+    const REACH: i32 = 5;
+    let offsets = (-REACH..=REACH).flat_map(|r| (-REACH..=REACH).map(move |c| (c, r)));
+    let best = offsets
+        .filter_map(|(c, r)| {
+            let cell = grid.cell(p[0] + f64::from(c) * grid.resolution, p[1] + f64::from(r) * grid.resolution)?;
+            let centre = grid.centre(cell);
+            Some(field[cell] + (centre[0] - p[0]).hypot(centre[1] - p[1]))
+        })
+        .fold(f64::INFINITY, f64::min);
     if best.is_finite() { best } else { fallback }
 }
 

@@ -136,7 +136,7 @@ pub fn episode(
                 position = slide(&grid, position, target);
             }
             let step = (position[0] - path[path.len() - 1][0]).hypot(position[1] - path[path.len() - 1][1]);
-            navigator.report_travel(step / (config.spacing * config.node_every as f64));
+            navigator.report_travel(step);
             path.push(position);
             frames_used += 1;
             if k + 1 < config.frames_per_plan.min(waypoints.len()) {

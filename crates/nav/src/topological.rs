@@ -22,6 +22,9 @@ pub struct TopologicalGraph {
     pub images: Vec<RgbImage>,
     /// Where each image was taken (for reports; navigation never reads them).
     pub positions: Vec<[f64; 2]>,
+    /// The traversal's length between two nodes (m), as the odometry of the walk that
+    /// recorded it measured: what filtered localization turns travel into nodes with.
+    pub node_length_m: f64,
 }
 
 impl TopologicalGraph {
@@ -32,9 +35,11 @@ impl TopologicalGraph {
         if keep.last() != Some(&last) {
             keep.push(last);
         }
+        let walked: f64 = positions.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
         Self {
             images: keep.iter().map(|&i| frames[i].clone()).collect(),
             positions: keep.iter().map(|&i| positions[i]).collect(),
+            node_length_m: walked / keep.len().saturating_sub(1).max(1) as f64,
         }
     }
 
@@ -157,7 +162,7 @@ pub struct TopologicalNavigator<'a> {
     /// The robot's true position (true-position localization only).
     position: Option<[f64; 2]>,
     /// The probability of each node being the robot's, and the distance travelled since the
-    /// last plan in nodes' lengths (filtered localization only).
+    /// last plan in `node_length_m`s (filtered localization only).
     belief: Vec<f64>,
     travelled: f64,
     /// The node the robot was last localized at.
@@ -203,10 +208,10 @@ impl<'a> TopologicalNavigator<'a> {
         self.position = Some(position);
     }
 
-    /// How far the robot walked since the last report (its odometry), in lengths of the path
-    /// between two nodes; filtered localization moves its belief on by as much.
-    pub fn report_travel(&mut self, nodes: f64) {
-        self.travelled += nodes;
+    /// How far the robot walked since the last report (m, its odometry); filtered
+    /// localization moves its belief on by as many nodes' lengths.
+    pub fn report_travel(&mut self, metres: f64) {
+        self.travelled += metres / self.graph.node_length_m.max(f64::MIN_POSITIVE);
     }
 
     pub fn push(&mut self, frame: &RgbImage) -> Result<(), NavError> {
@@ -319,6 +324,8 @@ mod tests {
         assert_eq!(firsts, vec![0, 4, 8, 9]);
         assert_eq!(graph.positions.last(), Some(&[9.0, 0.0]));
         assert_eq!(graph.goal(), 3);
+        // 9 m walked over 3 gaps between nodes.
+        assert!((graph.node_length_m - 3.0).abs() < 1e-12);
         assert_eq!(graph.nearest_node([4.2, 0.1], 0..=3), 1);
         assert_eq!(graph.nearest_node([4.2, 0.1], 2..=3), 2, "only the nodes asked");
         let exact = TopologicalGraph::from_traversal(&frames[..9], &positions[..9], 4);
