@@ -58,6 +58,11 @@ pub enum PlannerCommand {
         /// leaves the route and comes back, so the data shows recoveries
         #[arg(long, default_value_t = 0.5)]
         drift: f64,
+        /// Instead of a drift: turn off the route to a wall every this many metres on average,
+        /// stop facing it and walk back, so the data shows how to turn away from a wall (set
+        /// --drift 0 with it)
+        #[arg(long, default_value_t = 0.0)]
+        wall_approach_every: f64,
         #[arg(long, default_value = "runs/planner-data")]
         out: PathBuf,
     },
@@ -65,9 +70,10 @@ pub enum PlannerCommand {
     /// EMA of the weights); writes metrics.csv, curves.png, checkpoint.safetensors and the EMA
     /// weights nomad.safetensors into --out, and resumes from there with --resume.
     Train {
-        /// A dataset in NoMaD's layout (`quadnav planner collect --out`)
-        #[arg(long)]
-        data: PathBuf,
+        /// A dataset in NoMaD's layout (`quadnav planner collect --out`); repeat it to train on
+        /// several together
+        #[arg(long, required = true)]
+        data: Vec<PathBuf>,
         /// Start from these weights (ours, or the authors' nomad.pth with --config full)
         #[arg(long)]
         init: Option<PathBuf>,
@@ -184,13 +190,14 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             let result = verify(&model, &reference)?;
             write_json(&json, &serde_json::to_value(&result)?)
         }
-        PlannerCommand::Collect { buildings, seed, trajectories, heading_noise, drift, out } => {
+        PlannerCommand::Collect { buildings, seed, trajectories, heading_noise, drift, wall_approach_every, out } => {
             let config = quadnav_nav::dataset::CollectConfig {
                 buildings,
                 seed,
                 trajectories_per_building: trajectories,
                 heading_noise,
                 drift,
+                wall_approach_every_m: wall_approach_every,
                 ..Default::default()
             };
             let summary = quadnav_nav::dataset::collect(&config, &out, true)?;
@@ -297,7 +304,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             let data_dir = cache.join(format!("seed{seed}-buildings{buildings}"));
             quadnav_nav::dataset::collect(&collect, &data_dir, true)?;
             let data = quadnav_planner::data::Dataset::open(
-                &data_dir,
+                &[&data_dir],
                 &["train", "test"],
                 &model.config,
                 quadnav_planner::data::SampleConfig::default(),

@@ -64,6 +64,9 @@ pub fn resample(path: &[[f64; 2]], spacing: f64) -> Vec<[f64; 2]> {
 pub struct Route {
     pub positions: Vec<[f64; 2]>,
     pub yaws: Vec<f64>,
+    /// Frames whose next steps head off the route on purpose ([`wall_approach_walk`]): not a
+    /// way to reach anything, so the planner learns no actions there. Empty: none.
+    pub off_course: Vec<bool>,
 }
 
 /// The expert's route from `start` to `goal` on `grid` (already inflated by the body's
@@ -83,7 +86,7 @@ pub fn route(
         return None;
     }
     let yaws = headings(&positions, heading_noise, rng);
-    Some(Route { positions, yaws })
+    Some(Route { positions, yaws, off_course: Vec::new() })
 }
 
 /// The heading at each point: the direction to the next point plus noise of `heading_noise`
@@ -141,7 +144,9 @@ pub fn drifting_walk(
     heading_noise: f64,
     rng: &mut impl Rng,
 ) -> Route {
-    let Some(&goal) = route.last() else { return Route { positions: Vec::new(), yaws: Vec::new() } };
+    let Some(&goal) = route.last() else {
+        return Route { positions: Vec::new(), yaws: Vec::new(), off_course: Vec::new() };
+    };
     let mut wander = Wander::new(drift);
     let mut position = route[0];
     let mut positions = vec![position];
@@ -172,12 +177,126 @@ pub fn drifting_walk(
         positions.push(position);
     }
     let yaws = headings(&positions, heading_noise, rng);
-    Route { positions, yaws }
+    Route { positions, yaws, off_course: Vec::new() }
 }
 
 /// Route points ahead of the nearest one that [`drifting_walk`] steers for (0.5 m at 0.125 m a
 /// point).
 const LOOKAHEAD: usize = 4;
+
+/// A walk along `route` that every `every_m` metres on average turns off it by 0.7–1.4 rad to
+/// a random side where a wall or furniture of `obstacles` lies within [`APPROACH_STEPS`], goes
+/// straight until it stops there, then takes the shortest path on `planning` back to the route, one
+/// metre on, and walks on. The frame where a wall stopped it faces the way it came, as a robot
+/// that walked into a wall faces it, so its label is the turn away: the drifting walk never
+/// faces a wall, and the planner that learnt from it slides along the wall beside a door
+/// (docs/results/planner.md, tenth session). The approach's frames are `off_course`.
+pub fn wall_approach_walk(
+    planning: &OccupancyGrid,
+    obstacles: &OccupancyGrid,
+    route: &[[f64; 2]],
+    spacing: f64,
+    every_m: f64,
+    heading_noise: f64,
+    rng: &mut impl Rng,
+) -> Route {
+    let Some(&start) = route.first() else {
+        return Route { positions: Vec::new(), yaws: Vec::new(), off_course: Vec::new() };
+    };
+    let (mut positions, mut off_course, mut contacts) = (vec![start], vec![false], Vec::new());
+    let mut i = 0;
+    while i + 1 < route.len() {
+        let turn_off = rng.random_bool((spacing / every_m).clamp(0.0, 1.0));
+        if turn_off && let Some(approach) = approach(planning, obstacles, route, i, spacing, rng) {
+            *off_course.last_mut().expect("the walk has a frame") = true;
+            let steps = approach.steps.len();
+            off_course.extend((0..steps).map(|k| k + 1 < steps));
+            contacts.push(positions.len() + steps - 1);
+            positions.extend(approach.steps);
+            off_course.extend(approach.back.iter().map(|_| false));
+            positions.extend(approach.back);
+            i = approach.rejoined;
+        } else {
+            i += 1;
+            positions.push(route[i]);
+            off_course.push(false);
+        }
+    }
+    let mut yaws = headings(&positions, heading_noise, rng);
+    for c in contacts {
+        let direction = |a: [f64; 2], b: [f64; 2]| (b[1] - a[1]).atan2(b[0] - a[0]);
+        if c + 1 < positions.len() {
+            yaws[c] += direction(positions[c - 1], positions[c]) - direction(positions[c], positions[c + 1]);
+        }
+    }
+    Route { positions, yaws, off_course }
+}
+
+/// Steps of a wall approach at most (1.5 m at 0.125 m a step).
+pub const APPROACH_STEPS: usize = 12;
+
+/// Directions tried for each approach: most turns off the route in a room meet no wall within
+/// [`APPROACH_STEPS`], and an approach that meets none teaches nothing the drifting walk does not.
+const APPROACH_TRIES: usize = 8;
+
+/// The steps from `from` along `angle` to where a wall or furniture of `obstacles` stops them,
+/// the last at the wall (to a tenth of a step); none if none does within [`APPROACH_STEPS`] or
+/// it is right beside `from`.
+fn wall_ahead(obstacles: &OccupancyGrid, from: [f64; 2], angle: f64, spacing: f64) -> Option<Vec<[f64; 2]>> {
+    let (sin, cos) = angle.sin_cos();
+    let mut at = from;
+    let mut steps = Vec::new();
+    while steps.len() < APPROACH_STEPS {
+        let reach = |t: f64| [at[0] + t * spacing * cos, at[1] + t * spacing * sin];
+        if line_is_free(obstacles, at, reach(1.0)) {
+            at = reach(1.0);
+            steps.push(at);
+            continue;
+        }
+        if let Some(t) = (1..10).rev().map(|k| f64::from(k) / 10.0).find(|&t| line_is_free(obstacles, at, reach(t))) {
+            steps.push(reach(t));
+        }
+        return (steps.len() >= 2).then_some(steps);
+    }
+    None
+}
+
+/// One turn off the route at point `i` to a wall and the way back.
+struct Approach {
+    /// The straight steps away from the route, the last at the wall.
+    steps: Vec<[f64; 2]>,
+    /// The points back to the route, ending on its point `rejoined`.
+    back: Vec<[f64; 2]>,
+    rejoined: usize,
+}
+
+fn approach(
+    planning: &OccupancyGrid,
+    obstacles: &OccupancyGrid,
+    route: &[[f64; 2]],
+    i: usize,
+    spacing: f64,
+    rng: &mut impl Rng,
+) -> Option<Approach> {
+    let along = (route[i + 1][1] - route[i][1]).atan2(route[i + 1][0] - route[i][0]);
+    let steps = (0..APPROACH_TRIES).find_map(|_| {
+        let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+        wall_ahead(obstacles, route[i], along + side * rng.random_range(0.7..1.4), spacing)
+    })?;
+    let at = *steps.last().expect("an approach has steps");
+    let nearest = (i..route.len())
+        .min_by(|&a, &b| {
+            let d = |k: usize| (route[k][0] - at[0]).hypot(route[k][1] - at[1]);
+            d(a).total_cmp(&d(b))
+        })
+        .unwrap_or(i);
+    let rejoined = (nearest + 2 * LOOKAHEAD).min(route.len() - 1).max(i + 1);
+    let mut way = vec![at];
+    way.extend(planning.path(at, route[rejoined])?);
+    way.push(route[rejoined]);
+    let back = resample(&shortcut(obstacles, &way), spacing).split_off(1);
+    (!back.is_empty()).then_some(Approach { steps, back, rejoined })
+}
 
 /// A route between two cells drawn from those connected to `anchor`, at least `min_length` m
 /// long (100 tries).

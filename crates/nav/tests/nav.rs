@@ -1,7 +1,7 @@
 //! Expert routes and planner data collection.
 
 use quadnav_nav::dataset::{CollectConfig, collect};
-use quadnav_nav::expert::{drifting_walk, line_is_free, resample, route};
+use quadnav_nav::expert::{drifting_walk, line_is_free, resample, route, wall_approach_walk};
 use quadnav_nav::pickle::traj_data;
 use quadnav_world::{Building, BuildingConfig, OccupancyGrid};
 use rand::SeedableRng;
@@ -60,6 +60,40 @@ fn a_drifting_walk_leaves_the_route_recovers_and_never_enters_an_obstacle() {
     assert!(
         mean > 0.03 && mean < 0.25 && largest > 0.15 && largest < 0.8,
         "mean {mean}, largest {largest} over {steps}"
+    );
+}
+
+#[test]
+fn a_wall_approach_walk_stops_facing_walls_and_walks_back_to_the_goal() {
+    let building = Building::generate(7, BuildingConfig::default());
+    let obstacles = OccupancyGrid::new(&building, 0.1).inflated(0.15);
+    let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let (mut facing_walls, mut off_course) = (0, 0);
+    for goal in &building.goals[1..] {
+        let r = route(&grid, building.goals[0].pos, goal.pos, 0.125, 0.0, &mut rng).unwrap();
+        let walk = wall_approach_walk(&grid, &obstacles, &r.positions, 0.125, 2.0, 0.0, &mut rng);
+        let end = walk.positions.last().unwrap();
+        assert!((end[0] - goal.pos[0]).hypot(end[1] - goal.pos[1]) < 0.15, "ends {end:?}, goal {:?}", goal.pos);
+        assert_eq!((walk.yaws.len(), walk.off_course.len()), (walk.positions.len(), walk.positions.len()));
+        for pair in walk.positions.windows(2) {
+            let d = (pair[1][0] - pair[0][0]).hypot(pair[1][1] - pair[0][1]);
+            assert!(d <= 0.125 + 1e-9, "a jump of {d} m");
+            assert!(line_is_free(&obstacles, pair[0], pair[1]), "{pair:?} crosses an obstacle");
+        }
+        for (k, (p, yaw)) in walk.positions.iter().zip(&walk.yaws).enumerate() {
+            let ahead = [p[0] + 0.15 * yaw.cos(), p[1] + 0.15 * yaw.sin()];
+            if !line_is_free(&obstacles, *p, ahead) && !walk.off_course[k] {
+                facing_walls += 1;
+                // What faces a wall is on the way to one or where the way stopped.
+                assert!(k > 0 && walk.off_course[k - 1], "frame {k} faces a wall");
+            }
+        }
+        off_course += walk.off_course.iter().filter(|&&o| o).count();
+    }
+    assert!(
+        facing_walls >= 15 && off_course > 2 * facing_walls,
+        "{facing_walls} stops at walls, {off_course} frames off course"
     );
 }
 

@@ -63,12 +63,17 @@ struct TrajData {
     /// Ours (`quadnav planner collect`); the authors' datasets have none.
     #[serde(default)]
     building_seed: Option<u64>,
+    /// Frames whose next steps head off the route on purpose (ours, wall approaches).
+    #[serde(default)]
+    off_course: Vec<bool>,
 }
 
 struct Trajectory {
     dir: PathBuf,
     positions: Vec<[f64; 2]>,
     yaws: Vec<f64>,
+    /// Frames that teach no actions (empty: none).
+    off_course: Vec<bool>,
     /// The other trajectories walked in the same building (crossed goals).
     neighbours: Vec<usize>,
 }
@@ -161,8 +166,13 @@ fn io_error(path: &Path, e: impl std::fmt::Display) -> PlannerError {
 }
 
 impl Dataset {
-    /// The trajectories of `splits` (e.g. ["train"]) of every dataset under `root`.
-    pub fn open(root: &Path, splits: &[&str], model: &NomadConfig, sample: SampleConfig) -> Result<Self, PlannerError> {
+    /// The trajectories of `splits` (e.g. ["train"]) of every dataset under each of `roots`.
+    pub fn open(
+        roots: &[impl AsRef<Path>],
+        splits: &[&str],
+        model: &NomadConfig,
+        sample: SampleConfig,
+    ) -> Result<Self, PlannerError> {
         for (name, p) in [
             ("goal mask", sample.goal_mask_probability),
             ("behind", sample.behind_probability),
@@ -172,13 +182,17 @@ impl Dataset {
                 return Err(PlannerError::Data(format!("the {name} probability is {p}, not within 0–1")));
             }
         }
-        let split_dir = root.join("data_splits");
-        let datasets = std::fs::read_dir(&split_dir).map_err(|e| io_error(&split_dir, e))?;
         let mut lists = Vec::new();
-        for entry in datasets {
-            let dataset = entry.map_err(|e| io_error(&split_dir, e))?.file_name();
-            for split in splits {
-                lists.push((dataset.clone(), split_dir.join(&dataset).join(split).join("traj_names.txt")));
+        for root in roots {
+            let split_dir = root.as_ref().join("data_splits");
+            let datasets = std::fs::read_dir(&split_dir).map_err(|e| io_error(&split_dir, e))?;
+            for entry in datasets {
+                let dataset = root.as_ref().join(entry.map_err(|e| io_error(&split_dir, e))?.file_name());
+                for split in splits {
+                    let names =
+                        split_dir.join(dataset.file_name().expect("a folder")).join(split).join("traj_names.txt");
+                    lists.push((dataset.clone(), names));
+                }
             }
         }
         let split = splits.join("+");
@@ -186,15 +200,23 @@ impl Dataset {
         for (dataset, names) in lists {
             let text = std::fs::read_to_string(&names).map_err(|e| io_error(&names, e))?;
             for name in text.lines().map(str::trim).filter(|l| !l.is_empty()) {
-                let dir = root.join(&dataset).join(name);
+                let dir = dataset.join(name);
                 let json = dir.join("traj_data.json");
                 let data: TrajData =
                     serde_json::from_str(&std::fs::read_to_string(&json).map_err(|e| io_error(&json, e))?)
                         .map_err(|e| io_error(&json, e))?;
-                if data.position.len() != data.yaw.len() {
-                    return Err(io_error(&json, "positions and yaws differ in length"));
+                if data.position.len() != data.yaw.len()
+                    || !(data.off_course.is_empty() || data.off_course.len() == data.yaw.len())
+                {
+                    return Err(io_error(&json, "positions, yaws and off-course marks differ in length"));
                 }
-                trajectories.push(Trajectory { dir, positions: data.position, yaws: data.yaw, neighbours: Vec::new() });
+                trajectories.push(Trajectory {
+                    dir,
+                    positions: data.position,
+                    yaws: data.yaw,
+                    off_course: data.off_course,
+                    neighbours: Vec::new(),
+                });
                 buildings.push(data.building_seed);
             }
         }
@@ -209,9 +231,10 @@ impl Dataset {
             .flat_map(|(k, t)| (0..t.positions.len().saturating_sub(1)).map(move |i| (k, i)))
             .collect();
         if index.is_empty() {
+            let roots: Vec<String> = roots.iter().map(|r| r.as_ref().display().to_string()).collect();
             return Err(PlannerError::Data(format!(
                 "{}: no {split} trajectories of two frames or more",
-                root.display()
+                roots.join(", ")
             )));
         }
         let mut steps: Vec<f64> = trajectories
@@ -250,6 +273,11 @@ impl Dataset {
     pub(crate) fn frame(&self, trajectory: usize, frame: usize) -> Result<Tensor, PlannerError> {
         let path = self.trajectories[trajectory].dir.join(format!("{frame}.jpg"));
         images::to_tensor(&images::load(&path)?, self.model.image_size)
+    }
+
+    /// Whether the steps after `frame` are a way to the goal (not a turn off course on purpose).
+    fn on_course(&self, trajectory: usize, frame: usize) -> bool {
+        !self.trajectories[trajectory].off_course.get(frame).copied().unwrap_or(false)
     }
 
     /// Frame `j`'s position in the robot's frame at `i`, in frames of travel.
@@ -354,7 +382,9 @@ impl Dataset {
                         frame,
                         goal,
                         distance,
-                        action: distance > s.min_action_distance && distance < s.max_action_distance,
+                        action: self.on_course(trajectory, frame)
+                            && distance > s.min_action_distance
+                            && distance < s.max_action_distance,
                         masked: rng.random_bool(s.goal_mask_probability),
                         negative: false,
                         behind: false,
@@ -372,7 +402,10 @@ impl Dataset {
                     let offset = offset.min(reach);
                     ((trajectory, frame + offset), offset)
                 };
-                let action = !negative && distance > s.min_action_distance && distance < s.max_action_distance;
+                let action = !negative
+                    && self.on_course(trajectory, frame)
+                    && distance > s.min_action_distance
+                    && distance < s.max_action_distance;
                 let masked = rng.random_bool(s.goal_mask_probability);
                 Draw { trajectory, frame, goal, distance, action, masked, negative, behind: false, crossed: false }
             })
@@ -468,7 +501,7 @@ pub(crate) mod tests {
         let dir = std::env::temp_dir().join(format!("quadnav-data-{}", std::process::id()));
         dataset(&dir);
         let model = NomadConfig { image_size: 16, ..NomadConfig::default() };
-        let data = Dataset::open(&dir, &["train"], &model, SampleConfig::default()).unwrap();
+        let data = Dataset::open(&[&dir], &["train"], &model, SampleConfig::default()).unwrap();
         assert!((data.spacing - 0.125).abs() < 1e-9);
         assert_eq!(data.len(), 2 * (30 - 1));
         let batch = data.batch(64, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1)).unwrap();
@@ -504,7 +537,7 @@ pub(crate) mod tests {
         }
         // Goals behind: labelled as far as a negative, no actions, but their position is known.
         let sample = SampleConfig { behind_probability: 1.0, ..SampleConfig::default() };
-        let behind = Dataset::open(&dir, &["train"], &model, sample).unwrap();
+        let behind = Dataset::open(&[&dir], &["train"], &model, sample).unwrap();
         let batch = behind.batch(32, &mut rand_chacha::ChaCha8Rng::seed_from_u64(2)).unwrap();
         let (distance, mask, positions) = labels(&batch);
         // Walking straight ahead, a goal k frames behind is at (−k, 0); only a draw at the first
@@ -516,8 +549,41 @@ pub(crate) mod tests {
             assert!(positions[i][0] >= -20.0 && positions[i][1].abs() < 1e-4, "sample {i}");
         }
         std::fs::remove_dir_all(&dir).ok();
-        let missing = Dataset::open(&dir, &["train"], &model, SampleConfig::default());
+        let missing = Dataset::open(&[&dir], &["train"], &model, SampleConfig::default());
         assert!(matches!(missing, Err(PlannerError::Data(_))));
+    }
+
+    #[test]
+    fn off_course_frames_teach_no_actions_and_folders_read_together() {
+        let base = std::env::temp_dir().join(format!("quadnav-off-course-{}", std::process::id()));
+        let (plain, marked) = (base.join("plain"), base.join("marked"));
+        dataset(&plain);
+        dataset(&marked);
+        // Every frame of the second folder's walks heads off course, but the last four.
+        for t in 0..2 {
+            let json = marked.join("sim").join(format!("t{t}")).join("traj_data.json");
+            let mut data: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+            data["off_course"] = (0..30).map(|i| i < 26).collect::<Vec<bool>>().into();
+            std::fs::write(&json, data.to_string()).unwrap();
+        }
+        let model = NomadConfig { image_size: 16, ..NomadConfig::default() };
+        let both = Dataset::open(&[&plain, &marked], &["train"], &model, SampleConfig::default()).unwrap();
+        assert_eq!((both.trajectories(), both.len()), (4, 4 * 29));
+        let marked_only = Dataset::open(&[&marked], &["train"], &model, SampleConfig::default()).unwrap();
+        assert!((0..26).all(|f| !marked_only.on_course(0, f)) && marked_only.on_course(0, 26));
+        let batch = marked_only.batch(64, &mut rand_chacha::ChaCha8Rng::seed_from_u64(4)).unwrap();
+        let (distance, mask, _) = labels(&batch);
+        // Distances are still learnt there. The frames on course have their goals within 3
+        // frames, too near for actions (3 < d < 20), so no sample teaches any.
+        assert!(distance.iter().any(|&d| d > 3.0 && d < 20.0));
+        assert!(mask.iter().all(|&m| m == 0.0), "{mask:?}");
+        let short = marked.join("sim").join("t0").join("traj_data.json");
+        std::fs::write(&short, r#"{"position": [[0, 0], [1, 0]], "yaw": [0, 0], "off_course": [true]}"#).unwrap();
+        assert!(matches!(
+            Dataset::open(&[&marked], &["train"], &model, SampleConfig::default()),
+            Err(PlannerError::Data(_))
+        ));
+        std::fs::remove_dir_all(&base).ok();
     }
 
     /// A batch's distance labels, action mask and goal positions.
@@ -552,7 +618,7 @@ pub(crate) mod tests {
         std::fs::write(split.join("traj_names.txt"), "t0\nt1\nt2\nt3\n").unwrap();
         let model = NomadConfig { image_size: 16, ..NomadConfig::default() };
         let sample = SampleConfig { crossing_probability: 1.0, ..SampleConfig::default() };
-        let data = Dataset::open(&dir, &["train"], &model, sample).unwrap();
+        let data = Dataset::open(&[&dir], &["train"], &model, sample).unwrap();
         let batch = data.batch(128, &mut rand_chacha::ChaCha8Rng::seed_from_u64(3)).unwrap();
         let (distance, mask, positions) = labels(&batch);
         let crossed: Vec<usize> = (0..128).filter(|&i| batch.crossed[i]).collect();
@@ -569,7 +635,7 @@ pub(crate) mod tests {
             assert_eq!(mask[i] > 0.5, distance[i] > 3.0 && distance[i] < 20.0, "sample {i}");
         }
         let bad = SampleConfig { crossing_probability: 1.5, ..SampleConfig::default() };
-        assert!(matches!(Dataset::open(&dir, &["train"], &model, bad), Err(PlannerError::Data(_))));
+        assert!(matches!(Dataset::open(&[&dir], &["train"], &model, bad), Err(PlannerError::Data(_))));
         std::fs::remove_dir_all(&dir).ok();
     }
 }

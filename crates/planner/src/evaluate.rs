@@ -283,7 +283,7 @@ mod tests {
         let vars = candle_nn::VarMap::new();
         let vb = candle_nn::VarBuilder::from_varmap(&vars, candle_core::DType::F32, &candle_core::Device::Cpu);
         let model = Nomad::new(config.clone(), vb).unwrap();
-        let data = Dataset::open(&dir, &["train"], &config, SampleConfig::default()).unwrap();
+        let data = Dataset::open(&[&dir], &["train"], &config, SampleConfig::default()).unwrap();
         let metrics = offline(&model, &data, 1, 16, 2, 3).unwrap();
         let w = &metrics.waypoints;
         assert!(w.samples > 0 && w.samples <= 16);

@@ -408,7 +408,8 @@ fn goal_position_loss(predicted: &Tensor, batch: &Batch, visible_only: bool) -> 
 
 /// A training run's folder and its schedule.
 pub struct RunOptions {
-    pub data: std::path::PathBuf,
+    /// Dataset folders, read together.
+    pub data: Vec<std::path::PathBuf>,
     pub out: std::path::PathBuf,
     pub init: Option<std::path::PathBuf>,
     pub resume: bool,
@@ -529,7 +530,8 @@ pub fn run(
             trainer.checkpoint()?.save_atomic(&checkpoint_path).map_err(|e| io(&checkpoint_path, e))?;
             let mut provenance = options.provenance.clone();
             provenance.insert("train_config".into(), serde_json::to_string(&trainer.config).expect("JSON"));
-            provenance.insert("data".into(), options.data.display().to_string());
+            let data: Vec<String> = options.data.iter().map(|d| d.display().to_string()).collect();
+            provenance.insert("data".into(), data.join(","));
             provenance.insert("train_trajectories".into(), train_data.trajectories().to_string());
             provenance.insert("train_samples_per_epoch".into(), train_data.len().to_string());
             provenance.insert(
