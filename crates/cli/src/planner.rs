@@ -63,6 +63,10 @@ pub enum PlannerCommand {
         /// --drift 0 with it)
         #[arg(long, default_value_t = 0.0)]
         wall_approach_every: f64,
+        /// Instead of a drift: turn back every this many metres on average, walk 0.5–1.5 m the
+        /// wrong way, stop and walk back, so the data shows how to turn round (set --drift 0)
+        #[arg(long, default_value_t = 0.0)]
+        turn_back_every: f64,
         #[arg(long, default_value = "runs/planner-data")]
         out: PathBuf,
     },
@@ -190,7 +194,16 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             let result = verify(&model, &reference)?;
             write_json(&json, &serde_json::to_value(&result)?)
         }
-        PlannerCommand::Collect { buildings, seed, trajectories, heading_noise, drift, wall_approach_every, out } => {
+        PlannerCommand::Collect {
+            buildings,
+            seed,
+            trajectories,
+            heading_noise,
+            drift,
+            wall_approach_every,
+            turn_back_every,
+            out,
+        } => {
             let config = quadnav_nav::dataset::CollectConfig {
                 buildings,
                 seed,
@@ -198,6 +211,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 heading_noise,
                 drift,
                 wall_approach_every_m: wall_approach_every,
+                turn_back_every_m: turn_back_every,
                 ..Default::default()
             };
             let summary = quadnav_nav::dataset::collect(&config, &out, true)?;

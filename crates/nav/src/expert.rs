@@ -64,7 +64,7 @@ pub fn resample(path: &[[f64; 2]], spacing: f64) -> Vec<[f64; 2]> {
 pub struct Route {
     pub positions: Vec<[f64; 2]>,
     pub yaws: Vec<f64>,
-    /// Frames whose next steps head off the route on purpose ([`wall_approach_walk`]): not a
+    /// Frames whose next steps head off the route on purpose ([`excursion_walk`]): not a
     /// way to reach anything, so the planner learns no actions there. Empty: none.
     pub off_course: Vec<bool>,
 }
@@ -184,38 +184,65 @@ pub fn drifting_walk(
 /// point).
 const LOOKAHEAD: usize = 4;
 
-/// A walk along `route` that every `every_m` metres on average turns off it by 0.7–1.4 rad to
-/// a random side where a wall or furniture of `obstacles` lies within [`APPROACH_STEPS`], goes
-/// straight until it stops there, then takes the shortest path on `planning` back to the route, one
-/// metre on, and walks on. The frame where a wall stopped it faces the way it came, as a robot
-/// that walked into a wall faces it, so its label is the turn away: the drifting walk never
-/// faces a wall, and the planner that learnt from it slides along the wall beside a door
-/// (docs/results/planner.md, tenth session). The approach's frames are `off_course`.
-pub fn wall_approach_walk(
+/// How often an [`excursion_walk`] turns off its route on purpose: metres between turns of each
+/// kind on average (0: never).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Excursions {
+    /// Turns of 0.7–1.4 rad to a random side where a wall or furniture lies within
+    /// [`EXCURSION_STEPS`], straight on until it stops there.
+    pub to_walls_every_m: f64,
+    /// Turns back (π ± 0.4 rad), straight on for 0.5–1.5 m (or to a wall).
+    pub back_every_m: f64,
+}
+
+/// A walk along `route` that turns off it now and then ([`Excursions`]), goes straight, stops,
+/// and takes the shortest path on `planning` back to the route, a metre past where it is
+/// nearest, and walks on. The frame where it stopped faces the way it came, as a robot faces the
+/// wall it walked into or the way it went wrong. The drifting walk does neither: it turns before
+/// walls and never faces away from its goal, and a planner that learnt from it slides along the
+/// wall beside a door, or walks on down a corridor the wrong way (docs/results/planner.md, tenth
+/// session). The excursion's frames are `off_course`; the stop and the way back are labels.
+pub fn excursion_walk(
     planning: &OccupancyGrid,
     obstacles: &OccupancyGrid,
     route: &[[f64; 2]],
     spacing: f64,
-    every_m: f64,
+    excursions: Excursions,
     heading_noise: f64,
     rng: &mut impl Rng,
 ) -> Route {
     let Some(&start) = route.first() else {
         return Route { positions: Vec::new(), yaws: Vec::new(), off_course: Vec::new() };
     };
-    let (mut positions, mut off_course, mut contacts) = (vec![start], vec![false], Vec::new());
+    let (mut positions, mut off_course, mut stops) = (vec![start], vec![false], Vec::new());
+    // Drawn only for the kinds asked for, so each kind alone keeps its random stream.
+    let turns = |every_m: f64, rng: &mut _| every_m > 0.0 && Rng::random_bool(rng, (spacing / every_m).min(1.0));
     let mut i = 0;
     while i + 1 < route.len() {
-        let turn_off = rng.random_bool((spacing / every_m).clamp(0.0, 1.0));
-        if turn_off && let Some(approach) = approach(planning, obstacles, route, i, spacing, rng) {
+        let along = (route[i + 1][1] - route[i][1]).atan2(route[i + 1][0] - route[i][0]);
+        let steps = if turns(excursions.to_walls_every_m, rng) {
+            (0..WALL_TRIES).find_map(|_| {
+                let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+                straight(obstacles, route[i], along + side * rng.random_range(0.7..1.4), spacing, EXCURSION_STEPS)
+                    .filter(|(_, stopped)| *stopped)
+            })
+        } else if turns(excursions.back_every_m, rng) {
+            let angle = along + std::f64::consts::PI + rng.random_range(-0.4..0.4);
+            straight(obstacles, route[i], angle, spacing, rng.random_range(4..=EXCURSION_STEPS))
+        } else {
+            None
+        };
+        if let Some((steps, _)) = steps
+            && let Some((back, rejoined)) =
+                way_back(planning, obstacles, route, i, *steps.last().expect("steps"), spacing)
+        {
             *off_course.last_mut().expect("the walk has a frame") = true;
-            let steps = approach.steps.len();
-            off_course.extend((0..steps).map(|k| k + 1 < steps));
-            contacts.push(positions.len() + steps - 1);
-            positions.extend(approach.steps);
-            off_course.extend(approach.back.iter().map(|_| false));
-            positions.extend(approach.back);
-            i = approach.rejoined;
+            off_course.extend((0..steps.len()).map(|k| k + 1 < steps.len()));
+            stops.push(positions.len() + steps.len() - 1);
+            positions.extend(steps);
+            off_course.extend(back.iter().map(|_| false));
+            positions.extend(back);
+            i = rejoined;
         } else {
             i += 1;
             positions.push(route[i]);
@@ -223,30 +250,34 @@ pub fn wall_approach_walk(
         }
     }
     let mut yaws = headings(&positions, heading_noise, rng);
-    for c in contacts {
-        let direction = |a: [f64; 2], b: [f64; 2]| (b[1] - a[1]).atan2(b[0] - a[0]);
-        if c + 1 < positions.len() {
-            yaws[c] += direction(positions[c - 1], positions[c]) - direction(positions[c], positions[c + 1]);
-        }
+    let direction = |a: [f64; 2], b: [f64; 2]| (b[1] - a[1]).atan2(b[0] - a[0]);
+    for c in stops {
+        yaws[c] += direction(positions[c - 1], positions[c]) - direction(positions[c], positions[c + 1]);
     }
     Route { positions, yaws, off_course }
 }
 
-/// Steps of a wall approach at most (1.5 m at 0.125 m a step).
-pub const APPROACH_STEPS: usize = 12;
+/// Steps of an excursion at most (1.5 m at 0.125 m a step).
+pub const EXCURSION_STEPS: usize = 12;
 
-/// Directions tried for each approach: most turns off the route in a room meet no wall within
-/// [`APPROACH_STEPS`], and an approach that meets none teaches nothing the drifting walk does not.
-const APPROACH_TRIES: usize = 8;
+/// Directions tried for a turn to a wall: most turns off the route in a room meet no wall within
+/// [`EXCURSION_STEPS`], and such a turn teaches nothing the drifting walk does not.
+const WALL_TRIES: usize = 8;
 
-/// The steps from `from` along `angle` to where a wall or furniture of `obstacles` stops them,
-/// the last at the wall (to a tenth of a step); none if none does within [`APPROACH_STEPS`] or
-/// it is right beside `from`.
-fn wall_ahead(obstacles: &OccupancyGrid, from: [f64; 2], angle: f64, spacing: f64) -> Option<Vec<[f64; 2]>> {
+/// Up to `limit` steps from `from` along `angle`, the last at a wall or furniture of
+/// `obstacles` (to a tenth of a step) if one stops them first, and whether one did; none if
+/// fewer than two.
+fn straight(
+    obstacles: &OccupancyGrid,
+    from: [f64; 2],
+    angle: f64,
+    spacing: f64,
+    limit: usize,
+) -> Option<(Vec<[f64; 2]>, bool)> {
     let (sin, cos) = angle.sin_cos();
     let mut at = from;
-    let mut steps = Vec::new();
-    while steps.len() < APPROACH_STEPS {
+    let (mut steps, mut stopped) = (Vec::new(), false);
+    while steps.len() < limit {
         let reach = |t: f64| [at[0] + t * spacing * cos, at[1] + t * spacing * sin];
         if line_is_free(obstacles, at, reach(1.0)) {
             at = reach(1.0);
@@ -256,34 +287,22 @@ fn wall_ahead(obstacles: &OccupancyGrid, from: [f64; 2], angle: f64, spacing: f6
         if let Some(t) = (1..10).rev().map(|k| f64::from(k) / 10.0).find(|&t| line_is_free(obstacles, at, reach(t))) {
             steps.push(reach(t));
         }
-        return (steps.len() >= 2).then_some(steps);
+        stopped = true;
+        break;
     }
-    None
+    (steps.len() >= 2).then_some((steps, stopped))
 }
 
-/// One turn off the route at point `i` to a wall and the way back.
-struct Approach {
-    /// The straight steps away from the route, the last at the wall.
-    steps: Vec<[f64; 2]>,
-    /// The points back to the route, ending on its point `rejoined`.
-    back: Vec<[f64; 2]>,
-    rejoined: usize,
-}
-
-fn approach(
+/// The points from `at` back to the route, past point `i`, on `planning`'s shortest path, and
+/// the route point they end on.
+fn way_back(
     planning: &OccupancyGrid,
     obstacles: &OccupancyGrid,
     route: &[[f64; 2]],
     i: usize,
+    at: [f64; 2],
     spacing: f64,
-    rng: &mut impl Rng,
-) -> Option<Approach> {
-    let along = (route[i + 1][1] - route[i][1]).atan2(route[i + 1][0] - route[i][0]);
-    let steps = (0..APPROACH_TRIES).find_map(|_| {
-        let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-        wall_ahead(obstacles, route[i], along + side * rng.random_range(0.7..1.4), spacing)
-    })?;
-    let at = *steps.last().expect("an approach has steps");
+) -> Option<(Vec<[f64; 2]>, usize)> {
     let nearest = (i..route.len())
         .min_by(|&a, &b| {
             let d = |k: usize| (route[k][0] - at[0]).hypot(route[k][1] - at[1]);
@@ -295,7 +314,7 @@ fn approach(
     way.extend(planning.path(at, route[rejoined])?);
     way.push(route[rejoined]);
     let back = resample(&shortcut(obstacles, &way), spacing).split_off(1);
-    (!back.is_empty()).then_some(Approach { steps, back, rejoined })
+    (!back.is_empty()).then_some((back, rejoined))
 }
 
 /// A route between two cells drawn from those connected to `anchor`, at least `min_length` m
