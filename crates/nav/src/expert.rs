@@ -60,7 +60,7 @@ pub fn resample(path: &[[f64; 2]], spacing: f64) -> Vec<[f64; 2]> {
 }
 
 /// A route: positions (m) and headings (rad), one per camera frame.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct Route {
     pub positions: Vec<[f64; 2]>,
     pub yaws: Vec<f64>,
@@ -144,9 +144,7 @@ pub fn drifting_walk(
     heading_noise: f64,
     rng: &mut impl Rng,
 ) -> Route {
-    let Some(&goal) = route.last() else {
-        return Route { positions: Vec::new(), yaws: Vec::new(), off_course: Vec::new() };
-    };
+    let Some(&goal) = route.last() else { return Route::default() };
     let mut wander = Wander::new(drift);
     let mut position = route[0];
     let mut positions = vec![position];
@@ -211,9 +209,7 @@ pub fn excursion_walk(
     heading_noise: f64,
     rng: &mut impl Rng,
 ) -> Route {
-    let Some(&start) = route.first() else {
-        return Route { positions: Vec::new(), yaws: Vec::new(), off_course: Vec::new() };
-    };
+    let Some(&start) = route.first() else { return Route::default() };
     let (mut positions, mut off_course, mut stops) = (vec![start], vec![false], Vec::new());
     // Drawn only for the kinds asked for, so each kind alone keeps its random stream.
     let turns = |every_m: f64, rng: &mut _| every_m > 0.0 && Rng::random_bool(rng, (spacing / every_m).min(1.0));

@@ -31,11 +31,17 @@ fn expert_routes_stay_clear_and_reach_the_goal_at_an_even_spacing() {
     assert_eq!(resample(&[[0.0, 0.0], [1.0, 0.0]], 0.25).len(), 5);
 }
 
+/// Building 7 with its grids: obstacles inflated by the walks' 0.15 m, the route's by 0.4 m.
+fn building_seven() -> (Building, OccupancyGrid, OccupancyGrid) {
+    let building = Building::generate(7, BuildingConfig::default());
+    let free_space = OccupancyGrid::new(&building, 0.1);
+    let (obstacles, grid) = (free_space.inflated(0.15), free_space.inflated(0.4));
+    (building, obstacles, grid)
+}
+
 #[test]
 fn a_drifting_walk_leaves_the_route_recovers_and_never_enters_an_obstacle() {
-    let building = Building::generate(7, BuildingConfig::default());
-    let obstacles = OccupancyGrid::new(&building, 0.1).inflated(0.15);
-    let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
+    let (building, obstacles, grid) = building_seven();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
     let (mut offsets, mut steps) = (Vec::new(), 0);
     for goal in &building.goals[1..] {
@@ -63,19 +69,27 @@ fn a_drifting_walk_leaves_the_route_recovers_and_never_enters_an_obstacle() {
     );
 }
 
-#[test]
-fn a_wall_approach_walk_stops_facing_walls_and_walks_back_to_the_goal() {
-    let building = Building::generate(7, BuildingConfig::default());
-    let obstacles = OccupancyGrid::new(&building, 0.1).inflated(0.15);
-    let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-    let (mut facing_walls, mut off_course) = (0, 0);
+/// Excursion walks along the routes from building 7's first goal to each other one (no heading
+/// noise), each checked to end at its goal.
+fn excursions_to_every_goal(excursions: Excursions, seed: u64) -> Vec<quadnav_nav::expert::Route> {
+    let (building, obstacles, grid) = building_seven();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut walks = Vec::new();
     for goal in &building.goals[1..] {
         let r = route(&grid, building.goals[0].pos, goal.pos, 0.125, 0.0, &mut rng).unwrap();
-        let excursions = Excursions { to_walls_every_m: 2.0, back_every_m: 0.0 };
         let walk = excursion_walk(&grid, &obstacles, &r.positions, 0.125, excursions, 0.0, &mut rng);
         let end = walk.positions.last().unwrap();
         assert!((end[0] - goal.pos[0]).hypot(end[1] - goal.pos[1]) < 0.15, "ends {end:?}, goal {:?}", goal.pos);
+        walks.push(walk);
+    }
+    walks
+}
+
+#[test]
+fn a_wall_approach_walk_stops_facing_walls_and_walks_back_to_the_goal() {
+    let (_, obstacles, _) = building_seven();
+    let (mut facing_walls, mut off_course) = (0, 0);
+    for walk in excursions_to_every_goal(Excursions { to_walls_every_m: 2.0, back_every_m: 0.0 }, 3) {
         assert_eq!((walk.yaws.len(), walk.off_course.len()), (walk.positions.len(), walk.positions.len()));
         for pair in walk.positions.windows(2) {
             let d = (pair[1][0] - pair[0][0]).hypot(pair[1][1] - pair[0][1]);
@@ -100,19 +114,10 @@ fn a_wall_approach_walk_stops_facing_walls_and_walks_back_to_the_goal() {
 
 #[test]
 fn a_walk_that_turns_back_stops_facing_away_from_the_goal_and_comes_back() {
-    let building = Building::generate(7, BuildingConfig::default());
-    let obstacles = OccupancyGrid::new(&building, 0.1).inflated(0.15);
-    let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
     let mut stops = 0;
-    for goal in &building.goals[1..] {
-        let r = route(&grid, building.goals[0].pos, goal.pos, 0.125, 0.0, &mut rng).unwrap();
-        let excursions = Excursions { to_walls_every_m: 0.0, back_every_m: 3.0 };
-        let walk = excursion_walk(&grid, &obstacles, &r.positions, 0.125, excursions, 0.0, &mut rng);
-        let end = walk.positions.last().unwrap();
-        assert!((end[0] - goal.pos[0]).hypot(end[1] - goal.pos[1]) < 0.15, "ends {end:?}, goal {:?}", goal.pos);
+    for walk in excursions_to_every_goal(Excursions { to_walls_every_m: 0.0, back_every_m: 3.0 }, 4) {
         for k in 1..walk.positions.len() {
-            if !(walk.off_course[k - 1] && !walk.off_course[k]) {
+            if !walk.off_course[k - 1] || walk.off_course[k] {
                 continue;
             }
             // Where a turn back stopped: it faces the way it went, and its next steps lead back
@@ -120,8 +125,8 @@ fn a_walk_that_turns_back_stops_facing_away_from_the_goal_and_comes_back() {
             stops += 1;
             let (p, next) = (walk.positions[k], walk.positions[k + 1]);
             let went = (p[1] - walk.positions[k - 1][1]).atan2(p[0] - walk.positions[k - 1][0]);
-            let off = (walk.yaws[k] - went + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
-                - std::f64::consts::PI;
+            let off =
+                (walk.yaws[k] - went + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
             assert!(off.abs() < 1e-9, "frame {k} faces {off} rad off the way it went");
             let turned = walk.off_course[..k].iter().rposition(|&o| !o).map_or(0, |t| t + 1);
             let from = walk.positions[turned];
