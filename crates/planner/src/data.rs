@@ -63,7 +63,7 @@ struct TrajData {
     /// Ours (`quadnav planner collect`); the authors' datasets have none.
     #[serde(default)]
     building_seed: Option<u64>,
-    /// Frames whose next steps head off the route on purpose (ours, wall approaches).
+    /// Frames whose next steps head off the route on purpose (ours: excursion walks).
     #[serde(default)]
     off_course: Vec<bool>,
 }
@@ -187,11 +187,9 @@ impl Dataset {
             let split_dir = root.as_ref().join("data_splits");
             let datasets = std::fs::read_dir(&split_dir).map_err(|e| io_error(&split_dir, e))?;
             for entry in datasets {
-                let dataset = root.as_ref().join(entry.map_err(|e| io_error(&split_dir, e))?.file_name());
+                let name = entry.map_err(|e| io_error(&split_dir, e))?.file_name();
                 for split in splits {
-                    let names =
-                        split_dir.join(dataset.file_name().expect("a folder")).join(split).join("traj_names.txt");
-                    lists.push((dataset.clone(), names));
+                    lists.push((root.as_ref().join(&name), split_dir.join(&name).join(split).join("traj_names.txt")));
                 }
             }
         }
