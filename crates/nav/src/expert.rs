@@ -100,9 +100,20 @@ fn headings(positions: &[[f64; 2]], heading_noise: f64, rng: &mut impl Rng) -> V
             } else {
                 (positions[i - 1], positions[i])
             };
-            (b[1] - a[1]).atan2(b[0] - a[0]) + wander.next(rng)
+            heading(a, b) + wander.next(rng)
         })
         .collect()
+}
+
+/// The direction from `a` to `b` (rad).
+fn heading(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (b[1] - a[1]).atan2(b[0] - a[0])
+}
+
+/// The point of `route` among `range` nearest `p`.
+fn nearest_point(route: &[[f64; 2]], range: std::ops::Range<usize>, p: [f64; 2]) -> Option<usize> {
+    let distance = |k: usize| (route[k][0] - p[0]).hypot(route[k][1] - p[1]);
+    range.min_by(|&a, &b| distance(a).total_cmp(&distance(b)))
 }
 
 /// Slowly wandering angular noise: a random walk pulled back toward zero, clamped at twice
@@ -154,14 +165,9 @@ pub fn drifting_walk(
         if (goal[0] - position[0]).hypot(goal[1] - position[1]) <= spacing {
             break;
         }
-        nearest = (nearest..(nearest + 2 * LOOKAHEAD).min(route.len()))
-            .min_by(|&a, &b| {
-                let d = |i: usize| (route[i][0] - position[0]).hypot(route[i][1] - position[1]);
-                d(a).total_cmp(&d(b))
-            })
-            .unwrap_or(nearest);
-        let target = route[(nearest + LOOKAHEAD).min(route.len() - 1)];
-        let direction = (target[1] - position[1]).atan2(target[0] - position[0]);
+        nearest =
+            nearest_point(route, nearest..(nearest + 2 * LOOKAHEAD).min(route.len()), position).unwrap_or(nearest);
+        let direction = heading(position, route[(nearest + LOOKAHEAD).min(route.len() - 1)]);
         let step = |angle: f64| [position[0] + spacing * angle.cos(), position[1] + spacing * angle.sin()];
         let drifted = step(direction + wander.next(rng));
         let direct = step(direction);
@@ -215,7 +221,7 @@ pub fn excursion_walk(
     let turns = |every_m: f64, rng: &mut _| every_m > 0.0 && Rng::random_bool(rng, (spacing / every_m).min(1.0));
     let mut i = 0;
     while i + 1 < route.len() {
-        let along = (route[i + 1][1] - route[i][1]).atan2(route[i + 1][0] - route[i][0]);
+        let along = heading(route[i], route[i + 1]);
         let steps = if turns(excursions.to_walls_every_m, rng) {
             (0..WALL_TRIES).find_map(|_| {
                 let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
@@ -246,9 +252,8 @@ pub fn excursion_walk(
         }
     }
     let mut yaws = headings(&positions, heading_noise, rng);
-    let direction = |a: [f64; 2], b: [f64; 2]| (b[1] - a[1]).atan2(b[0] - a[0]);
     for c in stops {
-        yaws[c] += direction(positions[c - 1], positions[c]) - direction(positions[c], positions[c + 1]);
+        yaws[c] += heading(positions[c - 1], positions[c]) - heading(positions[c], positions[c + 1]);
     }
     Route { positions, yaws, off_course }
 }
@@ -299,12 +304,7 @@ fn way_back(
     at: [f64; 2],
     spacing: f64,
 ) -> Option<(Vec<[f64; 2]>, usize)> {
-    let nearest = (i..route.len())
-        .min_by(|&a, &b| {
-            let d = |k: usize| (route[k][0] - at[0]).hypot(route[k][1] - at[1]);
-            d(a).total_cmp(&d(b))
-        })
-        .unwrap_or(i);
+    let nearest = nearest_point(route, i..route.len(), at).unwrap_or(i);
     let rejoined = (nearest + 2 * LOOKAHEAD).min(route.len() - 1).max(i + 1);
     let mut way = vec![at];
     way.extend(planning.path(at, route[rejoined])?);

@@ -278,6 +278,13 @@ impl Dataset {
         !self.trajectories[trajectory].off_course.get(frame).copied().unwrap_or(false)
     }
 
+    /// Whether a goal `distance` frames on labels the actions at `frame`: NoMaD's 3 < d < 20,
+    /// on course.
+    fn teaches_actions(&self, trajectory: usize, frame: usize, distance: usize) -> bool {
+        let s = &self.sample;
+        self.on_course(trajectory, frame) && distance > s.min_action_distance && distance < s.max_action_distance
+    }
+
     /// Frame `j`'s position in the robot's frame at `i`, in frames of travel.
     fn local(&self, trajectory: &Trajectory, i: usize, j: usize) -> [f64; 2] {
         self.local_point(trajectory, i, trajectory.positions[j])
@@ -380,9 +387,7 @@ impl Dataset {
                         frame,
                         goal,
                         distance,
-                        action: self.on_course(trajectory, frame)
-                            && distance > s.min_action_distance
-                            && distance < s.max_action_distance,
+                        action: self.teaches_actions(trajectory, frame, distance),
                         masked: rng.random_bool(s.goal_mask_probability),
                         negative: false,
                         behind: false,
@@ -400,10 +405,7 @@ impl Dataset {
                     let offset = offset.min(reach);
                     ((trajectory, frame + offset), offset)
                 };
-                let action = !negative
-                    && self.on_course(trajectory, frame)
-                    && distance > s.min_action_distance
-                    && distance < s.max_action_distance;
+                let action = !negative && self.teaches_actions(trajectory, frame, distance);
                 let masked = rng.random_bool(s.goal_mask_probability);
                 Draw { trajectory, frame, goal, distance, action, masked, negative, behind: false, crossed: false }
             })
