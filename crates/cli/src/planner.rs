@@ -164,6 +164,13 @@ pub enum PlannerCommand {
         /// similarity) or `position` (the true position: an upper bound)
         #[arg(long, default_value = "distance")]
         localization: String,
+        /// Which sample the point robot follows: `first` (NoMaD's) or `toward-goal` (the one
+        /// passing nearest the goal position the weights' probe predicts)
+        #[arg(long, default_value = "first")]
+        sample_choice: String,
+        /// Waypoint samples the point robot's planner draws at each plan
+        #[arg(long, default_value_t = 8)]
+        samples: usize,
         #[arg(long, default_value = "-")]
         json: String,
         /// Write a top-down map of each point-robot episode here (the traversal red, the robot green)
@@ -302,10 +309,19 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             localization_frames,
             cache,
             localization,
+            sample_choice,
+            samples,
             json,
             maps,
         } => {
             let model = Nomad::load(&weights)?;
+            let mut config = quadnav_nav::point_robot::PointRobotConfig {
+                localization: localization.parse()?,
+                sample_choice: sample_choice.parse()?,
+                samples,
+                ..Default::default()
+            };
+            config.validate()?;
             let collect = quadnav_nav::dataset::CollectConfig {
                 buildings,
                 seed,
@@ -324,11 +340,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 quadnav_planner::data::SampleConfig::default(),
             )?;
             let offline = quadnav_planner::evaluate::offline(&model, &data, offline_batches, 32, 8, seed)?;
-            let config = quadnav_nav::point_robot::PointRobotConfig {
-                spacing: data.spacing,
-                localization: localization.parse()?,
-                ..Default::default()
-            };
+            config.spacing = data.spacing;
             let localize = |graph| {
                 quadnav_planner::evaluate::localization(
                     &model,

@@ -108,6 +108,11 @@ fn planner_weights_that_are_missing_or_not_weights() {
     let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/../planner/tests/fixtures/nomad_weights_f16.safetensors");
     let image = temp_file("not_an_image.png", "text");
     assert_one_line_error(&["planner", "run", "--weights", weights, "--context", &image], "not_an_image.png");
+    assert_one_line_error(
+        &["planner", "eval", "--weights", weights, "--sample-choice", "best"],
+        "unknown sample choice",
+    );
+    assert_one_line_error(&["planner", "eval", "--weights", weights, "--samples", "0"], "at least one sample");
 }
 
 #[test]

@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use crate::NavError;
 use crate::controller::{WaypointController, to_robot_frame};
-use crate::topological::TopologicalNavigator;
+use crate::topological::{SampleChoice, TopologicalNavigator};
 use crate::walker::{POLICY_DT, Walker};
 
 /// Where an episode's waypoints come from.
@@ -32,6 +32,7 @@ pub struct NomadGuide<'a> {
     /// Metres per frame of the planner's training data (its waypoints' unit).
     pub spacing: f64,
     pub samples: usize,
+    pub sample_choice: SampleChoice,
     pub rng: ChaCha8Rng,
     /// Where the robot was at the last plan (its odometry, for filtered localization).
     pub last_position: Option<[f64; 2]>,
@@ -70,7 +71,7 @@ impl Guide<'_> {
                     guide.navigator.report_travel((p[0] - q[0]).hypot(p[1] - q[1]));
                 }
                 let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
-                let sample = &decision.plan.waypoints[0];
+                let sample = guide.sample_choice.follow(&decision.plan);
                 let w = sample[NOMAD_WAYPOINT.min(sample.len() - 1)];
                 let (x, y) = (f64::from(w[0]) * guide.spacing, f64::from(w[1]) * guide.spacing);
                 let world = [p[0] + x * yaw.cos() - y * yaw.sin(), p[1] + x * yaw.sin() + y * yaw.cos()];

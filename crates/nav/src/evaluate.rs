@@ -17,7 +17,7 @@ use quadnav_world::sensors::Fisheye;
 use crate::NavError;
 use crate::episode::{EpisodeResult, Guide, NomadGuide, episode};
 use crate::expert::route;
-use crate::topological::{Localization, TopologicalGraph, TopologicalNavigator, record_traversal};
+use crate::topological::{Localization, SampleChoice, TopologicalGraph, TopologicalNavigator, record_traversal};
 use crate::walker::Walker;
 
 /// Graph nodes every this many traversal frames (NoMaD's topomaps: one a second, 4 frames).
@@ -98,6 +98,7 @@ pub fn nomad_guide<'a>(
         fisheye: Fisheye::paper(walker.robot_sim().sim())?,
         spacing: NOMAD_SPACING_M,
         samples: 8,
+        sample_choice: SampleChoice::default(),
         rng: ChaCha8Rng::seed_from_u64(seed),
         last_position: None,
     })))

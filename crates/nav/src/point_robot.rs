@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use crate::NavError;
 use crate::expert::{line_is_free, random_route};
-use crate::topological::{Localization, TopologicalGraph, TopologicalNavigator, record_traversal};
+use crate::topological::{Localization, SampleChoice, TopologicalGraph, TopologicalNavigator, record_traversal};
 
 #[derive(Clone, Debug, Serialize)]
 pub struct PointRobotConfig {
@@ -35,6 +35,7 @@ pub struct PointRobotConfig {
     /// The body's half-width (m): how close the camera comes to walls and furniture.
     pub body_radius: f64,
     pub localization: Localization,
+    pub sample_choice: SampleChoice,
 }
 
 impl Default for PointRobotConfig {
@@ -52,7 +53,17 @@ impl Default for PointRobotConfig {
             clearance: 0.4,
             body_radius: 0.15,
             localization: Localization::DistanceHead,
+            sample_choice: SampleChoice::default(),
         }
+    }
+}
+
+impl PointRobotConfig {
+    pub fn validate(&self) -> Result<(), NavError> {
+        if self.samples == 0 || self.frames_per_plan == 0 {
+            return Err(NavError::Invalid("the point robot needs at least one sample and one frame per plan".into()));
+        }
+        Ok(())
     }
 }
 
@@ -117,8 +128,8 @@ pub fn episode(
         let decision = navigator.decide(config.samples, rng)?;
         localized_at_goal |= decision.at_goal;
         localized.push([decision.closest, graph.nearest_node(position, 0..=graph.goal())]);
-        // NoMaD executes its first sample; each waypoint is one frame of travel later.
-        let waypoints = &decision.plan.waypoints[0];
+        // Each waypoint is one frame of travel later.
+        let waypoints = config.sample_choice.follow(&decision.plan);
         let (origin, heading) = (position, yaw);
         let (sin, cos) = heading.sin_cos();
         let mut previous = [0.0f64; 2];
@@ -194,6 +205,7 @@ pub fn evaluate(
     config: &PointRobotConfig,
     progress: bool,
 ) -> Result<PointSummary, NavError> {
+    config.validate()?;
     let total = buildings * episodes_per_building;
     let bar = if progress { indicatif::ProgressBar::new(total as u64) } else { indicatif::ProgressBar::hidden() };
     bar.set_style(

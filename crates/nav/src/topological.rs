@@ -101,6 +101,39 @@ impl std::str::FromStr for Localization {
     }
 }
 
+/// Which of a plan's samples the robot follows.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SampleChoice {
+    /// NoMaD's: the first sample, a random draw among the diffusion policy's modes.
+    #[default]
+    First,
+    /// The sample whose waypoints pass nearest the goal's position by the weights'
+    /// goal-position probe (the first where they have none): of the modes a robot off its
+    /// route is offered, the one toward the sub-goal.
+    TowardGoal,
+}
+
+impl SampleChoice {
+    pub fn follow(self, plan: &Plan) -> &[[f32; 2]] {
+        match self {
+            Self::TowardGoal => plan.toward_goal().unwrap_or(&plan.waypoints[0]),
+            Self::First => &plan.waypoints[0],
+        }
+    }
+}
+
+impl std::str::FromStr for SampleChoice {
+    type Err = NavError;
+    fn from_str(s: &str) -> Result<Self, NavError> {
+        match s {
+            "first" => Ok(Self::First),
+            "toward-goal" | "toward_goal" => Ok(Self::TowardGoal),
+            other => Err(NavError::Invalid(format!("unknown sample choice '{other}' (first or toward-goal)"))),
+        }
+    }
+}
+
 /// The spread (nodes) of how far the robot's node moves between two plans around the advance
 /// its odometry reports: the robot may have walked across the route, or back along it.
 const MOTION_SPREAD: f64 = 0.6;
@@ -313,6 +346,21 @@ mod tests {
         let mut odd = walked.clone();
         observe(&mut odd, 4, &[f32::NAN, 10.0, 1.0, 10.0]);
         assert!(odd.iter().all(|p| p.is_finite()) && odd[4] < observed[4]);
+    }
+
+    #[test]
+    fn the_sample_toward_the_goal_is_the_one_passing_nearest_it() {
+        let straight: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32, 0.0]).collect();
+        let left: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32 * 0.7, i as f32 * 0.7]).collect();
+        let mut plan =
+            Plan { waypoints: vec![straight.clone(), left.clone()], distance: Some(5.0), goal_position: None };
+        // Without the probe's estimate, both follow NoMaD's first sample.
+        assert_eq!(SampleChoice::TowardGoal.follow(&plan), straight.as_slice());
+        plan.goal_position = Some([3.0, 3.5]);
+        assert_eq!(SampleChoice::TowardGoal.follow(&plan), left.as_slice());
+        assert_eq!(SampleChoice::First.follow(&plan), straight.as_slice());
+        assert_eq!("toward-goal".parse::<SampleChoice>().unwrap(), SampleChoice::TowardGoal);
+        assert!("best".parse::<SampleChoice>().is_err());
     }
 
     #[test]

@@ -114,6 +114,35 @@ fn sinusoidal_positions(tokens: usize, width: usize) -> Result<Tensor> {
     Tensor::from_vec(data, (1, tokens, width), &Device::Cpu)
 }
 
+/// The training-only probes' hidden width: features → 128 → outputs learned where NoMaD's narrow
+/// head behind the compression did not (docs/results/planner.md).
+pub(crate) const PROBE_WIDTH: usize = 128;
+
+/// Where the goal was taken, in the robot's frame in frames of travel, read off a context
+/// encoding: the probe of the goal-pose auxiliary loss (`encoding_pose_probe.*`). Our weight
+/// files keep it and the authors' lack it; at deployment it picks the sample that heads for the
+/// goal (`plan::SampleChoice::TowardGoal`).
+pub struct GoalPositionProbe {
+    hidden: Linear,
+    output: Linear,
+}
+
+impl GoalPositionProbe {
+    pub const PREFIX: &str = "encoding_pose_probe";
+
+    pub fn new(encoding: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            hidden: crate::init::linear(encoding, PROBE_WIDTH, vb.pp("0"))?,
+            output: crate::init::linear(PROBE_WIDTH, 2, vb.pp("1"))?,
+        })
+    }
+
+    /// B × 2 positions from B × encoding encodings.
+    pub fn forward(&self, encoding: &Tensor) -> Result<Tensor> {
+        self.output.forward(&self.hidden.forward(encoding)?.relu()?)
+    }
+}
+
 pub struct Nomad {
     pub config: NomadConfig,
     obs_encoder: EfficientNet,
@@ -125,6 +154,8 @@ pub struct Nomad {
     distance_head: [Linear; 3],
     noise_net: ConditionalUnet1d,
     pub scheduler: Ddpm,
+    /// Present where the weight file has one.
+    pub goal_position_probe: Option<GoalPositionProbe>,
 }
 
 /// Every tensor of a weight file, widened to f32: a safetensors file, or a PyTorch `torch.save`
@@ -246,6 +277,11 @@ impl Nomad {
             ],
             noise_net: ConditionalUnet1d::new(&unet, vb.pp("noise_pred_net"))?,
             scheduler: Ddpm::squared_cosine(config.diffusion_steps),
+            goal_position_probe: if vb.contains_tensor(&format!("{}.0.weight", GoalPositionProbe::PREFIX)) {
+                Some(GoalPositionProbe::new(e, vb.pp(GoalPositionProbe::PREFIX))?)
+            } else {
+                None
+            },
             config,
         })
     }

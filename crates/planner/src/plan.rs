@@ -17,6 +17,20 @@ pub struct Plan {
     pub waypoints: Vec<Vec<[f32; 2]>>,
     /// Predicted temporal distance to the goal (frames); `None` when exploring.
     pub distance: Option<f32>,
+    /// Where the goal lies (x forward, y left, frames of travel) by the weights' goal-position
+    /// probe; `None` when exploring or where the weights have no probe.
+    pub goal_position: Option<[f32; 2]>,
+}
+
+impl Plan {
+    /// The sample whose waypoints pass nearest `goal_position`; `None` without that estimate.
+    pub fn toward_goal(&self) -> Option<&[[f32; 2]]> {
+        let goal = self.goal_position?;
+        let miss = |sample: &Vec<[f32; 2]>| {
+            sample.iter().map(|w| (w[0] - goal[0]).hypot(w[1] - goal[1])).fold(f32::INFINITY, f32::min)
+        };
+        self.waypoints.iter().min_by(|a, b| miss(a).total_cmp(&miss(b))).map(Vec::as_slice)
+    }
 }
 
 pub(crate) fn gaussian(shape: (usize, usize, usize), rng: &mut impl Rng) -> candle_core::Result<Tensor> {
@@ -61,7 +75,7 @@ impl<'a> StreamingPlanner<'a> {
             None => {
                 let (context, goal_token) = self.context_and_goal_tokens(&[])?;
                 let encoding = self.model.encode_tokens(&context, &goal_token, &[true])?;
-                Ok(Plan { waypoints: self.diffuse(&encoding, samples, rng)?, distance: None })
+                Ok(Plan { waypoints: self.diffuse(&encoding, samples, rng)?, distance: None, goal_position: None })
             }
         }
     }
@@ -84,9 +98,17 @@ impl<'a> StreamingPlanner<'a> {
         let encoding = self.model.encode_tokens(&context.repeat((n, 1, 1))?, &goal_tokens, &vec![false; n])?;
         let distances = self.model.distance(&encoding)?.flatten_all()?.to_vec1::<f32>()?;
         let chosen = pick(&distances).min(n - 1);
-        let waypoints = self.diffuse(&encoding.narrow(0, chosen, 1)?, samples, rng)?;
+        let encoding = encoding.narrow(0, chosen, 1)?;
+        let waypoints = self.diffuse(&encoding, samples, rng)?;
         let distance = Some(distances[chosen]);
-        Ok((distances, Plan { waypoints, distance }))
+        let goal_position = match &self.model.goal_position_probe {
+            Some(probe) => {
+                let p = probe.forward(&encoding)?.flatten_all()?.to_vec1::<f32>()?;
+                Some([p[0], p[1]])
+            }
+            None => None,
+        };
+        Ok((distances, Plan { waypoints, distance, goal_position }))
     }
 
     /// The context tokens (1 × frames × encoding), encoding the frames not yet encoded, and the

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::{Batch, Dataset, SampleConfig};
 use crate::init::{SeededVarMap, linear};
-use crate::nomad::{CONFIG_KEY, distance_output, read_weights};
+use crate::nomad::{CONFIG_KEY, GoalPositionProbe, PROBE_WIDTH, distance_output, read_weights};
 use crate::{Nomad, NomadConfig, PlannerError};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -81,9 +81,6 @@ impl std::str::FromStr for Objective {
     }
 }
 
-/// The goal probes' width: features → 128 → 1 learned where NoMaD's narrow head behind the
-/// compression did not (docs/results/planner.md).
-const PROBE_WIDTH: usize = 128;
 /// The probes' tensors (NoMaD's weights leave them out): `goal_distance_probe.*`,
 /// `goal_pose_probe.*` or `encoding_pose_probe.*`.
 const PROBE_SUFFIX: &str = "_probe.";
@@ -142,7 +139,7 @@ pub struct Trainer {
     /// The goal objectives' probe (absent under NoMaD's).
     probe: Option<Probe>,
     /// The goal-pose auxiliary probe on the context encoding (with `goal_pose_weight` > 0).
-    encoding_probe: Option<[Linear; 2]>,
+    encoding_probe: Option<GoalPositionProbe>,
     /// The trainable parameters by name, sorted.
     vars: Vec<(String, Var)>,
     ema: Vec<Tensor>,
@@ -187,9 +184,7 @@ impl Trainer {
             }
         };
         let encoding_probe = if config.objective == Objective::Nomad && config.goal_pose_weight > 0.0 {
-            let vb = vb.pp("encoding_pose_probe");
-            let hidden = c(linear(model_config.encoding, PROBE_WIDTH, vb.pp("0")))?;
-            Some([hidden, c(linear(PROBE_WIDTH, 2, vb.pp("1")))?])
+            Some(c(GoalPositionProbe::new(model_config.encoding, vb.pp(GoalPositionProbe::PREFIX)))?)
         } else {
             None
         };
@@ -275,8 +270,8 @@ impl Trainer {
 
         let alpha = self.config.distance_weight;
         let mut loss = c((&diffusion_loss * (1.0 - alpha))? + (&distance_loss * alpha)?)?;
-        if let Some([hidden, output]) = &self.encoding_probe {
-            let predicted = c(output.forward(&c(hidden.forward(&encoding)?.relu())?))?;
+        if let Some(probe) = &self.encoding_probe {
+            let predicted = c(probe.forward(&encoding))?;
             loss = c(loss + (goal_position_loss(&predicted, batch, true)? * self.config.goal_pose_weight)?)?;
         }
         let scalar = |t: &Tensor| -> Result<f64, PlannerError> { Ok(f64::from(c(t.to_scalar::<f32>())?)) };
@@ -663,6 +658,20 @@ mod tests {
         }
         let (_, after) = trainer.losses(&data, false, &mut step_rng(0, 0, 1)).unwrap();
         assert!(auxiliary(&after) < 0.2 * first, "{first} → {}", auxiliary(&after));
+        // Inference loads the probe where the weight file has it, for choosing samples.
+        let dir = std::env::temp_dir().join(format!("quadnav-pose-probe-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for (trainer, probed) in [(&trainer, true), (&plain, false)] {
+            let weights = dir.join(format!("probed-{probed}.safetensors"));
+            trainer.export(BTreeMap::new()).unwrap().save_atomic(&weights).unwrap();
+            let model = Nomad::load(&weights).unwrap();
+            assert_eq!(model.goal_position_probe.is_some(), probed);
+            if let Some(probe) = &model.goal_position_probe {
+                let encoding = Tensor::zeros((3, trainer.model_config.encoding), DType::F32, &Device::Cpu).unwrap();
+                assert_eq!(probe.forward(&encoding).unwrap().dims(), &[3, 2]);
+            }
+        }
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     fn pretrain_goal_encoder(objective: Objective) {
