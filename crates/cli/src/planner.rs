@@ -171,6 +171,9 @@ pub enum PlannerCommand {
         /// Waypoint samples the point robot's planner draws at each plan
         #[arg(long, default_value_t = 8)]
         samples: usize,
+        /// Waypoints (frames of travel) the point robot executes per plan
+        #[arg(long, default_value_t = 2)]
+        frames_per_plan: usize,
         #[arg(long, default_value = "-")]
         json: String,
         /// Write a top-down map of each point-robot episode here (the traversal red, the robot green)
@@ -311,6 +314,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             localization,
             sample_choice,
             samples,
+            frames_per_plan,
             json,
             maps,
         } => {
@@ -319,6 +323,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 localization: localization.parse()?,
                 sample_choice: sample_choice.parse()?,
                 samples,
+                frames_per_plan,
                 ..Default::default()
             };
             config.validate()?;

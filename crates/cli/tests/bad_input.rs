@@ -113,6 +113,7 @@ fn planner_weights_that_are_missing_or_not_weights() {
         "unknown sample choice",
     );
     assert_one_line_error(&["planner", "eval", "--weights", weights, "--samples", "0"], "at least one sample");
+    assert_one_line_error(&["planner", "eval", "--weights", weights, "--frames-per-plan", "0"], "one frame per plan");
 }
 
 #[test]
