@@ -121,7 +121,7 @@ pub(crate) const PROBE_WIDTH: usize = 128;
 /// Where the goal was taken, in the robot's frame in frames of travel, read off a context
 /// encoding: the probe of the goal-pose auxiliary loss (`encoding_pose_probe.*`). Our weight
 /// files keep it and the authors' lack it; at deployment it picks the sample that heads for the
-/// goal (`plan::SampleChoice::TowardGoal`).
+/// goal (`quadnav_nav::topological::SampleChoice::TowardGoal`).
 pub struct GoalPositionProbe {
     hidden: Linear,
     output: Linear,
