@@ -168,12 +168,12 @@ pub enum PlannerCommand {
         /// passing nearest the goal position the weights' probe predicts)
         #[arg(long, default_value = "first")]
         sample_choice: String,
-        /// Waypoint samples the point robot's planner draws at each plan
-        #[arg(long, default_value_t = 8)]
-        samples: usize,
-        /// Waypoints (frames of travel) the point robot executes per plan
-        #[arg(long, default_value_t = 2)]
-        frames_per_plan: usize,
+        /// Waypoint samples the point robot's planner draws at each plan [default: 8]
+        #[arg(long)]
+        samples: Option<usize>,
+        /// Waypoints (frames of travel) the point robot executes per plan [default: 2]
+        #[arg(long)]
+        frames_per_plan: Option<usize>,
         #[arg(long, default_value = "-")]
         json: String,
         /// Write a top-down map of each point-robot episode here (the traversal red, the robot green)
@@ -319,12 +319,14 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             maps,
         } => {
             let model = Nomad::load(&weights)?;
+            // The point robot's own defaults where the flags are left out, kept in one place.
+            let defaults = quadnav_nav::point_robot::PointRobotConfig::default();
             let mut config = quadnav_nav::point_robot::PointRobotConfig {
                 localization: localization.parse()?,
                 sample_choice: sample_choice.parse()?,
-                samples,
-                frames_per_plan,
-                ..Default::default()
+                samples: samples.unwrap_or(defaults.samples),
+                frames_per_plan: frames_per_plan.unwrap_or(defaults.frames_per_plan),
+                ..defaults
             };
             config.validate()?;
             let collect = quadnav_nav::dataset::CollectConfig {
