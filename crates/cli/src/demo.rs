@@ -157,6 +157,8 @@ const DEMO_ROBOT: &str = "seed:3";
 /// head).
 const DEMO_LOCALIZATION: quadnav_nav::topological::Localization =
     quadnav_nav::topological::Localization::ImageSimilarity;
+/// Which of NoMaD's samples the demo's robot follows.
+const DEMO_SAMPLE_CHOICE: quadnav_nav::topological::SampleChoice = quadnav_nav::topological::SampleChoice::First;
 /// Episodes of the demo's short navigation evaluation (held-out buildings 1000, 1001, …).
 const DEMO_EPISODES: usize = 3;
 
@@ -186,7 +188,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
     let mut guide = match (&model, &graph) {
         (Some(model), Some(graph)) => {
             graph.images.last().expect("a goal image").save(dir.join("navigation_goal.png"))?;
-            nomad_guide(model, graph, DEMO_LOCALIZATION, &walker, 7)?
+            nomad_guide(model, graph, DEMO_LOCALIZATION, DEMO_SAMPLE_CHOICE, &walker, 7)?
         }
         _ => Guide::Expert(&grid),
     };
@@ -231,8 +233,14 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
     }
     md += "![route](navigation_map.png)\n\n![fisheye](navigation_fisheye.gif) ![chase](navigation_chase.gif)\n\n";
     if let Some(model) = &model {
-        let evaluation =
-            evaluate(policy, "random", Planner::Nomad(model, DEMO_LOCALIZATION), DEMO_EPISODES, DEMO_EPISODES, 1000)?;
+        let evaluation = evaluate(
+            policy,
+            "random",
+            Planner::Nomad(model, DEMO_LOCALIZATION, DEMO_SAMPLE_CHOICE),
+            DEMO_EPISODES,
+            DEMO_EPISODES,
+            1000,
+        )?;
         println!(
             "short evaluation: {} episodes, success {:.0} %, {:.2} collisions per episode",
             evaluation.episodes,

@@ -25,6 +25,11 @@ pub enum NavCommand {
         /// true position: an upper bound)
         #[arg(long, default_value = "distance")]
         localization: String,
+        /// Which of NoMaD's samples the robot follows: `first` (NoMaD's), `toward-goal` (the
+        /// one passing nearest the goal position the weights' probe predicts) or `clear` (the
+        /// first keeping the body clear of what the depth scan sees)
+        #[arg(long, default_value = "first")]
+        sample_choice: String,
         /// random (a body from the paper's ranges per episode), go2, a1 or a robot file
         #[arg(long, default_value = "random")]
         robot: String,
@@ -50,6 +55,7 @@ pub fn run(command: NavCommand) -> Result<()> {
             planner,
             weights,
             localization,
+            sample_choice,
             robot,
             episodes,
             seed,
@@ -62,7 +68,7 @@ pub fn run(command: NavCommand) -> Result<()> {
                 "expert" => Planner::Expert,
                 "nomad" => {
                     model = quadnav_planner::Nomad::load(&weights)?;
-                    Planner::Nomad(&model, localization.parse()?)
+                    Planner::Nomad(&model, localization.parse()?, sample_choice.parse()?)
                 }
                 other => anyhow::bail!("unknown planner '{other}' (nomad or expert)"),
             };

@@ -164,8 +164,9 @@ pub enum PlannerCommand {
         /// similarity) or `position` (the true position: an upper bound)
         #[arg(long, default_value = "distance")]
         localization: String,
-        /// Which sample the point robot follows: `first` (NoMaD's) or `toward-goal` (the one
-        /// passing nearest the goal position the weights' probe predicts)
+        /// Which sample the point robot follows: `first` (NoMaD's), `toward-goal` (the one
+        /// passing nearest the goal position the weights' probe predicts) or `clear` (the first
+        /// keeping its body clear of what the depth scan sees)
         #[arg(long, default_value = "first")]
         sample_choice: String,
         /// Waypoint samples the point robot's planner draws at each plan [default: 8]

@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use crate::NavError;
 use crate::controller::{WaypointController, to_robot_frame};
-use crate::topological::{SampleChoice, TopologicalNavigator};
+use crate::topological::{LookAround, SampleChoice, Surroundings, TopologicalNavigator};
 use crate::walker::{POLICY_DT, Walker};
 
 /// Where an episode's waypoints come from.
@@ -33,9 +33,13 @@ pub struct NomadGuide<'a> {
     pub spacing: f64,
     pub samples: usize,
     pub sample_choice: SampleChoice,
+    /// The clearance around the base a clear sample keeps (m, `SampleChoice::Clear`).
+    pub clearance_m: f64,
     pub rng: ChaCha8Rng,
     /// Where the robot was at the last plan (its odometry, for filtered localization).
     pub last_position: Option<[f64; 2]>,
+    /// The turn on the spot that finds the graph's first view before navigating.
+    pub look_around: LookAround,
 }
 
 /// The waypoint of NoMaD's first sample the controller heads for: four frames ahead, 0.5 m at
@@ -65,13 +69,24 @@ impl Guide<'_> {
             Guide::Nomad(guide) => {
                 let pose = camera.pose(walker.robot_sim());
                 let frame = guide.fisheye.render(walker.robot_sim_mut().sim_mut(), pose)?;
+                if let Some(heading) = guide.look_around.heading(&frame, yaw) {
+                    let turn_toward = [p[0] + TURN_POINT_M * heading.cos(), p[1] + TURN_POINT_M * heading.sin()];
+                    return Ok((Some(turn_toward), false));
+                }
                 guide.navigator.push(&frame)?;
                 guide.navigator.report_position([p[0], p[1]]);
                 if let Some(q) = guide.last_position.replace([p[0], p[1]]) {
                     guide.navigator.report_travel((p[0] - q[0]).hypot(p[1] - q[1]));
                 }
+                let around = Surroundings::scan(
+                    walker.robot_sim_mut().sim_mut(),
+                    pose,
+                    [p[0], p[1]],
+                    guide.spacing,
+                    guide.clearance_m,
+                );
                 let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
-                let sample = guide.sample_choice.follow(&decision.plan);
+                let sample = guide.sample_choice.follow(&decision.plan, &around);
                 let w = sample[NOMAD_WAYPOINT.min(sample.len() - 1)];
                 let (x, y) = (f64::from(w[0]) * guide.spacing, f64::from(w[1]) * guide.spacing);
                 let world = [p[0] + x * yaw.cos() - y * yaw.sin(), p[1] + x * yaw.sin() + y * yaw.cos()];
@@ -87,6 +102,10 @@ impl Guide<'_> {
         }
     }
 }
+
+/// How far ahead of the robot, toward the heading it turns to, the look-around's waypoint is
+/// (m): near enough that the controller turns on the spot.
+const TURN_POINT_M: f64 = 0.3;
 
 /// Policy steps per planner step: 50 Hz / 12.5 = 4 Hz.
 pub const PLAN_EVERY: usize = 12;

@@ -17,7 +17,9 @@ use quadnav_world::sensors::Fisheye;
 use crate::NavError;
 use crate::episode::{EpisodeResult, Guide, NomadGuide, episode};
 use crate::expert::route;
-use crate::topological::{Localization, SampleChoice, TopologicalGraph, TopologicalNavigator, record_traversal};
+use crate::topological::{
+    CLEAR_MARGIN_M, Localization, LookAround, SampleChoice, TopologicalGraph, TopologicalNavigator, record_traversal,
+};
 use crate::walker::Walker;
 
 /// Graph nodes every this many traversal frames (NoMaD's topomaps: one a second, 4 frames).
@@ -58,7 +60,7 @@ pub enum Planner<'a> {
     Expert,
     /// NoMaD weights over a topological graph recorded along the expert's route from the
     /// start to the goal (NoMaD's deployment).
-    Nomad(&'a Nomad, Localization),
+    Nomad(&'a Nomad, Localization, SampleChoice),
 }
 
 /// Metres per frame of the planner's training data (`CollectConfig`'s 0.5 m/s at 4 Hz).
@@ -85,11 +87,13 @@ pub fn goal_graph(
     Ok(TopologicalGraph::from_traversal(&frames, &traversal.positions, NODE_EVERY))
 }
 
-/// NoMaD over `graph` for the walker's camera, sampling with `seed`.
+/// NoMaD over `graph` for the walker's camera, sampling with `seed` and following the sample
+/// `sample_choice` picks.
 pub fn nomad_guide<'a>(
     model: &'a Nomad,
     graph: &'a TopologicalGraph,
     localization: Localization,
+    sample_choice: SampleChoice,
     walker: &Walker,
     seed: u64,
 ) -> Result<Guide<'a>, NavError> {
@@ -98,9 +102,11 @@ pub fn nomad_guide<'a>(
         fisheye: Fisheye::paper(walker.robot_sim().sim())?,
         spacing: NOMAD_SPACING_M,
         samples: 8,
-        sample_choice: SampleChoice::default(),
+        sample_choice,
+        clearance_m: walker.half_width() + CLEAR_MARGIN_M,
         rng: ChaCha8Rng::seed_from_u64(seed),
         last_position: None,
+        look_around: LookAround::new(graph),
     })))
 }
 
@@ -137,9 +143,9 @@ pub fn evaluate(
                 Planner::Expert => {
                     episode(&mut walker, &mut Guide::Expert(grid), grid, goal.pos, 1.0, TIME_LIMIT_S, None)?
                 }
-                Planner::Nomad(model, localization) => {
+                Planner::Nomad(model, localization, choice) => {
                     let graph = goal_graph(building, grid, walker.robot(), start, goal)?;
-                    let mut guide = nomad_guide(model, &graph, localization, &walker, rng.random())?;
+                    let mut guide = nomad_guide(model, &graph, localization, choice, &walker, rng.random())?;
                     episode(&mut walker, &mut guide, grid, goal.pos, 1.0, TIME_LIMIT_S, None)?
                 }
             };
@@ -151,10 +157,20 @@ pub fn evaluate(
     Ok(NavEvaluation {
         planner: match planner {
             Planner::Expert => "expert".into(),
-            Planner::Nomad(_, Localization::DistanceHead) => "NoMaD (ours, sim-trained)".into(),
-            Planner::Nomad(_, Localization::Filtered) => "NoMaD (ours), filtered distance-head localization".into(),
-            Planner::Nomad(_, Localization::ImageSimilarity) => "NoMaD (ours), image-similarity localization".into(),
-            Planner::Nomad(_, Localization::TruePosition) => "NoMaD (ours), true-position localization".into(),
+            Planner::Nomad(_, localization, choice) => {
+                let localized = match localization {
+                    Localization::DistanceHead => "",
+                    Localization::Filtered => ", filtered distance-head localization",
+                    Localization::ImageSimilarity => ", image-similarity localization",
+                    Localization::TruePosition => ", true-position localization",
+                };
+                let chosen = match choice {
+                    SampleChoice::First => "",
+                    SampleChoice::TowardGoal => ", the sample toward the goal",
+                    SampleChoice::Clear => ", the first clear sample",
+                };
+                format!("NoMaD (ours, sim-trained{localized}{chosen})")
+            }
         },
         robot: robot.into(),
         episodes: records.len(),

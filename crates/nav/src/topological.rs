@@ -6,7 +6,7 @@ use image::RgbImage;
 use quadnav_planner::Nomad;
 use quadnav_planner::plan::{Plan, StreamingPlanner};
 use quadnav_world::Scene;
-use quadnav_world::sensors::Fisheye;
+use quadnav_world::sensors::{CameraPose, Fisheye, depth_scan, scan_obstacles};
 use rand::Rng;
 
 use crate::NavError;
@@ -112,14 +112,86 @@ pub enum SampleChoice {
     /// goal-position probe (the first where they have none): of the modes a robot off its
     /// route is offered, the one toward the sub-goal.
     TowardGoal,
+    /// The first sample whose path keeps the body clear of everything the depth scan sees
+    /// (`Surroundings`), or the one keeping most clear where none does: NoMaD's choice, made
+    /// safe without a map. NoMaD's samples include modes that run into a wall beside the robot,
+    /// and the robot that follows one pushes into the wall instead of walking on.
+    Clear,
 }
 
 impl SampleChoice {
-    pub fn follow(self, plan: &Plan) -> &[[f32; 2]] {
+    pub fn follow<'p>(self, plan: &'p Plan, around: &Surroundings) -> &'p [[f32; 2]] {
         match self {
             Self::TowardGoal => plan.toward_goal().unwrap_or(&plan.waypoints[0]),
             Self::First => &plan.waypoints[0],
+            Self::Clear => {
+                let clearances: Vec<f32> = plan.waypoints.iter().map(|s| around.clearance_of(s)).collect();
+                let chosen = clearances.iter().position(|&c| c >= around.needed).unwrap_or_else(|| {
+                    (0..clearances.len()).max_by(|&a, &b| clearances[a].total_cmp(&clearances[b])).unwrap_or(0)
+                });
+                &plan.waypoints[chosen]
+            }
         }
+    }
+}
+
+/// The clearance a clear sample keeps beyond the body's half-width (m): the scan's rays are
+/// 10° apart, so a corner between two of them a metre away can be 9 cm nearer than either hit.
+pub const CLEAR_MARGIN_M: f64 = 0.1;
+
+/// What the depth scan saw around the robot, in the waypoints' frame and unit (the robot's
+/// frame, in frames of the training data's spacing).
+#[derive(Clone, Debug, Default)]
+pub struct Surroundings {
+    pub obstacles: Vec<[f32; 2]>,
+    /// The clearance a sample's path keeps from every obstacle to count as clear.
+    pub needed: f32,
+}
+
+impl Surroundings {
+    /// From obstacles in metres in the robot's frame, for waypoints `spacing` metres per unit
+    /// and a body that needs `clearance_m` around it.
+    pub fn new(obstacles_m: &[[f64; 2]], spacing: f64, clearance_m: f64) -> Self {
+        Self {
+            obstacles: obstacles_m.iter().map(|o| [(o[0] / spacing) as f32, (o[1] / spacing) as f32]).collect(),
+            needed: (clearance_m / spacing) as f32,
+        }
+    }
+
+    /// What the depth scan from `pose` sees, for waypoints from the robot's `base` facing
+    /// `pose.yaw` (the camera sits ahead of the base).
+    pub fn scan(
+        sim: &mut quadnav_physics::Sim,
+        pose: CameraPose,
+        base: [f64; 2],
+        spacing: f64,
+        clearance_m: f64,
+    ) -> Self {
+        let (sin, cos) = pose.yaw.sin_cos();
+        let (ex, ey) = (pose.eye[0] - base[0], pose.eye[1] - base[1]);
+        let eye = [cos * ex + sin * ey, -sin * ex + cos * ey];
+        let seen = scan_obstacles(&depth_scan(sim, pose), pose);
+        let obstacles: Vec<[f64; 2]> = seen.iter().map(|o| [eye[0] + o[0], eye[1] + o[1]]).collect();
+        Self::new(&obstacles, spacing, clearance_m)
+    }
+
+    /// The least distance from an obstacle to the path from the robot through `sample`'s
+    /// waypoints (infinite where the scan saw none).
+    fn clearance_of(&self, sample: &[[f32; 2]]) -> f32 {
+        let mut path = Vec::with_capacity(sample.len() + 1);
+        path.push([0.0f32, 0.0]);
+        path.extend_from_slice(sample);
+        let to_segment = |o: &[f32; 2], a: [f32; 2], b: [f32; 2]| {
+            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            let length2 = dx * dx + dy * dy;
+            let t =
+                if length2 > 0.0 { (((o[0] - a[0]) * dx + (o[1] - a[1]) * dy) / length2).clamp(0.0, 1.0) } else { 0.0 };
+            (o[0] - a[0] - t * dx).hypot(o[1] - a[1] - t * dy)
+        };
+        self.obstacles
+            .iter()
+            .flat_map(|o| path.windows(2).map(move |w| to_segment(o, w[0], w[1])))
+            .fold(f32::INFINITY, f32::min)
     }
 }
 
@@ -129,7 +201,8 @@ impl std::str::FromStr for SampleChoice {
         match s {
             "first" => Ok(Self::First),
             "toward-goal" | "toward_goal" => Ok(Self::TowardGoal),
-            other => Err(NavError::Invalid(format!("unknown sample choice '{other}' (first or toward-goal)"))),
+            "clear" => Ok(Self::Clear),
+            other => Err(NavError::Invalid(format!("unknown sample choice '{other}' (first, toward-goal or clear)"))),
         }
     }
 }
@@ -183,6 +256,60 @@ fn thumbnail(image: &RgbImage) -> Vec<f32> {
 
 fn difference(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>() / a.len() as f32
+}
+
+/// NoMaD's graph starts where the robot does, but the robot may face any way, and a sub-goal
+/// behind it is one its waypoints cannot find. Before navigating, the robot turns on the spot
+/// once and then faces the heading whose view differed least from the graph's first node
+/// (grey thumbnails, as `Localization::ImageSimilarity`).
+pub struct LookAround {
+    first_node: Vec<f32>,
+    /// The least difference seen and the heading it was seen at.
+    best: (f32, f64),
+    turned: f64,
+    last_yaw: Option<f64>,
+    facing: Option<f64>,
+    done: bool,
+}
+
+/// How closely the robot must face the chosen heading before it navigates (rad).
+const FACING_TOLERANCE: f64 = 0.2;
+
+impl LookAround {
+    pub fn new(graph: &TopologicalGraph) -> Self {
+        Self {
+            first_node: thumbnail(&graph.images[0]),
+            best: (f32::INFINITY, 0.0),
+            turned: 0.0,
+            last_yaw: None,
+            facing: None,
+            done: false,
+        }
+    }
+
+    /// The heading the robot, now facing `yaw` and seeing `frame`, should turn toward (on the
+    /// spot), or `None` once it faces the chosen one.
+    pub fn heading(&mut self, frame: &RgbImage, yaw: f64) -> Option<f64> {
+        let wrap = |a: f64| a.sin().atan2(a.cos());
+        if self.done {
+            return None;
+        }
+        if let Some(target) = self.facing {
+            self.done = wrap(target - yaw).abs() < FACING_TOLERANCE;
+            return (!self.done).then_some(target);
+        }
+        let misfit = difference(&thumbnail(frame), &self.first_node);
+        if misfit < self.best.0 {
+            self.best = (misfit, yaw);
+        }
+        self.turned += self.last_yaw.map_or(0.0, |last| wrap(yaw - last).abs());
+        self.last_yaw = Some(yaw);
+        if self.turned >= std::f64::consts::TAU {
+            self.facing = Some(self.best.1);
+            return self.heading(frame, yaw);
+        }
+        Some(yaw + std::f64::consts::FRAC_PI_2)
+    }
 }
 
 pub struct TopologicalNavigator<'a> {
@@ -354,13 +481,58 @@ mod tests {
         let left: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32 * 0.7, i as f32 * 0.7]).collect();
         let mut plan =
             Plan { waypoints: vec![straight.clone(), left.clone()], distance: Some(5.0), goal_position: None };
+        let nothing = Surroundings::default();
         // Without the probe's estimate, both follow NoMaD's first sample.
-        assert_eq!(SampleChoice::TowardGoal.follow(&plan), straight.as_slice());
+        assert_eq!(SampleChoice::TowardGoal.follow(&plan, &nothing), straight.as_slice());
         plan.goal_position = Some([3.0, 3.5]);
-        assert_eq!(SampleChoice::TowardGoal.follow(&plan), left.as_slice());
-        assert_eq!(SampleChoice::First.follow(&plan), straight.as_slice());
+        assert_eq!(SampleChoice::TowardGoal.follow(&plan, &nothing), left.as_slice());
+        assert_eq!(SampleChoice::First.follow(&plan, &nothing), straight.as_slice());
         assert_eq!("toward-goal".parse::<SampleChoice>().unwrap(), SampleChoice::TowardGoal);
         assert!("best".parse::<SampleChoice>().is_err());
+    }
+
+    #[test]
+    fn the_clear_sample_is_the_first_whose_path_keeps_away_from_what_the_scan_saw() {
+        let straight: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32, 0.0]).collect();
+        let left: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32 * 0.7, i as f32 * 0.7]).collect();
+        let plan = Plan { waypoints: vec![straight.clone(), left.clone()], distance: None, goal_position: None };
+        // Nothing seen: NoMaD's first sample.
+        assert_eq!(SampleChoice::Clear.follow(&plan, &Surroundings::default()), straight.as_slice());
+        // A wall 0.5 m ahead (0.125 m per unit) blocks the straight path, not the one to the left.
+        let wall: Vec<[f64; 2]> = (-2..=2).map(|k| [0.5, f64::from(k) * 0.05]).collect();
+        let around = Surroundings::new(&wall, 0.125, 0.25);
+        assert_eq!(SampleChoice::Clear.follow(&plan, &around), left.as_slice());
+        assert_eq!(SampleChoice::First.follow(&plan, &around), straight.as_slice());
+        // A body too wide for either path: the one keeping most clear.
+        let wide = Surroundings::new(&wall, 0.125, 2.0);
+        assert_eq!(SampleChoice::Clear.follow(&plan, &wide), left.as_slice());
+        assert_eq!("clear".parse::<SampleChoice>().unwrap(), SampleChoice::Clear);
+    }
+
+    #[test]
+    fn looking_around_turns_once_then_faces_the_view_most_like_the_first_node() {
+        // The view at heading h is a grey level that follows h; the first node was seen at 2 rad.
+        let view = |h: f64| {
+            let level = (h.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU * 250.0) as u8;
+            RgbImage::from_pixel(8, 8, image::Rgb([level; 3]))
+        };
+        let graph = TopologicalGraph::from_traversal(&[view(2.0), view(0.0)], &[[0.0, 0.0], [1.0, 0.0]], 1);
+        let mut look = LookAround::new(&graph);
+        let mut yaw = 0.5;
+        let mut turns = 0;
+        // Turning left on the spot, 0.3 rad per plan, until it has turned once.
+        while let Some(target) = look.heading(&view(yaw), yaw) {
+            if (target - (yaw + std::f64::consts::FRAC_PI_2)).abs() > 1e-9 {
+                // Facing the best heading seen: within one step of 2 rad.
+                assert!((target - 2.0).abs() <= 0.3 && turns >= 21, "{target} after {turns} plans");
+                yaw = target;
+                continue;
+            }
+            yaw += 0.3;
+            turns += 1;
+            assert!(turns < 30, "still turning after {yaw} rad");
+        }
+        assert!(look.heading(&view(yaw), yaw).is_none(), "done for good");
     }
 
     #[test]

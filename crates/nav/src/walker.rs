@@ -67,6 +67,22 @@ impl Walker {
         self.env.envs()[0].robot()
     }
 
+    /// How far the body reaches sideways from its heading axis (m): the widest foot's lateral
+    /// offset from the base plus its radius, as the robot stands now.
+    pub fn half_width(&self) -> f64 {
+        let (base, yaw) = self.pose();
+        let sim = self.robot_sim();
+        let radii = self.robot().feet.iter().map(|f| f.radius);
+        sim.foot_geoms()
+            .iter()
+            .zip(radii)
+            .map(|(&g, r)| {
+                let q = sim.sim().geom_pos(g);
+                (-(q[0] - base[0]) * yaw.sin() + (q[1] - base[1]) * yaw.cos()).abs() + r
+            })
+            .fold(0.0, f64::max)
+    }
+
     /// The body's forward speed and turn rate limits: the policy's command range times its scale.
     pub fn speed_range(&self) -> (f64, f64) {
         let env = &self.env.envs()[0];

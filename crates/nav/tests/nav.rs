@@ -248,7 +248,7 @@ fn the_navigation_protocol_reports_the_papers_measures() {
 fn a_nomad_guided_episode_closes_the_loop() {
     use quadnav_nav::episode::episode;
     use quadnav_nav::evaluate::{goal_graph, nomad_guide};
-    use quadnav_nav::topological::Localization;
+    use quadnav_nav::topological::{Localization, SampleChoice};
     use quadnav_nav::walker::Walker;
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let policy = root.join("assets/policies/loco.safetensors");
@@ -261,7 +261,9 @@ fn a_nomad_guided_episode_closes_the_loop() {
     let graph = goal_graph(&building, &grid, walker.robot(), start.pos, goal).unwrap();
     assert_eq!(graph.positions.last(), Some(&goal.pos), "the goal image ends the graph");
     assert!(graph.images.len() > 3);
-    let mut guide = nomad_guide(&model, &graph, Localization::ImageSimilarity, &walker, 1).unwrap();
+    // Following the first clear sample: the depth scan's obstacles reach the choice.
+    let mut guide =
+        nomad_guide(&model, &graph, Localization::ImageSimilarity, SampleChoice::Clear, &walker, 1).unwrap();
     let result = episode(&mut walker, &mut guide, &grid, goal.pos, 0.5, 4.0, None).unwrap();
     assert_eq!(result.path.len(), 17, "a plan every 0.24 s for 4 s");
     let moved = (result.path[16][0] - start.pos[0]).hypot(result.path[16][1] - start.pos[1]);

@@ -147,6 +147,21 @@ pub fn depth_scan(sim: &mut Sim, pose: CameraPose) -> Vec<f32> {
         .collect()
 }
 
+/// Obstacles are scan hits at least this high (m): the rays below the horizon that reach the
+/// floor are not.
+const FLOOR_MARGIN: f64 = 0.05;
+
+/// Where `scan` (taken at `pose`) hit walls or furniture, in the camera's level frame (m, x
+/// forward, y left): what a planner can keep its waypoints clear of without a map.
+pub fn scan_obstacles(scan: &[f32], pose: CameraPose) -> Vec<[f64; 2]> {
+    scan_directions(0.0)
+        .iter()
+        .zip(scan)
+        .filter(|&(d, &r)| f64::from(r) < MAX_RANGE && pose.eye[2] + f64::from(r) * d[2] >= FLOOR_MARGIN)
+        .map(|(d, &r)| [f64::from(r) * d[0], f64::from(r) * d[1]])
+        .collect()
+}
+
 /// Counts collisions: the robot's trunk or legs (any of its geoms but the feet) touching a wall
 /// or furniture (any world geom but the floor). A contact that lasts is one collision, and so is
 /// one that chatters (a leg bouncing on a wall touches and leaves it every few steps): contact

@@ -2,7 +2,9 @@
 
 use quadnav_robots::external::resolve;
 use quadnav_world::mjcf::{RenderSettings, world_mjcf};
-use quadnav_world::sensors::{CollisionCounter, Fisheye, MAX_RANGE, depth_scan, fisheye_ray};
+use quadnav_world::sensors::{
+    CollisionCounter, Fisheye, MAX_RANGE, VERTICAL_FOV, depth_scan, fisheye_ray, scan_obstacles,
+};
 use quadnav_world::{Building, BuildingConfig, OccupancyGrid, Scene};
 
 fn building(seed: u64) -> Building {
@@ -101,6 +103,14 @@ fn the_depth_scan_sees_walls_at_their_distance() {
     let expected = pose.eye[0] - 0.1;
     assert!((f64::from(straight) - expected).abs() < 0.15, "{straight} vs {expected}");
     assert!(scan.iter().all(|&d| d > 0.0 && f64::from(d) <= MAX_RANGE));
+    // As obstacles in the camera's frame: the wall straight ahead, and none of the floor the
+    // rays below the horizon reach.
+    let obstacles = scan_obstacles(&scan, pose);
+    let ahead = obstacles.iter().filter(|o| o[1].abs() < 0.2).map(|o| o[0]).fold(f64::INFINITY, f64::min);
+    assert!((ahead - expected).abs() < 0.15, "{ahead} vs {expected}");
+    let floor_reach = pose.eye[2] / (VERTICAL_FOV / 2.0 - VERTICAL_FOV / 20.0).to_radians().tan();
+    assert!(obstacles.len() < scan.len(), "{} obstacles: the floor among them", obstacles.len());
+    assert!(obstacles.iter().all(|o| o[0].hypot(o[1]) > floor_reach + 0.1), "a floor hit counted");
 }
 
 #[test]
