@@ -30,9 +30,11 @@ const NOMAD_REFERENCE: &str = "crates/planner/tests/fixtures/nomad_io.safetensor
 
 const STILL_MISSING: &str = "\
 - the full locomotion evaluation of paper Table 3 meeting its targets on stairs and boxes (issue 5)
-- planner weights trained on our buildings that reach the issue's targets (issue 8: the training
-  path works, the CPU-trained weights do not navigate well yet; docs/planner.md)
-- paper Table 4 with NoMaD over 100 episodes (issue 9)
+- planner weights trained on our buildings that reach the issue's targets (issue 8: the shipped
+  CPU-trained weights take a point robot to 45 % of held-out goals given its true position;
+  docs/results/planner.md)
+- NoMaD in the loop at the paper's success rate (issue 9: 30 % of 100 episodes within 5 m against
+  the paper's 55 %, at a fifth of its collisions; docs/results/navigation.md)
 ";
 
 pub fn run(out: &Path) -> Result<()> {
@@ -153,12 +155,12 @@ fn world_section(dir: &Path) -> Result<String> {
 pub const PLANNER_WEIGHTS: &str = "assets/planner/nomad-sim.safetensors";
 /// The body the demo draws from the paper's morphology ranges.
 const DEMO_ROBOT: &str = "seed:3";
-/// How NoMaD localizes on its graph in the demo (see docs/planner.md for why not its distance
-/// head).
-const DEMO_LOCALIZATION: quadnav_nav::topological::Localization =
-    quadnav_nav::topological::Localization::ImageSimilarity;
-/// Which of NoMaD's samples the demo's robot follows.
-const DEMO_SAMPLE_CHOICE: quadnav_nav::topological::SampleChoice = quadnav_nav::topological::SampleChoice::First;
+/// How NoMaD localizes on its graph in the demo: NoMaD's own distance head, the best of the
+/// robot's own localizations in the legged loop (docs/results/navigation.md).
+const DEMO_LOCALIZATION: quadnav_nav::topological::Localization = quadnav_nav::topological::Localization::DistanceHead;
+/// Which of NoMaD's samples the demo's robot follows: the first clear of what the depth scan
+/// sees, which cuts collisions to a third in the legged loop (docs/results/navigation.md).
+const DEMO_SAMPLE_CHOICE: quadnav_nav::topological::SampleChoice = quadnav_nav::topological::SampleChoice::Clear;
 /// Episodes of the demo's short navigation evaluation (held-out buildings 1000, 1001, …).
 const DEMO_EPISODES: usize = 3;
 

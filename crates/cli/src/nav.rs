@@ -27,8 +27,9 @@ pub enum NavCommand {
         localization: String,
         /// Which of NoMaD's samples the robot follows: `first` (NoMaD's), `toward-goal` (the
         /// one passing nearest the goal position the weights' probe predicts) or `clear` (the
-        /// first keeping the body clear of what the depth scan sees)
-        #[arg(long, default_value = "first")]
+        /// first keeping the body clear of what the depth scan sees: half the collisions at the
+        /// same success, docs/results/navigation.md)
+        #[arg(long, default_value = "clear")]
         sample_choice: String,
         /// random (a body from the paper's ranges per episode), go2, a1 or a robot file
         #[arg(long, default_value = "random")]
