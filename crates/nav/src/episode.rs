@@ -95,6 +95,14 @@ impl Guide<'_> {
         }
     }
 
+    /// Whether the robot is still turning on the spot before navigating.
+    fn looking_around(&self) -> bool {
+        match self {
+            Guide::Expert(_) => false,
+            Guide::Nomad(guide) => !guide.look_around.is_done(),
+        }
+    }
+
     pub fn name(&self) -> &'static str {
         match self {
             Guide::Expert(_) => "expert",
@@ -112,7 +120,7 @@ pub const PLAN_EVERY: usize = 12;
 /// The waypoint the expert heads for: this far along its route (m).
 const LOOKAHEAD_M: f64 = 1.0;
 /// Stuck: less than this progress toward the goal (m along its shortest route) over the
-/// window (s).
+/// window (s), counted from the end of NoMaD's look-around.
 const STUCK_PROGRESS_M: f64 = 0.5;
 const STUCK_WINDOW_S: f64 = 20.0;
 
@@ -205,6 +213,11 @@ pub fn episode(
         }
         if step % PLAN_EVERY == 0 {
             result.path.push([p[0], p[1]]);
+            // The window starts once the robot navigates: turning on the spot to look around
+            // (12 s and more for a slow-turning body) is not being stuck.
+            if guide.looking_around() {
+                progress.clear();
+            }
             progress.push(route_distance(grid, &field, [p[0], p[1]], d));
             let window = (STUCK_WINDOW_S / (PLAN_EVERY as f64 * POLICY_DT)) as usize;
             let now = progress[progress.len() - 1];

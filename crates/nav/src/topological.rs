@@ -287,6 +287,10 @@ impl LookAround {
         }
     }
 
+    pub fn is_done(&self) -> bool {
+        self.done
+    }
+
     /// The heading the robot, now facing `yaw` and seeing `frame`, should turn toward (on the
     /// spot), or `None` once it faces the chosen one.
     pub fn heading(&mut self, frame: &RgbImage, yaw: f64) -> Option<f64> {
@@ -532,7 +536,7 @@ mod tests {
             turns += 1;
             assert!(turns < 30, "still turning after {yaw} rad");
         }
-        assert!(look.heading(&view(yaw), yaw).is_none(), "done for good");
+        assert!(look.is_done() && look.heading(&view(yaw), yaw).is_none(), "done for good");
     }
 
     #[test]
