@@ -160,7 +160,7 @@ const DEMO_ROBOT: &str = "seed:3";
 /// robot's own localizations in the legged loop (docs/results/navigation.md).
 const DEMO_LOCALIZATION: quadnav_nav::topological::Localization = quadnav_nav::topological::Localization::DistanceHead;
 /// Which of NoMaD's samples the demo's robot follows: the first clear of what the depth scan
-/// sees, which cuts collisions to a third in the legged loop (docs/results/navigation.md).
+/// sees, which halves the collisions in the legged loop (docs/results/navigation.md).
 const DEMO_SAMPLE_CHOICE: quadnav_nav::topological::SampleChoice = quadnav_nav::topological::SampleChoice::Clear;
 /// Episodes of the demo's short navigation evaluation (held-out buildings 1000, 1001, …).
 const DEMO_EPISODES: usize = 3;
