@@ -78,15 +78,11 @@ impl Guide<'_> {
                 if let Some(q) = guide.last_position.replace([p[0], p[1]]) {
                     guide.navigator.report_travel((p[0] - q[0]).hypot(p[1] - q[1]));
                 }
-                let around = Surroundings::scan(
-                    walker.robot_sim_mut().sim_mut(),
-                    pose,
-                    [p[0], p[1]],
-                    guide.spacing,
-                    guide.clearance_m,
-                );
                 let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
-                let sample = guide.sample_choice.follow(&decision.plan, &around);
+                let (spacing, clearance_m) = (guide.spacing, guide.clearance_m);
+                let sample = guide.sample_choice.follow(&decision.plan, || {
+                    Surroundings::scan(walker.robot_sim_mut().sim_mut(), pose, [p[0], p[1]], spacing, clearance_m)
+                });
                 let w = sample[NOMAD_WAYPOINT.min(sample.len() - 1)];
                 let (x, y) = (f64::from(w[0]) * guide.spacing, f64::from(w[1]) * guide.spacing);
                 let world = [p[0] + x * yaw.cos() - y * yaw.sin(), p[1] + x * yaw.sin() + y * yaw.cos()];

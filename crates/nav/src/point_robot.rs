@@ -127,19 +127,20 @@ pub fn episode(
     while frames_used < budget && distance_to_goal(position) > config.success_radius_m {
         navigator.push(&scene.view(&mut camera, position, yaw)?)?;
         navigator.report_position(position);
-        let eye = scene.camera_pose();
-        let around = Surroundings::scan(
-            scene.robot.sim_mut(),
-            eye,
-            position,
-            config.spacing,
-            config.body_radius + CLEAR_MARGIN_M,
-        );
         let decision = navigator.decide(config.samples, rng)?;
         localized_at_goal |= decision.at_goal;
         localized.push([decision.closest, graph.nearest_node(position, 0..=graph.goal())]);
         // Each waypoint is one frame of travel later.
-        let waypoints = config.sample_choice.follow(&decision.plan, &around);
+        let waypoints = config.sample_choice.follow(&decision.plan, || {
+            let pose = scene.camera_pose();
+            Surroundings::scan(
+                scene.robot.sim_mut(),
+                pose,
+                position,
+                config.spacing,
+                config.body_radius + CLEAR_MARGIN_M,
+            )
+        });
         let (origin, heading) = (position, yaw);
         let (sin, cos) = heading.sin_cos();
         let mut previous = [0.0f64; 2];

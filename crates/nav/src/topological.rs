@@ -120,11 +120,13 @@ pub enum SampleChoice {
 }
 
 impl SampleChoice {
-    pub fn follow<'p>(self, plan: &'p Plan, around: &Surroundings) -> &'p [[f32; 2]] {
+    /// `around` is called (the depth scan taken) only for the choice that reads it.
+    pub fn follow(self, plan: &Plan, around: impl FnOnce() -> Surroundings) -> &[[f32; 2]] {
         match self {
             Self::TowardGoal => plan.toward_goal().unwrap_or(&plan.waypoints[0]),
             Self::First => &plan.waypoints[0],
             Self::Clear => {
+                let around = around();
                 let clearances: Vec<f32> = plan.waypoints.iter().map(|s| around.clearance_of(s)).collect();
                 let chosen = clearances.iter().position(|&c| c >= around.needed).unwrap_or_else(|| {
                     (0..clearances.len()).max_by(|&a, &b| clearances[a].total_cmp(&clearances[b])).unwrap_or(0)
@@ -485,12 +487,11 @@ mod tests {
         let left: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32 * 0.7, i as f32 * 0.7]).collect();
         let mut plan =
             Plan { waypoints: vec![straight.clone(), left.clone()], distance: Some(5.0), goal_position: None };
-        let nothing = Surroundings::default();
         // Without the probe's estimate, both follow NoMaD's first sample.
-        assert_eq!(SampleChoice::TowardGoal.follow(&plan, &nothing), straight.as_slice());
+        assert_eq!(SampleChoice::TowardGoal.follow(&plan, Surroundings::default), straight.as_slice());
         plan.goal_position = Some([3.0, 3.5]);
-        assert_eq!(SampleChoice::TowardGoal.follow(&plan, &nothing), left.as_slice());
-        assert_eq!(SampleChoice::First.follow(&plan, &nothing), straight.as_slice());
+        assert_eq!(SampleChoice::TowardGoal.follow(&plan, Surroundings::default), left.as_slice());
+        assert_eq!(SampleChoice::First.follow(&plan, Surroundings::default), straight.as_slice());
         assert_eq!("toward-goal".parse::<SampleChoice>().unwrap(), SampleChoice::TowardGoal);
         assert!("best".parse::<SampleChoice>().is_err());
     }
@@ -501,15 +502,15 @@ mod tests {
         let left: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32 * 0.7, i as f32 * 0.7]).collect();
         let plan = Plan { waypoints: vec![straight.clone(), left.clone()], distance: None, goal_position: None };
         // Nothing seen: NoMaD's first sample.
-        assert_eq!(SampleChoice::Clear.follow(&plan, &Surroundings::default()), straight.as_slice());
+        assert_eq!(SampleChoice::Clear.follow(&plan, Surroundings::default), straight.as_slice());
         // A wall 0.5 m ahead (0.125 m per unit) blocks the straight path, not the one to the left.
         let wall: Vec<[f64; 2]> = (-2..=2).map(|k| [0.5, f64::from(k) * 0.05]).collect();
         let around = Surroundings::new(&wall, 0.125, 0.25);
-        assert_eq!(SampleChoice::Clear.follow(&plan, &around), left.as_slice());
-        assert_eq!(SampleChoice::First.follow(&plan, &around), straight.as_slice());
+        assert_eq!(SampleChoice::Clear.follow(&plan, || around.clone()), left.as_slice());
+        assert_eq!(SampleChoice::First.follow(&plan, || around.clone()), straight.as_slice());
         // A body too wide for either path: the one keeping most clear.
         let wide = Surroundings::new(&wall, 0.125, 2.0);
-        assert_eq!(SampleChoice::Clear.follow(&plan, &wide), left.as_slice());
+        assert_eq!(SampleChoice::Clear.follow(&plan, || wide.clone()), left.as_slice());
         assert_eq!("clear".parse::<SampleChoice>().unwrap(), SampleChoice::Clear);
     }
 
