@@ -156,9 +156,10 @@ fn world_section(dir: &Path) -> Result<String> {
 pub const PLANNER_WEIGHTS: &str = "assets/planner/nomad-sim.safetensors";
 /// The body the demo draws from the paper's morphology ranges.
 const DEMO_ROBOT: &str = "seed:3";
-/// How NoMaD localizes on its graph in the demo: NoMaD's own distance head, the best of the
-/// robot's own localizations in the legged loop (docs/results/navigation.md).
-const DEMO_LOCALIZATION: quadnav_nav::topological::Localization = quadnav_nav::topological::Localization::DistanceHead;
+/// How NoMaD localizes on its graph in the demo: its distance head in a Bayes filter with the
+/// odometry, the best of the robot's own localizations in the legged loop
+/// (docs/results/navigation.md).
+const DEMO_LOCALIZATION: quadnav_nav::topological::Localization = quadnav_nav::topological::Localization::Filtered;
 /// Which of NoMaD's samples the demo's robot follows: the first clear of what the depth scan
 /// sees, which halves the collisions in the legged loop (docs/results/navigation.md).
 const DEMO_SAMPLE_CHOICE: quadnav_nav::topological::SampleChoice = quadnav_nav::topological::SampleChoice::Clear;
@@ -170,7 +171,7 @@ const DEMO_EPISODES: usize = 3;
 /// waypoint controller and the policy; then a few episodes of the paper's protocol.
 fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
     use quadnav_nav::episode::{Guide, episode, videos_in};
-    use quadnav_nav::evaluate::{Planner, evaluate, goal_graph, markdown, nomad_guide};
+    use quadnav_nav::evaluate::{NomadSettings, Planner, evaluate, goal_graph, markdown, nomad_guide};
     let building = quadnav_world::Building::generate(0, quadnav_world::BuildingConfig::default());
     let grid = quadnav_world::OccupancyGrid::new(&building, 0.1).inflated(0.4);
     let start = &building.goals[0];
@@ -191,7 +192,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
     let mut guide = match (&model, &graph) {
         (Some(model), Some(graph)) => {
             graph.images.last().expect("a goal image").save(dir.join("navigation_goal.png"))?;
-            nomad_guide(model, graph, DEMO_LOCALIZATION, DEMO_SAMPLE_CHOICE, &walker, 7)?
+            nomad_guide(model, graph, NomadSettings::new(DEMO_LOCALIZATION, DEMO_SAMPLE_CHOICE), &walker, 7)?
         }
         _ => Guide::Expert(&grid),
     };
@@ -239,7 +240,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
         let evaluation = evaluate(
             policy,
             "random",
-            Planner::Nomad(model, DEMO_LOCALIZATION, DEMO_SAMPLE_CHOICE),
+            Planner::Nomad(model, NomadSettings::new(DEMO_LOCALIZATION, DEMO_SAMPLE_CHOICE)),
             DEMO_EPISODES,
             DEMO_EPISODES,
             1000,

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
-use quadnav_nav::evaluate::{Planner, evaluate, markdown};
+use quadnav_nav::evaluate::{NomadSettings, Planner, evaluate, markdown};
 
 #[derive(Subcommand)]
 pub enum NavCommand {
@@ -20,10 +20,11 @@ pub enum NavCommand {
         /// NoMaD weights (ours, trained in simulated buildings)
         #[arg(long, default_value = "assets/planner/nomad-sim.safetensors")]
         weights: PathBuf,
-        /// How NoMaD localizes on its graph: `distance` (its distance head), `filtered` (the head
-        /// in a Bayes filter with odometry), `similarity` (image similarity) or `position` (the
-        /// true position: an upper bound)
-        #[arg(long, default_value = "distance")]
+        /// How NoMaD localizes on its graph: `filtered` (its distance head in a Bayes filter
+        /// with the odometry: 52 % against 44 % over the paper's 100 episodes,
+        /// docs/results/navigation.md), `distance` (NoMaD's argmin of the head), `similarity`
+        /// (image similarity) or `position` (the true position: an upper bound)
+        #[arg(long, default_value = "filtered")]
         localization: String,
         /// Which of NoMaD's samples the robot follows: `first` (NoMaD's), `toward-goal` (the
         /// one passing nearest the goal position the weights' probe predicts) or `clear` (the
@@ -31,6 +32,10 @@ pub enum NavCommand {
         /// same success, docs/results/navigation.md)
         #[arg(long, default_value = "clear")]
         sample_choice: String,
+        /// The odometry reports each displacement times this (1: exactly): how much filtered
+        /// localization leans on it (0.9 and 1.1: docs/results/navigation.md)
+        #[arg(long, default_value_t = 1.0)]
+        odometry_scale: f64,
         /// random (a body from the paper's ranges per episode), go2, a1 or a robot file
         #[arg(long, default_value = "random")]
         robot: String,
@@ -57,6 +62,7 @@ pub fn run(command: NavCommand) -> Result<()> {
             weights,
             localization,
             sample_choice,
+            odometry_scale,
             robot,
             episodes,
             seed,
@@ -69,7 +75,16 @@ pub fn run(command: NavCommand) -> Result<()> {
                 "expert" => Planner::Expert,
                 "nomad" => {
                     model = quadnav_planner::Nomad::load(&weights)?;
-                    Planner::Nomad(&model, localization.parse()?, sample_choice.parse()?)
+                    anyhow::ensure!(
+                        odometry_scale.is_finite() && odometry_scale > 0.0,
+                        "--odometry-scale must be a positive number, not {odometry_scale}"
+                    );
+                    let settings = NomadSettings {
+                        localization: localization.parse()?,
+                        sample_choice: sample_choice.parse()?,
+                        odometry_scale,
+                    };
+                    Planner::Nomad(&model, settings)
                 }
                 other => anyhow::bail!("unknown planner '{other}' (nomad or expert)"),
             };

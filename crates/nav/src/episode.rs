@@ -33,6 +33,8 @@ pub struct NomadGuide<'a> {
     pub spacing: f64,
     pub samples: usize,
     pub sample_choice: SampleChoice,
+    /// What the odometry reports of each displacement (1: all of it).
+    pub odometry_scale: f64,
     /// The clearance around the base a clear sample keeps (m, `SampleChoice::Clear`).
     pub clearance_m: f64,
     pub rng: ChaCha8Rng,
@@ -40,6 +42,8 @@ pub struct NomadGuide<'a> {
     pub last_position: Option<[f64; 2]>,
     /// The turn on the spot that finds the graph's first view before navigating.
     pub look_around: LookAround,
+    /// At each plan: the node localized at and the node taken nearest the true position.
+    pub localized: Vec<[usize; 2]>,
 }
 
 /// The waypoint of NoMaD's first sample the controller heads for: four frames ahead, 0.5 m at
@@ -75,10 +79,17 @@ impl Guide<'_> {
                 }
                 guide.navigator.push(&frame)?;
                 guide.navigator.report_position([p[0], p[1]]);
-                if let Some(q) = guide.last_position.replace([p[0], p[1]]) {
-                    guide.navigator.report_travel((p[0] - q[0]).hypot(p[1] - q[1]));
+                match guide.last_position.replace([p[0], p[1]]) {
+                    Some(q) => {
+                        let scale = guide.odometry_scale;
+                        guide.navigator.report_motion([scale * (p[0] - q[0]), scale * (p[1] - q[1])]);
+                    }
+                    // The look-around left the robot facing the graph's first view.
+                    None => guide.navigator.face_start(yaw),
                 }
                 let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
+                let graph = guide.navigator.graph();
+                guide.localized.push([decision.closest, graph.nearest_node([p[0], p[1]], 0..=graph.goal())]);
                 let (spacing, clearance_m) = (guide.spacing, guide.clearance_m);
                 let sample = guide.sample_choice.follow(&decision.plan, || {
                     Surroundings::scan(walker.robot_sim_mut().sim_mut(), pose, [p[0], p[1]], spacing, clearance_m)
@@ -135,6 +146,9 @@ pub struct EpisodeResult {
     pub planner_at_goal: bool,
     /// The base's track (m), one point per planner step.
     pub path: Vec<[f64; 2]>,
+    /// NoMaD's localization at each plan, as the node localized at and the node taken nearest
+    /// the true position (empty for the expert).
+    pub localized: Vec<[usize; 2]>,
 }
 
 /// Where to write the episode's videos: the robot's fisheye view (4 Hz) and a chase camera.
@@ -194,6 +208,7 @@ pub fn episode(
         stuck: false,
         planner_at_goal: false,
         path: Vec::new(),
+        localized: Vec::new(),
     };
     let mut waypoint = None;
     let mut progress: Vec<f64> = Vec::new();
@@ -246,6 +261,9 @@ pub fn episode(
         }
     }
     result.collisions = collisions.count;
+    if let Guide::Nomad(nomad) = guide {
+        result.localized = std::mem::take(&mut nomad.localized);
+    }
     Ok(result)
 }
 

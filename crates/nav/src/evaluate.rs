@@ -60,7 +60,23 @@ pub enum Planner<'a> {
     Expert,
     /// NoMaD weights over a topological graph recorded along the expert's route from the
     /// start to the goal (NoMaD's deployment).
-    Nomad(&'a Nomad, Localization, SampleChoice),
+    Nomad(&'a Nomad, NomadSettings),
+}
+
+/// How NoMaD's guide localizes, which sample it follows, and how its odometry errs.
+#[derive(Clone, Copy, Debug)]
+pub struct NomadSettings {
+    pub localization: Localization,
+    pub sample_choice: SampleChoice,
+    /// The odometry reports the base's displacement times this (1: exactly, as the simulator
+    /// knows it): how much filtered localization leans on odometry.
+    pub odometry_scale: f64,
+}
+
+impl NomadSettings {
+    pub fn new(localization: Localization, sample_choice: SampleChoice) -> Self {
+        Self { localization, sample_choice, odometry_scale: 1.0 }
+    }
 }
 
 /// Metres per frame of the planner's training data (`CollectConfig`'s 0.5 m/s at 4 Hz).
@@ -87,26 +103,26 @@ pub fn goal_graph(
     Ok(TopologicalGraph::from_traversal(&frames, &traversal.positions, NODE_EVERY))
 }
 
-/// NoMaD over `graph` for the walker's camera, sampling with `seed` and following the sample
-/// `sample_choice` picks.
+/// NoMaD over `graph` for the walker's camera with `settings`, sampling with `seed`.
 pub fn nomad_guide<'a>(
     model: &'a Nomad,
     graph: &'a TopologicalGraph,
-    localization: Localization,
-    sample_choice: SampleChoice,
+    settings: NomadSettings,
     walker: &Walker,
     seed: u64,
 ) -> Result<Guide<'a>, NavError> {
     Ok(Guide::Nomad(Box::new(NomadGuide {
-        navigator: TopologicalNavigator::new(model, graph, localization),
+        navigator: TopologicalNavigator::new(model, graph, settings.localization),
         fisheye: Fisheye::paper(walker.robot_sim().sim())?,
         spacing: NOMAD_SPACING_M,
         samples: 8,
-        sample_choice,
+        sample_choice: settings.sample_choice,
+        odometry_scale: settings.odometry_scale,
         clearance_m: walker.half_width() + CLEAR_MARGIN_M,
         rng: ChaCha8Rng::seed_from_u64(seed),
         last_position: None,
         look_around: LookAround::new(graph),
+        localized: Vec::new(),
     })))
 }
 
@@ -143,9 +159,9 @@ pub fn evaluate(
                 Planner::Expert => {
                     episode(&mut walker, &mut Guide::Expert(grid), grid, goal.pos, 1.0, TIME_LIMIT_S, None)?
                 }
-                Planner::Nomad(model, localization, choice) => {
+                Planner::Nomad(model, settings) => {
                     let graph = goal_graph(building, grid, walker.robot(), start, goal)?;
-                    let mut guide = nomad_guide(model, &graph, localization, choice, &walker, rng.random())?;
+                    let mut guide = nomad_guide(model, &graph, settings, &walker, rng.random())?;
                     episode(&mut walker, &mut guide, grid, goal.pos, 1.0, TIME_LIMIT_S, None)?
                 }
             };
@@ -157,14 +173,15 @@ pub fn evaluate(
     Ok(NavEvaluation {
         planner: match planner {
             Planner::Expert => "expert".into(),
-            Planner::Nomad(_, localization, choice) => {
-                let localized = match localization {
+            Planner::Nomad(_, settings) => {
+                let localized = match settings.localization {
                     Localization::DistanceHead => "",
                     Localization::Filtered => ", filtered distance-head localization",
+
                     Localization::ImageSimilarity => ", image-similarity localization",
                     Localization::TruePosition => ", true-position localization",
                 };
-                let chosen = match choice {
+                let chosen = match settings.sample_choice {
                     SampleChoice::First => "",
                     SampleChoice::TowardGoal => ", the sample toward the goal",
                     SampleChoice::Clear => ", the first clear sample",

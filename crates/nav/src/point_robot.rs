@@ -119,6 +119,8 @@ pub fn episode(
     let mut position = if line_is_free(&grid, first, shifted) { shifted } else { first };
     let mut yaw = traversal.yaws[0] + rng.random_range(-config.start_yaw_offset..=config.start_yaw_offset);
     let mut navigator = TopologicalNavigator::new(model, &graph, config.localization);
+    // It starts at the first node, facing about the traversal's way.
+    navigator.face_start(yaw);
     let budget = (config.time_factor * traversal.positions.len() as f64).ceil() as usize;
     let (mut frames_used, mut collisions, mut localized_at_goal) = (0, 0, false);
     let mut localized = Vec::new();
@@ -157,8 +159,8 @@ pub fn episode(
                 collisions += 1;
                 position = slide(&grid, position, target);
             }
-            let step = (position[0] - path[path.len() - 1][0]).hypot(position[1] - path[path.len() - 1][1]);
-            navigator.report_travel(step);
+            let last = path[path.len() - 1];
+            navigator.report_motion([position[0] - last[0], position[1] - last[1]]);
             path.push(position);
             frames_used += 1;
             if k + 1 < config.frames_per_plan.min(waypoints.len()) {

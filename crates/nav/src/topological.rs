@@ -20,11 +20,10 @@ pub fn record_traversal(scene: &mut Scene, camera: &mut Fisheye, route: &Route) 
 
 pub struct TopologicalGraph {
     pub images: Vec<RgbImage>,
-    /// Where each image was taken (for reports; navigation never reads them).
+    /// Where each image was taken, as the odometry of the walk that recorded them measured:
+    /// filtered localization reads the steps between them, true-position localization and the
+    /// reports the positions.
     pub positions: Vec<[f64; 2]>,
-    /// The traversal's length between two nodes (m), as the odometry of the walk that
-    /// recorded it measured: what filtered localization turns travel into nodes with.
-    pub node_length_m: f64,
 }
 
 impl TopologicalGraph {
@@ -35,16 +34,32 @@ impl TopologicalGraph {
         if keep.last() != Some(&last) {
             keep.push(last);
         }
-        let walked: f64 = positions.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
         Self {
             images: keep.iter().map(|&i| frames[i].clone()).collect(),
             positions: keep.iter().map(|&i| positions[i]).collect(),
-            node_length_m: walked / keep.len().saturating_sub(1).max(1) as f64,
         }
     }
 
     pub fn goal(&self) -> usize {
         self.images.len() - 1
+    }
+
+    /// The traversal's heading at its first node (rad, the recording walk's odometry frame).
+    pub fn start_heading(&self) -> f64 {
+        self.positions.get(1).map_or(0.0, |&next| {
+            let first = self.positions[0];
+            (next[1] - first[1]).atan2(next[0] - first[0])
+        })
+    }
+
+    /// The traversal's step from `node` to the next one (from the one before, at the last).
+    fn edge(&self, node: usize) -> [f64; 2] {
+        let last = self.positions.len().saturating_sub(1);
+        let from = node.min(last.saturating_sub(1));
+        match (self.positions.get(from), self.positions.get(from + 1)) {
+            (Some(a), Some(b)) => [b[0] - a[0], b[1] - a[1]],
+            _ => [0.0, 0.0],
+        }
     }
 
     /// The node among `nodes` taken nearest `position`.
@@ -70,11 +85,13 @@ pub enum Localization {
     /// sub-goal moves on once it is within `CLOSE_THRESHOLD` frames.
     DistanceHead,
     /// The distance head's predictions as the observations of a Bayes filter over the nodes
-    /// (not NoMaD's): a belief moved on by the odometry's travel at each plan
-    /// (`report_travel`) and weighed by exp(−distance / `FILTER_SCALE`), its most probable node
-    /// the robot's. One wrong argmin no longer moves the robot's node, which NoMaD's
-    /// localization lets run ahead of the robot or fall behind it, and a sub-goal behind the
-    /// robot turns it around.
+    /// (not NoMaD's): a belief moved at each plan by the odometry's displacement along the
+    /// traversal's step at the robot's node (`report_motion`; walking back moves it back,
+    /// walking across the route not at all) and weighed by exp(−distance / `FILTER_SCALE`),
+    /// distances beyond `FILTER_SATURATION` alike; its most probable node is the robot's, the
+    /// sub-goal `FILTERED_SUBGOAL_AHEAD` nodes after it. One wrong argmin no longer moves the
+    /// robot's node, which NoMaD's localization lets run ahead of the robot or fall behind it,
+    /// and a sub-goal behind the robot turns it around.
     Filtered,
     /// The node whose image differs least from the current frame (mean squared difference of
     /// 32 × 32 grey thumbnails); the sub-goal is always the next node. For weights whose
@@ -215,23 +232,48 @@ const MOTION_SPREAD: f64 = 0.6;
 /// Frames of predicted distance that make a node e times less likely (about the distance
 /// head's mean error on held-out walks).
 const FILTER_SCALE: f32 = 4.0;
+/// Predicted distances beyond this (frames) all weigh a node alike. The head is sharp only
+/// near a node seen at the heading it was recorded at; beyond that it predicts 10–15 frames to
+/// every node, growing along the graph, and weighing those would pull the belief back to the
+/// start at every plan.
+const FILTER_SATURATION: f32 = 6.0;
+/// Filtered localization plans toward the node this many after the robot's: 4–8 frames ahead,
+/// inside the 3–20 frames the diffusion policy learned actions for, where the next node is 0–4
+/// (0 just as the robot passes a node); and a belief that lags the robot a little, as it does
+/// when the odometry under-reads, still plans ahead of it (Go2, 20 episodes: 13 of 20 reached
+/// with the odometry exact or 10 % short, against 11 and 7 planning for the next node;
+/// docs/results/navigation.md). The head is rarely within `CLOSE_THRESHOLD` of a node the
+/// robot stands at (it is sharp only at the node's own heading), so NoMaD's rule would plan
+/// for the robot's own node.
+const FILTERED_SUBGOAL_AHEAD: usize = 2;
 /// The distance the head is trained to give goals it cannot reach (NoMaD's largest label).
 const FAR: f32 = 20.0;
 
-/// The belief over `belief.len()` nodes after the robot travelled `advance` nodes' length.
+/// The belief over `belief.len()` nodes after the robot moved `advance` nodes along the graph.
+/// What would move past either end is dropped, not piled on the end node: a wide belief
+/// walking back would otherwise put its most probable node at the start.
 fn predict(belief: &[f64], advance: f64) -> Vec<f64> {
     let n = belief.len() as isize;
-    let reach = advance.ceil() as isize + 2;
+    let (back, reach) = (advance.floor() as isize - 2, advance.ceil() as isize + 2);
     let steps: Vec<(isize, f64)> =
-        (-2..=reach).map(|k| (k, (-(k as f64 - advance).powi(2) / (2.0 * MOTION_SPREAD.powi(2))).exp())).collect();
+        (back..=reach).map(|k| (k, (-(k as f64 - advance).powi(2) / (2.0 * MOTION_SPREAD.powi(2))).exp())).collect();
     let total: f64 = steps.iter().map(|(_, w)| w).sum();
     let mut moved = vec![0.0; belief.len()];
     for (i, p) in belief.iter().enumerate() {
         for &(step, w) in &steps {
-            moved[(i as isize + step).clamp(0, n - 1) as usize] += p * w / total;
+            let to = i as isize + step;
+            if (0..n).contains(&to) {
+                moved[to as usize] += p * w / total;
+            }
         }
     }
-    moved
+    let kept: f64 = moved.iter().sum();
+    if kept > 0.0 {
+        moved.iter_mut().for_each(|p| *p /= kept);
+        moved
+    } else {
+        belief.to_vec()
+    }
 }
 
 /// Weighs `belief` by the predicted distances to the nodes from `start` on (the others, and
@@ -240,7 +282,7 @@ fn predict(belief: &[f64], advance: f64) -> Vec<f64> {
 fn observe(belief: &mut [f64], start: usize, distances: &[f32]) {
     for (n, p) in belief.iter_mut().enumerate() {
         let d = n.checked_sub(start).and_then(|k| distances.get(k)).copied().filter(|d| d.is_finite());
-        *p *= f64::from((-d.unwrap_or(FAR).clamp(0.0, FAR) / FILTER_SCALE).exp());
+        *p *= f64::from((-d.unwrap_or(FAR).clamp(0.0, FILTER_SATURATION) / FILTER_SCALE).exp());
     }
     let total: f64 = belief.iter().sum();
     belief.iter_mut().for_each(|p| *p /= total);
@@ -327,10 +369,12 @@ pub struct TopologicalNavigator<'a> {
     latest: Vec<f32>,
     /// The robot's true position (true-position localization only).
     position: Option<[f64; 2]>,
-    /// The probability of each node being the robot's, and the distance travelled since the
-    /// last plan in `node_length_m`s (filtered localization only).
+    /// The probability of each node being the robot's, and the odometry's displacement since
+    /// the last plan, in the graph's frame (m; filtered localization only).
     belief: Vec<f64>,
-    travelled: f64,
+    moved: [f64; 2],
+    /// The odometry's heading minus the graph's (rad), from `face_start`.
+    heading_offset: f64,
     /// The node the robot was last localized at.
     pub closest: usize,
 }
@@ -364,9 +408,15 @@ impl<'a> TopologicalNavigator<'a> {
             latest: Vec::new(),
             position: None,
             belief,
-            travelled: 0.0,
+            moved: [0.0, 0.0],
+            heading_offset: 0.0,
             closest: 0,
         }
+    }
+
+    /// The graph it localizes on.
+    pub fn graph(&self) -> &'a TopologicalGraph {
+        self.graph
     }
 
     /// Where the robot truly is, for true-position localization (the others ignore it).
@@ -374,10 +424,27 @@ impl<'a> TopologicalNavigator<'a> {
         self.position = Some(position);
     }
 
-    /// How far the robot walked since the last report (m, its odometry); filtered
-    /// localization moves its belief on by as many nodes' lengths.
-    pub fn report_travel(&mut self, metres: f64) {
-        self.travelled += metres / self.graph.node_length_m.max(f64::MIN_POSITIVE);
+    /// The robot, at odometry heading `yaw`, faces the way the traversal left its first node:
+    /// this fixes the rotation between its odometry's frame and the graph's.
+    pub fn face_start(&mut self, yaw: f64) {
+        self.heading_offset = yaw - self.graph.start_heading();
+    }
+
+    /// How far the robot moved since the last report (m, its odometry's frame); filtered
+    /// localization moves its belief by the part along the traversal.
+    pub fn report_motion(&mut self, displacement: [f64; 2]) {
+        let (sin, cos) = self.heading_offset.sin_cos();
+        let [dx, dy] = displacement;
+        self.moved[0] += cos * dx + sin * dy;
+        self.moved[1] += -sin * dx + cos * dy;
+    }
+
+    /// The nodes the robot moved along the graph since the last plan: its displacement along
+    /// the traversal's step at its node, in steps.
+    fn take_advance(&mut self) -> f64 {
+        let edge = self.graph.edge(self.closest);
+        let [x, y] = std::mem::take(&mut self.moved);
+        (x * edge[0] + y * edge[1]) / (edge[0] * edge[0] + edge[1] * edge[1]).max(1e-9)
     }
 
     pub fn push(&mut self, frame: &RgbImage) -> Result<(), NavError> {
@@ -426,7 +493,8 @@ impl<'a> TopologicalNavigator<'a> {
                 (start + nearest, start + pick(&distances), distances[nearest], plan)
             }
             Localization::Filtered => {
-                let moved = predict(&self.belief, std::mem::take(&mut self.travelled));
+                let advance = self.take_advance();
+                let moved = predict(&self.belief, advance);
                 let most_likely = |b: &[f64]| (0..b.len()).max_by(|&x, &y| b[x].total_cmp(&b[y])).unwrap_or(0);
                 let centre = most_likely(&moved);
                 let (start, end) = (centre.saturating_sub(SEARCH_RADIUS), (centre + SEARCH_RADIUS).min(goal));
@@ -438,7 +506,7 @@ impl<'a> TopologicalNavigator<'a> {
                     observe(belief, start, d);
                     let node = most_likely(belief);
                     let distance = node.checked_sub(start).and_then(|k| d.get(k)).copied().unwrap_or(FAR);
-                    let subgoal = (node + usize::from(distance < CLOSE_THRESHOLD)).clamp(start, end);
+                    let subgoal = (node + FILTERED_SUBGOAL_AHEAD).clamp(start, end);
                     located = (node, subgoal, distance);
                     subgoal - start
                 };
@@ -479,6 +547,44 @@ mod tests {
         let mut odd = walked.clone();
         observe(&mut odd, 4, &[f32::NAN, 10.0, 1.0, 10.0]);
         assert!(odd.iter().all(|p| p.is_finite()) && odd[4] < observed[4]);
+        // Far is far: 8 and 15 frames weigh a node alike, so the head's growing predictions
+        // along the graph do not pull the belief back.
+        let mut far = walked.clone();
+        observe(&mut far, 4, &[8.0, 15.0, 12.0, 20.0]);
+        assert!(far.iter().zip(&walked).all(|(a, b)| (a - b).abs() < 1e-12), "{far:?}");
+        // Walking back moves it back; a wide belief near the start keeps its most probable
+        // node where it was, instead of piling what walks past node 0 onto it.
+        let back = predict(&walked, -2.0);
+        assert!((mean(&back) - 3.0).abs() < 0.1, "{}", mean(&back));
+        let wide = (0..60).fold(walked.clone(), |b, _| predict(&b, 0.0));
+        let most_likely = |b: &[f64]| (0..b.len()).max_by(|&x, &y| b[x].total_cmp(&b[y])).unwrap();
+        let walked_back = predict(&wide, -1.0);
+        assert_eq!(most_likely(&walked_back), 4);
+        assert!((walked_back.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_odometry_moves_the_robot_along_the_graph_in_the_graph_frame() {
+        let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../planner/tests/fixtures/nomad_weights_f16.safetensors");
+        let model = Nomad::load(&weights).unwrap();
+        // Nodes 0.5 m apart along +y: the traversal left its start heading π/2.
+        let frames: Vec<RgbImage> = (0..6).map(|i| RgbImage::from_pixel(8, 8, image::Rgb([i * 40, 0, 0]))).collect();
+        let positions: Vec<[f64; 2]> = (0..6).map(|i| [0.0, 0.5 * i as f64]).collect();
+        let graph = TopologicalGraph::from_traversal(&frames, &positions, 1);
+        assert!((graph.start_heading() - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        let mut navigator = TopologicalNavigator::new(&model, &graph, Localization::Filtered);
+        // The robot's odometry has the first node's heading at 0: the graph's +y is its +x.
+        navigator.face_start(0.0);
+        navigator.report_motion([0.5, 0.0]);
+        navigator.report_motion([0.25, 0.0]);
+        assert!((navigator.take_advance() - 1.5).abs() < 1e-9);
+        // Across the route: no advance; back: a negative one.
+        navigator.report_motion([0.0, 0.4]);
+        assert!(navigator.take_advance().abs() < 1e-9);
+        navigator.report_motion([-0.5, 0.0]);
+        assert!((navigator.take_advance() + 1.0).abs() < 1e-9);
+        assert_eq!(navigator.take_advance(), 0.0, "taken once");
     }
 
     #[test]
@@ -549,8 +655,9 @@ mod tests {
         assert_eq!(firsts, vec![0, 4, 8, 9]);
         assert_eq!(graph.positions.last(), Some(&[9.0, 0.0]));
         assert_eq!(graph.goal(), 3);
-        // 9 m walked over 3 gaps between nodes.
-        assert!((graph.node_length_m - 3.0).abs() < 1e-12);
+        assert_eq!(graph.edge(1), [4.0, 0.0]);
+        assert_eq!(graph.edge(3), [1.0, 0.0], "the last node's step is the one into it");
+        assert_eq!(graph.start_heading(), 0.0);
         assert_eq!(graph.nearest_node([4.2, 0.1], 0..=3), 1);
         assert_eq!(graph.nearest_node([4.2, 0.1], 2..=3), 2, "only the nodes asked");
         let exact = TopologicalGraph::from_traversal(&frames[..9], &positions[..9], 4);

@@ -247,7 +247,7 @@ fn the_navigation_protocol_reports_the_papers_measures() {
 #[test]
 fn a_nomad_guided_episode_closes_the_loop() {
     use quadnav_nav::episode::episode;
-    use quadnav_nav::evaluate::{goal_graph, nomad_guide};
+    use quadnav_nav::evaluate::{NomadSettings, goal_graph, nomad_guide};
     use quadnav_nav::topological::{Localization, SampleChoice};
     use quadnav_nav::walker::Walker;
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
@@ -263,9 +263,40 @@ fn a_nomad_guided_episode_closes_the_loop() {
     assert!(graph.images.len() > 3);
     // Following the first clear sample: the depth scan's obstacles reach the choice.
     let mut guide =
-        nomad_guide(&model, &graph, Localization::ImageSimilarity, SampleChoice::Clear, &walker, 1).unwrap();
+        nomad_guide(&model, &graph, NomadSettings::new(Localization::ImageSimilarity, SampleChoice::Clear), &walker, 1)
+            .unwrap();
     let result = episode(&mut walker, &mut guide, &grid, goal.pos, 0.5, 4.0, None).unwrap();
     assert_eq!(result.path.len(), 17, "a plan every 0.24 s for 4 s");
     let moved = (result.path[16][0] - start.pos[0]).hypot(result.path[16][1] - start.pos[1]);
     assert!(moved > 0.1 && !result.fell, "moved {moved:.2} m: {result:?}");
+}
+
+/// Filtered localization follows a Go2 along its graph with the shipped weights: after the
+/// look-around the node it localizes at stays within a node or so of the one nearest the robot,
+/// and moves on as the robot walks (NoMaD's argmin of the same head stays behind, near the
+/// start, docs/results/navigation.md).
+#[test]
+fn filtered_localization_keeps_up_with_a_walking_robot() {
+    use quadnav_nav::episode::episode;
+    use quadnav_nav::evaluate::{NomadSettings, goal_graph, nomad_guide};
+    use quadnav_nav::topological::{Localization, SampleChoice};
+    use quadnav_nav::walker::Walker;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let policy = root.join("assets/policies/loco.safetensors");
+    let model = quadnav_planner::Nomad::load(&root.join("assets/planner/nomad-sim.safetensors")).unwrap();
+    let building = Building::generate(0, BuildingConfig::default());
+    let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
+    let (start, goal) = (&building.goals[0], &building.goals[1]);
+    let mut walker = Walker::new(&policy, "go2", &building, start.pos, start.yaw, 3).unwrap();
+    let graph = goal_graph(&building, &grid, walker.robot(), start.pos, goal).unwrap();
+    let mut guide =
+        nomad_guide(&model, &graph, NomadSettings::new(Localization::Filtered, SampleChoice::Clear), &walker, 1)
+            .unwrap();
+    let result = episode(&mut walker, &mut guide, &grid, goal.pos, 0.5, 25.0, None).unwrap();
+    let trace = &result.localized;
+    assert!(trace.len() > 25, "{} plans after the look-around", trace.len());
+    let error = trace.iter().map(|[at, nearest]| at.abs_diff(*nearest) as f64).sum::<f64>() / trace.len() as f64;
+    let [localized, nearest] = trace[trace.len() - 1];
+    assert!(error <= 1.5, "{error:.2} nodes off on average: {trace:?}");
+    assert!(nearest >= 6 && localized >= 5, "walked to node {nearest}, localized at {localized}: {trace:?}");
 }
