@@ -33,8 +33,8 @@ const STILL_MISSING: &str = "\
 - planner weights trained on our buildings that reach the issue's targets (issue 8: the shipped
   CPU-trained weights take a point robot to 45 % of held-out goals given its true position;
   docs/results/planner.md)
-- NoMaD in the loop at the issue's targets (issue 9: 44 % of 100 episodes within 5 m against the
-  paper's 55 % and the issue's 80 %, at a quarter of the paper's collisions;
+- NoMaD in the loop at the issue's targets (issue 9: 57 % of 100 episodes within 5 m against the
+  paper's 55 % and the issue's 80 %, at a sixth of the paper's collisions;
   docs/results/navigation.md)
 ";
 

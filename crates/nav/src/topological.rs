@@ -527,6 +527,21 @@ impl<'a> TopologicalNavigator<'a> {
 mod tests {
     use super::*;
 
+    /// The reference architecture's test weights (random, the authors' layout).
+    fn fixture_model() -> Nomad {
+        let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../planner/tests/fixtures/nomad_weights_f16.safetensors");
+        Nomad::load(&weights).unwrap()
+    }
+
+    /// A node every `step` (m) from the origin, each image a different red.
+    fn straight_graph(nodes: usize, step: [f64; 2]) -> TopologicalGraph {
+        let frames: Vec<RgbImage> =
+            (0..nodes).map(|i| RgbImage::from_pixel(8, 8, image::Rgb([(i * 20) as u8, 0, 0]))).collect();
+        let positions: Vec<[f64; 2]> = (0..nodes).map(|i| [step[0] * i as f64, step[1] * i as f64]).collect();
+        TopologicalGraph::from_traversal(&frames, &positions, 1)
+    }
+
     #[test]
     fn the_filter_moves_its_belief_by_the_odometry_and_weighs_it_by_the_head() {
         let mean = |b: &[f64]| b.iter().enumerate().map(|(i, p)| i as f64 * p).sum::<f64>();
@@ -543,10 +558,11 @@ mod tests {
         observe(&mut observed, 4, &[10.0, 10.0, 1.0, 10.0]);
         assert!((observed.iter().sum::<f64>() - 1.0).abs() < 1e-12);
         assert!(observed[6] > walked[6] && mean(&observed) > mean(&walked) && mean(&observed) < 6.0);
-        // A prediction that is not a number counts as far, as do the nodes outside the window.
+        // A prediction that is not a number counts as far (as 10 frames do, past the cap), as
+        // do the nodes outside the window.
         let mut odd = walked.clone();
         observe(&mut odd, 4, &[f32::NAN, 10.0, 1.0, 10.0]);
-        assert!(odd.iter().all(|p| p.is_finite()) && odd[4] < observed[4]);
+        assert!(odd.iter().zip(&observed).all(|(a, b)| (a - b).abs() < 1e-12), "{odd:?}");
         // Far is far: 8 and 15 frames weigh a node alike, so the head's growing predictions
         // along the graph do not pull the belief back.
         let mut far = walked.clone();
@@ -565,13 +581,9 @@ mod tests {
 
     #[test]
     fn the_odometry_moves_the_robot_along_the_graph_in_the_graph_frame() {
-        let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../planner/tests/fixtures/nomad_weights_f16.safetensors");
-        let model = Nomad::load(&weights).unwrap();
+        let model = fixture_model();
         // Nodes 0.5 m apart along +y: the traversal left its start heading π/2.
-        let frames: Vec<RgbImage> = (0..6).map(|i| RgbImage::from_pixel(8, 8, image::Rgb([i * 40, 0, 0]))).collect();
-        let positions: Vec<[f64; 2]> = (0..6).map(|i| [0.0, 0.5 * i as f64]).collect();
-        let graph = TopologicalGraph::from_traversal(&frames, &positions, 1);
+        let graph = straight_graph(6, [0.0, 0.5]);
         assert!((graph.start_heading() - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
         let mut navigator = TopologicalNavigator::new(&model, &graph, Localization::Filtered);
         // The robot's odometry has the first node's heading at 0: the graph's +y is its +x.
@@ -667,15 +679,11 @@ mod tests {
     #[test]
     fn true_position_localization_searches_near_the_last_node_and_plans_for_the_next() {
         use rand::SeedableRng;
-        let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../planner/tests/fixtures/nomad_weights_f16.safetensors");
-        let model = Nomad::load(&weights).unwrap();
-        let frames: Vec<RgbImage> = (0..10).map(|i| RgbImage::from_pixel(8, 8, image::Rgb([i * 20, 0, 0]))).collect();
-        let positions: Vec<[f64; 2]> = (0..10).map(|i| [i as f64, 0.0]).collect();
-        let graph = TopologicalGraph::from_traversal(&frames, &positions, 1);
+        let model = fixture_model();
+        let graph = straight_graph(10, [1.0, 0.0]);
         let mut navigator = TopologicalNavigator::new(&model, &graph, Localization::TruePosition);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-        navigator.push(&frames[0]).unwrap();
+        navigator.push(&graph.images[0]).unwrap();
         assert!(navigator.decide(2, &mut rng).is_err(), "no position reported");
         navigator.report_position([2.9, 0.3]);
         let decision = navigator.decide(2, &mut rng).unwrap();
