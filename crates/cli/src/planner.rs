@@ -159,10 +159,11 @@ pub enum PlannerCommand {
         /// Where the held-out traversals are collected (once; reused after)
         #[arg(long, default_value = "runs/planner-eval-data")]
         cache: PathBuf,
-        /// How the point robot localizes on its graph: `distance` (NoMaD's distance head),
-        /// `filtered` (the head in a Bayes filter with odometry), `similarity` (image
-        /// similarity) or `position` (the true position: an upper bound)
-        #[arg(long, default_value = "distance")]
+        /// How the point robot localizes on its graph: `filtered` (the distance head in a Bayes
+        /// filter with odometry: 6 of 20 goals against NoMaD's argmin's 0–1 of 10,
+        /// docs/results/planner.md), `distance` (NoMaD's argmin of its distance head),
+        /// `similarity` (image similarity) or `position` (the true position: an upper bound)
+        #[arg(long, default_value = "filtered")]
         localization: String,
         /// Which sample the point robot follows: `first` (NoMaD's), `toward-goal` (the one
         /// passing nearest the goal position the weights' probe predicts) or `clear` (the first

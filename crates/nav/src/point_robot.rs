@@ -54,7 +54,7 @@ impl Default for PointRobotConfig {
             start_yaw_offset: 0.3,
             clearance: 0.4,
             body_radius: 0.15,
-            localization: Localization::DistanceHead,
+            localization: Localization::Filtered,
             sample_choice: SampleChoice::default(),
         }
     }
