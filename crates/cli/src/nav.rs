@@ -21,7 +21,7 @@ pub enum NavCommand {
         #[arg(long, default_value = "assets/planner/nomad-sim.safetensors")]
         weights: PathBuf,
         /// How NoMaD localizes on its graph: `filtered` (its distance head in a Bayes filter
-        /// with the odometry: 52 % against 44 % over the paper's 100 episodes,
+        /// with the odometry: 57 % against 44 % over the paper's 100 episodes,
         /// docs/results/navigation.md), `distance` (NoMaD's argmin of the head), `similarity`
         /// (image similarity) or `position` (the true position: an upper bound)
         #[arg(long, default_value = "filtered")]

@@ -177,7 +177,6 @@ pub fn evaluate(
                 let localized = match settings.localization {
                     Localization::DistanceHead => "",
                     Localization::Filtered => ", filtered distance-head localization",
-
                     Localization::ImageSimilarity => ", image-similarity localization",
                     Localization::TruePosition => ", true-position localization",
                 };
