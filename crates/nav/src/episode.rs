@@ -42,8 +42,6 @@ pub struct NomadGuide<'a> {
     pub last_position: Option<[f64; 2]>,
     /// The turn on the spot that finds the graph's first view before navigating.
     pub look_around: LookAround,
-    /// At each plan: the node localized at and the node taken nearest the true position.
-    pub localized: Vec<[usize; 2]>,
 }
 
 /// The waypoint of NoMaD's first sample the controller heads for: four frames ahead, 0.5 m at
@@ -88,8 +86,6 @@ impl Guide<'_> {
                     None => guide.navigator.face_start(yaw),
                 }
                 let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
-                let graph = guide.navigator.graph();
-                guide.localized.push([decision.closest, graph.nearest_node([p[0], p[1]], 0..=graph.goal())]);
                 let (spacing, clearance_m) = (guide.spacing, guide.clearance_m);
                 let sample = guide.sample_choice.follow(&decision.plan, || {
                     Surroundings::scan(walker.robot_sim_mut().sim_mut(), pose, [p[0], p[1]], spacing, clearance_m)
@@ -262,7 +258,7 @@ pub fn episode(
     }
     result.collisions = collisions.count;
     if let Guide::Nomad(nomad) = guide {
-        result.localized = std::mem::take(&mut nomad.localized);
+        result.localized = std::mem::take(&mut nomad.navigator.trace);
     }
     Ok(result)
 }

@@ -122,7 +122,6 @@ pub fn nomad_guide<'a>(
         rng: ChaCha8Rng::seed_from_u64(seed),
         last_position: None,
         look_around: LookAround::new(graph),
-        localized: Vec::new(),
     })))
 }
 

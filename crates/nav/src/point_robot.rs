@@ -123,7 +123,6 @@ pub fn episode(
     navigator.face_start(yaw);
     let budget = (config.time_factor * traversal.positions.len() as f64).ceil() as usize;
     let (mut frames_used, mut collisions, mut localized_at_goal) = (0, 0, false);
-    let mut localized = Vec::new();
     let mut path = vec![position];
     let distance_to_goal = |p: [f64; 2]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
     while frames_used < budget && distance_to_goal(position) > config.success_radius_m {
@@ -131,7 +130,6 @@ pub fn episode(
         navigator.report_position(position);
         let decision = navigator.decide(config.samples, rng)?;
         localized_at_goal |= decision.at_goal;
-        localized.push([decision.closest, graph.nearest_node(position, 0..=graph.goal())]);
         // Each waypoint is one frame of travel later.
         let waypoints = config.sample_choice.follow(&decision.plan, || {
             let pose = scene.camera_pose();
@@ -168,6 +166,7 @@ pub fn episode(
             }
         }
     }
+    let localized = std::mem::take(&mut navigator.trace);
     Ok(PointEpisode {
         building_seed: building.seed,
         route_m,

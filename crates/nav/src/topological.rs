@@ -367,8 +367,11 @@ pub struct TopologicalNavigator<'a> {
     /// The nodes' thumbnails (image similarity only) and the newest frame's.
     thumbnails: Vec<Vec<f32>>,
     latest: Vec<f32>,
-    /// The robot's true position (true-position localization only).
+    /// The robot's true position (true-position localization, and the trace).
     position: Option<[f64; 2]>,
+    /// At each plan, the node localized at and the node taken nearest the true position (where
+    /// it was reported): whether the localization runs ahead of the robot or lags behind.
+    pub trace: Vec<[usize; 2]>,
     /// The probability of each node being the robot's, and the odometry's displacement since
     /// the last plan, in the graph's frame (m; filtered localization only).
     belief: Vec<f64>,
@@ -410,16 +413,13 @@ impl<'a> TopologicalNavigator<'a> {
             belief,
             moved: [0.0, 0.0],
             heading_offset: 0.0,
+            trace: Vec::new(),
             closest: 0,
         }
     }
 
-    /// The graph it localizes on.
-    pub fn graph(&self) -> &'a TopologicalGraph {
-        self.graph
-    }
-
-    /// Where the robot truly is, for true-position localization (the others ignore it).
+    /// Where the robot truly is: true-position localization reads it, the others only trace
+    /// their error against it.
     pub fn report_position(&mut self, position: [f64; 2]) {
         self.position = Some(position);
     }
@@ -519,6 +519,9 @@ impl<'a> TopologicalNavigator<'a> {
         self.closest = nearest;
         let by_head = matches!(self.localization, Localization::DistanceHead | Localization::Filtered);
         let at_goal = nearest == goal && (!by_head || distance < CLOSE_THRESHOLD);
+        if let Some(p) = self.position {
+            self.trace.push([nearest, self.graph.nearest_node(p, 0..=goal)]);
+        }
         Ok(Decision { plan, closest: nearest, subgoal, distance, at_goal })
     }
 }
@@ -688,6 +691,7 @@ mod tests {
         navigator.report_position([2.9, 0.3]);
         let decision = navigator.decide(2, &mut rng).unwrap();
         assert_eq!((decision.closest, decision.subgoal, decision.at_goal), (3, 4, false));
+        assert_eq!(navigator.trace, vec![[3, 3]], "localized at node 3, nearest to node 3");
         // The goal is further than the search radius from node 3: the nearest node within it.
         navigator.report_position([9.1, 0.0]);
         assert_eq!(navigator.decide(2, &mut rng).unwrap().closest, 3 + SEARCH_RADIUS);
