@@ -27,9 +27,10 @@ pub enum NavCommand {
         #[arg(long, default_value = "filtered")]
         localization: String,
         /// Which of NoMaD's samples the robot follows: `first` (NoMaD's), `toward-goal` (the
-        /// one passing nearest the goal position the weights' probe predicts) or `clear` (the
+        /// one passing nearest the goal position the weights' probe predicts), `clear` (the
         /// first keeping the body clear of what the depth scan sees: half the collisions at the
-        /// same success, docs/results/navigation.md)
+        /// same success, docs/results/navigation.md) or `along-route` (of the clear ones, the
+        /// one heading the way the recorded traversal goes on; not NoMaD's)
         #[arg(long, default_value = "clear")]
         sample_choice: String,
         /// The odometry reports each displacement times this (1: exactly): how much filtered

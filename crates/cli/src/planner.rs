@@ -166,8 +166,9 @@ pub enum PlannerCommand {
         #[arg(long, default_value = "filtered")]
         localization: String,
         /// Which sample the point robot follows: `first` (NoMaD's), `toward-goal` (the one
-        /// passing nearest the goal position the weights' probe predicts) or `clear` (the first
-        /// keeping its body clear of what the depth scan sees)
+        /// passing nearest the goal position the weights' probe predicts), `clear` (the first
+        /// keeping its body clear of what the depth scan sees) or `along-route` (of the clear
+        /// ones, the one heading the way the recorded traversal goes on)
         #[arg(long, default_value = "first")]
         sample_choice: String,
         /// Waypoint samples the point robot's planner draws at each plan [default: 8]

@@ -183,6 +183,7 @@ pub fn evaluate(
                     SampleChoice::First => "",
                     SampleChoice::TowardGoal => ", the sample toward the goal",
                     SampleChoice::Clear => ", the first clear sample",
+                    SampleChoice::AlongRoute => ", the clear sample along the route",
                 };
                 format!("NoMaD (ours, sim-trained{localized}{chosen})")
             }

@@ -131,7 +131,9 @@ pub fn episode(
         let decision = navigator.decide(config.samples, rng)?;
         localized_at_goal |= decision.at_goal;
         // Each waypoint is one frame of travel later.
-        let waypoints = config.sample_choice.follow(&decision.plan, || {
+        let route = navigator.route_ahead(&decision, yaw);
+        let route = [(route[0] / config.spacing) as f32, (route[1] / config.spacing) as f32];
+        let waypoints = config.sample_choice.follow(&decision.plan, Some(route), || {
             let pose = scene.camera_pose();
             Surroundings::scan(
                 scene.robot.sim_mut(),

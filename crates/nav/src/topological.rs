@@ -134,25 +134,58 @@ pub enum SampleChoice {
     /// safe without a map. NoMaD's samples include modes that run into a wall beside the robot,
     /// and the robot that follows one pushes into the wall instead of walking on.
     Clear,
+    /// Of the clear samples (as `Clear`), the one whose last waypoint lies most nearly the way
+    /// the recorded traversal goes from the robot's node to the sub-goal (not NoMaD's: it reads
+    /// the traversal's odometry, which the filter already keeps). NoMaD's first clear sample
+    /// often misses a turn the sub-goal's image asks for while another sample takes it.
+    AlongRoute,
 }
 
 impl SampleChoice {
-    /// `around` is called (the depth scan taken) only for the choice that reads it.
-    pub fn follow(self, plan: &Plan, around: impl FnOnce() -> Surroundings) -> &[[f32; 2]] {
+    /// `around` is called (the depth scan taken) only for the choices that read it; `route` is
+    /// the traversal's way ahead in the robot's frame (waypoint units), where known.
+    pub fn follow<'p>(
+        self,
+        plan: &'p Plan,
+        route: Option<[f32; 2]>,
+        around: impl FnOnce() -> Surroundings,
+    ) -> &'p [[f32; 2]] {
+        let clear_ones = |around: Surroundings| {
+            let clearances: Vec<f32> = plan.waypoints.iter().map(|s| around.clearance_of(s)).collect();
+            let clear: Vec<usize> = (0..clearances.len()).filter(|&s| clearances[s] >= around.needed).collect();
+            if clear.is_empty() {
+                vec![(0..clearances.len()).max_by(|&a, &b| clearances[a].total_cmp(&clearances[b])).unwrap_or(0)]
+            } else {
+                clear
+            }
+        };
         match self {
             Self::TowardGoal => plan.toward_goal().unwrap_or(&plan.waypoints[0]),
             Self::First => &plan.waypoints[0],
-            Self::Clear => {
-                let around = around();
-                let clearances: Vec<f32> = plan.waypoints.iter().map(|s| around.clearance_of(s)).collect();
-                let chosen = clearances.iter().position(|&c| c >= around.needed).unwrap_or_else(|| {
-                    (0..clearances.len()).max_by(|&a, &b| clearances[a].total_cmp(&clearances[b])).unwrap_or(0)
-                });
+            Self::Clear => &plan.waypoints[clear_ones(around())[0]],
+            Self::AlongRoute => {
+                let candidates = clear_ones(around());
+                let bearing = |a: [f32; 2]| a[1].atan2(a[0]);
+                let chosen = match route.filter(|r| r[0].hypot(r[1]) > MIN_ROUTE_AHEAD) {
+                    Some(way) => {
+                        let miss = |&s: &usize| {
+                            let last = plan.waypoints[s].last().copied().unwrap_or([1.0, 0.0]);
+                            let turn = bearing(last) - bearing(way);
+                            turn.sin().atan2(turn.cos()).abs()
+                        };
+                        candidates.iter().copied().min_by(|a, b| miss(a).total_cmp(&miss(b))).unwrap_or(0)
+                    }
+                    None => candidates[0],
+                };
                 &plan.waypoints[chosen]
             }
         }
     }
 }
+
+/// A way ahead shorter than this (waypoint units, frames of travel) gives no bearing to follow:
+/// the robot stands at its sub-goal.
+const MIN_ROUTE_AHEAD: f32 = 1.0;
 
 /// The clearance a clear sample keeps beyond the body's half-width (m): the scan's rays are
 /// 10° apart, so a corner between two of them a metre away can be 9 cm nearer than either hit.
@@ -221,7 +254,10 @@ impl std::str::FromStr for SampleChoice {
             "first" => Ok(Self::First),
             "toward-goal" | "toward_goal" => Ok(Self::TowardGoal),
             "clear" => Ok(Self::Clear),
-            other => Err(NavError::Invalid(format!("unknown sample choice '{other}' (first, toward-goal or clear)"))),
+            "along-route" | "along_route" => Ok(Self::AlongRoute),
+            other => Err(NavError::Invalid(format!(
+                "unknown sample choice '{other}' (first, toward-goal, clear or along-route)"
+            ))),
         }
     }
 }
@@ -376,6 +412,9 @@ pub struct TopologicalNavigator<'a> {
     /// the last plan, in the graph's frame (m; filtered localization only).
     belief: Vec<f64>,
     moved: [f64; 2],
+    /// Where the odometry has carried the robot since it was localized at `closest` (m, the
+    /// graph's frame): the way to the sub-goal starts there, not at the node.
+    off_node: [f64; 2],
     /// The odometry's heading minus the graph's (rad), from `face_start`.
     heading_offset: f64,
     /// The node the robot was last localized at.
@@ -412,6 +451,7 @@ impl<'a> TopologicalNavigator<'a> {
             position: None,
             belief,
             moved: [0.0, 0.0],
+            off_node: [0.0, 0.0],
             heading_offset: 0.0,
             trace: Vec::new(),
             closest: 0,
@@ -435,8 +475,22 @@ impl<'a> TopologicalNavigator<'a> {
     pub fn report_motion(&mut self, displacement: [f64; 2]) {
         let (sin, cos) = self.heading_offset.sin_cos();
         let [dx, dy] = displacement;
-        self.moved[0] += cos * dx + sin * dy;
-        self.moved[1] += -sin * dx + cos * dy;
+        let step = [cos * dx + sin * dy, -sin * dx + cos * dy];
+        for sum in [&mut self.moved, &mut self.off_node] {
+            sum[0] += step[0];
+            sum[1] += step[1];
+        }
+    }
+
+    /// The way from the robot to `decision`'s sub-goal, as the traversal and the odometry since
+    /// the robot reached its node put it, in the frame of the robot facing odometry heading
+    /// `yaw` (m, x forward, y left). Past the last node it points back to the goal.
+    pub fn route_ahead(&self, decision: &Decision, yaw: f64) -> [f64; 2] {
+        let (node, to) = (self.graph.positions[decision.closest], self.graph.positions[decision.subgoal]);
+        let from = [node[0] + self.off_node[0], node[1] + self.off_node[1]];
+        let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
+        let (sin, cos) = (yaw - self.heading_offset).sin_cos();
+        [cos * dx + sin * dy, -sin * dx + cos * dy]
     }
 
     /// The nodes the robot moved along the graph since the last plan: its displacement along
@@ -516,6 +570,9 @@ impl<'a> TopologicalNavigator<'a> {
                 (node, subgoal, distance, plan)
             }
         };
+        if nearest != self.closest {
+            self.off_node = [0.0, 0.0];
+        }
         self.closest = nearest;
         let by_head = matches!(self.localization, Localization::DistanceHead | Localization::Filtered);
         let at_goal = nearest == goal && (!by_head || distance < CLOSE_THRESHOLD);
@@ -600,6 +657,18 @@ mod tests {
         navigator.report_motion([-0.5, 0.0]);
         assert!((navigator.take_advance() + 1.0).abs() < 1e-9);
         assert_eq!(navigator.take_advance(), 0.0, "taken once");
+        // A robot 0.25 m past node 1, the sub-goal node 3: the route goes on 0.75 m along the
+        // graph's +y, ahead of the robot facing the odometry's 0, on its right facing π/2.
+        let mut navigator = TopologicalNavigator::new(&model, &graph, Localization::Filtered);
+        navigator.face_start(0.0);
+        navigator.closest = 1;
+        navigator.report_motion([0.25, 0.0]);
+        let plan = Plan { waypoints: Vec::new(), distance: None, goal_position: None };
+        let decision = Decision { plan, closest: 1, subgoal: 3, distance: 0.0, at_goal: false };
+        let ahead = navigator.route_ahead(&decision, 0.0);
+        assert!((ahead[0] - 0.75).abs() < 1e-9 && ahead[1].abs() < 1e-9, "{ahead:?}");
+        let right = navigator.route_ahead(&decision, std::f64::consts::FRAC_PI_2);
+        assert!(right[0].abs() < 1e-9 && (right[1] + 0.75).abs() < 1e-9, "{right:?}");
     }
 
     #[test]
@@ -609,10 +678,10 @@ mod tests {
         let mut plan =
             Plan { waypoints: vec![straight.clone(), left.clone()], distance: Some(5.0), goal_position: None };
         // Without the probe's estimate, both follow NoMaD's first sample.
-        assert_eq!(SampleChoice::TowardGoal.follow(&plan, Surroundings::default), straight.as_slice());
+        assert_eq!(SampleChoice::TowardGoal.follow(&plan, None, Surroundings::default), straight.as_slice());
         plan.goal_position = Some([3.0, 3.5]);
-        assert_eq!(SampleChoice::TowardGoal.follow(&plan, Surroundings::default), left.as_slice());
-        assert_eq!(SampleChoice::First.follow(&plan, Surroundings::default), straight.as_slice());
+        assert_eq!(SampleChoice::TowardGoal.follow(&plan, None, Surroundings::default), left.as_slice());
+        assert_eq!(SampleChoice::First.follow(&plan, None, Surroundings::default), straight.as_slice());
         assert_eq!("toward-goal".parse::<SampleChoice>().unwrap(), SampleChoice::TowardGoal);
         assert!("best".parse::<SampleChoice>().is_err());
     }
@@ -623,16 +692,41 @@ mod tests {
         let left: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32 * 0.7, i as f32 * 0.7]).collect();
         let plan = Plan { waypoints: vec![straight.clone(), left.clone()], distance: None, goal_position: None };
         // Nothing seen: NoMaD's first sample.
-        assert_eq!(SampleChoice::Clear.follow(&plan, Surroundings::default), straight.as_slice());
+        assert_eq!(SampleChoice::Clear.follow(&plan, None, Surroundings::default), straight.as_slice());
         // A wall 0.5 m ahead (0.125 m per unit) blocks the straight path, not the one to the left.
         let wall: Vec<[f64; 2]> = (-2..=2).map(|k| [0.5, f64::from(k) * 0.05]).collect();
         let around = Surroundings::new(&wall, 0.125, 0.25);
-        assert_eq!(SampleChoice::Clear.follow(&plan, || around.clone()), left.as_slice());
-        assert_eq!(SampleChoice::First.follow(&plan, || around.clone()), straight.as_slice());
+        assert_eq!(SampleChoice::Clear.follow(&plan, None, || around.clone()), left.as_slice());
+        assert_eq!(SampleChoice::First.follow(&plan, None, || around.clone()), straight.as_slice());
         // A body too wide for either path: the one keeping most clear.
         let wide = Surroundings::new(&wall, 0.125, 2.0);
-        assert_eq!(SampleChoice::Clear.follow(&plan, || wide.clone()), left.as_slice());
+        assert_eq!(SampleChoice::Clear.follow(&plan, None, || wide.clone()), left.as_slice());
         assert_eq!("clear".parse::<SampleChoice>().unwrap(), SampleChoice::Clear);
+    }
+
+    #[test]
+    fn the_sample_along_the_route_is_the_clear_one_turning_the_way_the_route_goes() {
+        let straight: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32, 0.0]).collect();
+        let left: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32 * 0.7, i as f32 * 0.7]).collect();
+        let right: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32 * 0.7, -(i as f32) * 0.7]).collect();
+        let plan = Plan {
+            waypoints: vec![straight.clone(), left.clone(), right.clone()],
+            distance: None,
+            goal_position: None,
+        };
+        let choose = |route, around: &Surroundings| SampleChoice::AlongRoute.follow(&plan, route, || around.clone());
+        let open = Surroundings::default();
+        // The route turns right: the right sample, though NoMaD's first goes straight.
+        assert_eq!(choose(Some([2.0, -2.5]), &open), right.as_slice());
+        assert_eq!(choose(Some([3.0, 0.2]), &open), straight.as_slice());
+        // Without a way ahead (the robot at the sub-goal), the first clear sample.
+        assert_eq!(choose(None, &open), straight.as_slice());
+        assert_eq!(choose(Some([0.5, -0.5]), &open), straight.as_slice());
+        // A wall on the right, 0.4 m away (0.125 m per unit): the best of the clear ones.
+        let wall: Vec<[f64; 2]> = (0..=10).map(|k| [f64::from(k) * 0.1, -0.4]).collect();
+        let walled = Surroundings::new(&wall, 0.125, 0.25);
+        assert_eq!(choose(Some([2.0, -2.5]), &walled), straight.as_slice());
+        assert_eq!("along-route".parse::<SampleChoice>().unwrap(), SampleChoice::AlongRoute);
     }
 
     #[test]
