@@ -33,9 +33,9 @@ const STILL_MISSING: &str = "\
 - planner weights trained on our buildings that reach the issue's targets (issue 8: the shipped
   CPU-trained weights take a point robot to 45 % of held-out goals given its true position;
   docs/results/planner.md)
-- NoMaD in the loop at the issue's targets (issue 9: 57 % of 100 episodes within 5 m against the
-  paper's 55 % and the issue's 80 %, at a sixth of the paper's collisions;
-  docs/results/navigation.md)
+- NoMaD in the loop at the issue's targets (issue 9: 78 % of 100 episodes within 5 m against the
+  paper's 55 % and the issue's 80 %, 1.31 collisions per episode against the paper's 1.46 and
+  the issue's 0.5; docs/results/navigation.md)
 ";
 
 pub fn run(out: &Path) -> Result<()> {
@@ -160,9 +160,10 @@ const DEMO_ROBOT: &str = "seed:3";
 /// odometry, the best of the robot's own localizations in the legged loop
 /// (docs/results/navigation.md).
 const DEMO_LOCALIZATION: quadnav_nav::topological::Localization = quadnav_nav::topological::Localization::Filtered;
-/// Which of NoMaD's samples the demo's robot follows: the first clear of what the depth scan
-/// sees, which halves the collisions in the legged loop (docs/results/navigation.md).
-const DEMO_SAMPLE_CHOICE: quadnav_nav::topological::SampleChoice = quadnav_nav::topological::SampleChoice::Clear;
+/// Which of NoMaD's samples the demo's robot follows: of those clear of what the depth scan
+/// sees, the one heading the way the recorded traversal goes on (78 % of held-out goals against
+/// the first clear sample's 57 %; docs/results/navigation.md).
+const DEMO_SAMPLE_CHOICE: quadnav_nav::topological::SampleChoice = quadnav_nav::topological::SampleChoice::AlongRoute;
 /// Episodes of the demo's short navigation evaluation (held-out buildings 1000, 1001, …).
 const DEMO_EPISODES: usize = 3;
 

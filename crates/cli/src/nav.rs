@@ -29,9 +29,10 @@ pub enum NavCommand {
         /// Which of NoMaD's samples the robot follows: `first` (NoMaD's), `toward-goal` (the
         /// one passing nearest the goal position the weights' probe predicts), `clear` (the
         /// first keeping the body clear of what the depth scan sees: half the collisions at the
-        /// same success, docs/results/navigation.md) or `along-route` (of the clear ones, the
-        /// one heading the way the recorded traversal goes on; not NoMaD's)
-        #[arg(long, default_value = "clear")]
+        /// same success) or `along-route` (of the clear ones, the one heading the way the
+        /// recorded traversal goes on; not NoMaD's: 78 % of held-out goals against `clear`'s 57 %,
+        /// at 1.31 collisions per episode against 0.23; docs/results/navigation.md)
+        #[arg(long, default_value = "along-route")]
         sample_choice: String,
         /// The odometry reports each displacement times this (1: exactly): how much filtered
         /// localization leans on it (0.9 and 1.1: docs/results/navigation.md)

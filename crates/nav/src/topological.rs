@@ -144,12 +144,7 @@ pub enum SampleChoice {
 impl SampleChoice {
     /// `around` is called (the depth scan taken) only for the choices that read it; `route` is
     /// the traversal's way ahead in the robot's frame (waypoint units), where known.
-    pub fn follow<'p>(
-        self,
-        plan: &'p Plan,
-        route: Option<[f32; 2]>,
-        around: impl FnOnce() -> Surroundings,
-    ) -> &'p [[f32; 2]] {
+    pub fn follow(self, plan: &Plan, route: Option<[f32; 2]>, around: impl FnOnce() -> Surroundings) -> &[[f32; 2]] {
         let clear_ones = |around: Surroundings| {
             let clearances: Vec<f32> = plan.waypoints.iter().map(|s| around.clearance_of(s)).collect();
             let clear: Vec<usize> = (0..clearances.len()).filter(|&s| clearances[s] >= around.needed).collect();
