@@ -87,8 +87,7 @@ impl Guide<'_> {
                 }
                 let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
                 let (spacing, clearance_m) = (guide.spacing, guide.clearance_m);
-                let route = guide.navigator.route_ahead(&decision, yaw);
-                let route = [(route[0] / guide.spacing) as f32, (route[1] / guide.spacing) as f32];
+                let route = guide.navigator.route_ahead(&decision, yaw, spacing);
                 let sample = guide.sample_choice.follow(&decision.plan, Some(route), || {
                     Surroundings::scan(walker.robot_sim_mut().sim_mut(), pose, [p[0], p[1]], spacing, clearance_m)
                 });

@@ -131,8 +131,7 @@ pub fn episode(
         let decision = navigator.decide(config.samples, rng)?;
         localized_at_goal |= decision.at_goal;
         // Each waypoint is one frame of travel later.
-        let route = navigator.route_ahead(&decision, yaw);
-        let route = [(route[0] / config.spacing) as f32, (route[1] / config.spacing) as f32];
+        let route = navigator.route_ahead(&decision, yaw, config.spacing);
         let waypoints = config.sample_choice.follow(&decision.plan, Some(route), || {
             let pose = scene.camera_pose();
             Surroundings::scan(

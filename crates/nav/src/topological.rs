@@ -135,8 +135,9 @@ pub enum SampleChoice {
     /// and the robot that follows one pushes into the wall instead of walking on.
     Clear,
     /// Of the clear samples (as `Clear`), the one whose last waypoint lies most nearly the way
-    /// the recorded traversal goes from the robot's node to the sub-goal (not NoMaD's: it reads
-    /// the traversal's odometry, which the filter already keeps). NoMaD's first clear sample
+    /// the recorded traversal goes on from the robot to the sub-goal
+    /// (`TopologicalNavigator::route_ahead`; not NoMaD's: it reads the traversal's odometry,
+    /// which the filter already keeps). NoMaD's first clear sample
     /// often misses a turn the sub-goal's image asks for while another sample takes it.
     AlongRoute,
 }
@@ -479,13 +480,14 @@ impl<'a> TopologicalNavigator<'a> {
 
     /// The way from the robot to `decision`'s sub-goal, as the traversal and the odometry since
     /// the robot reached its node put it, in the frame of the robot facing odometry heading
-    /// `yaw` (m, x forward, y left). Past the last node it points back to the goal.
-    pub fn route_ahead(&self, decision: &Decision, yaw: f64) -> [f64; 2] {
+    /// `yaw` (x forward, y left), in the waypoints' unit of `spacing` metres. Past the last node
+    /// it points back to the goal.
+    pub fn route_ahead(&self, decision: &Decision, yaw: f64, spacing: f64) -> [f32; 2] {
         let (node, to) = (self.graph.positions[decision.closest], self.graph.positions[decision.subgoal]);
         let from = [node[0] + self.off_node[0], node[1] + self.off_node[1]];
         let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
         let (sin, cos) = (yaw - self.heading_offset).sin_cos();
-        [cos * dx + sin * dy, -sin * dx + cos * dy]
+        [((cos * dx + sin * dy) / spacing) as f32, ((-sin * dx + cos * dy) / spacing) as f32]
     }
 
     /// The nodes the robot moved along the graph since the last plan: its displacement along
@@ -660,10 +662,11 @@ mod tests {
         navigator.report_motion([0.25, 0.0]);
         let plan = Plan { waypoints: Vec::new(), distance: None, goal_position: None };
         let decision = Decision { plan, closest: 1, subgoal: 3, distance: 0.0, at_goal: false };
-        let ahead = navigator.route_ahead(&decision, 0.0);
-        assert!((ahead[0] - 0.75).abs() < 1e-9 && ahead[1].abs() < 1e-9, "{ahead:?}");
-        let right = navigator.route_ahead(&decision, std::f64::consts::FRAC_PI_2);
-        assert!(right[0].abs() < 1e-9 && (right[1] + 0.75).abs() < 1e-9, "{right:?}");
+        // In waypoint units of 0.125 m: 6 ahead.
+        let ahead = navigator.route_ahead(&decision, 0.0, 0.125);
+        assert!((ahead[0] - 6.0).abs() < 1e-5 && ahead[1].abs() < 1e-5, "{ahead:?}");
+        let right = navigator.route_ahead(&decision, std::f64::consts::FRAC_PI_2, 0.125);
+        assert!(right[0].abs() < 1e-5 && (right[1] + 6.0).abs() < 1e-5, "{right:?}");
     }
 
     #[test]
