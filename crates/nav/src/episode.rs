@@ -88,7 +88,7 @@ impl Guide<'_> {
                 let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
                 let (spacing, clearance_m) = (guide.spacing, guide.clearance_m);
                 let route = guide.navigator.route_ahead(&decision, yaw, spacing);
-                let sample = guide.sample_choice.follow(&decision.plan, Some(route), || {
+                let sample = guide.sample_choice.follow(&decision.plan, route, || {
                     Surroundings::scan(walker.robot_sim_mut().sim_mut(), pose, [p[0], p[1]], spacing, clearance_m)
                 });
                 let w = sample[NOMAD_WAYPOINT.min(sample.len() - 1)];

@@ -132,7 +132,7 @@ pub fn episode(
         localized_at_goal |= decision.at_goal;
         // Each waypoint is one frame of travel later.
         let route = navigator.route_ahead(&decision, yaw, config.spacing);
-        let waypoints = config.sample_choice.follow(&decision.plan, Some(route), || {
+        let waypoints = config.sample_choice.follow(&decision.plan, route, || {
             let pose = scene.camera_pose();
             Surroundings::scan(
                 scene.robot.sim_mut(),

@@ -144,8 +144,8 @@ pub enum SampleChoice {
 
 impl SampleChoice {
     /// `around` is called (the depth scan taken) only for the choices that read it; `route` is
-    /// the traversal's way ahead in the robot's frame (waypoint units), where known.
-    pub fn follow(self, plan: &Plan, route: Option<[f32; 2]>, around: impl FnOnce() -> Surroundings) -> &[[f32; 2]] {
+    /// the traversal's way ahead in the robot's frame (waypoint units; under `MIN_ROUTE_AHEAD`, none).
+    pub fn follow(self, plan: &Plan, route: [f32; 2], around: impl FnOnce() -> Surroundings) -> &[[f32; 2]] {
         let clear_ones = |around: Surroundings| {
             let clearances: Vec<f32> = plan.waypoints.iter().map(|s| around.clearance_of(s)).collect();
             let clear: Vec<usize> = (0..clearances.len()).filter(|&s| clearances[s] >= around.needed).collect();
@@ -162,16 +162,15 @@ impl SampleChoice {
             Self::AlongRoute => {
                 let candidates = clear_ones(around());
                 let bearing = |a: [f32; 2]| a[1].atan2(a[0]);
-                let chosen = match route.filter(|r| r[0].hypot(r[1]) > MIN_ROUTE_AHEAD) {
-                    Some(way) => {
-                        let miss = |&s: &usize| {
-                            let last = plan.waypoints[s].last().copied().unwrap_or([1.0, 0.0]);
-                            let turn = bearing(last) - bearing(way);
-                            turn.sin().atan2(turn.cos()).abs()
-                        };
-                        candidates.iter().copied().min_by(|a, b| miss(a).total_cmp(&miss(b))).unwrap_or(0)
-                    }
-                    None => candidates[0],
+                let chosen = if route[0].hypot(route[1]) > MIN_ROUTE_AHEAD {
+                    let miss = |&s: &usize| {
+                        let last = plan.waypoints[s].last().copied().unwrap_or([1.0, 0.0]);
+                        let turn = bearing(last) - bearing(route);
+                        turn.sin().atan2(turn.cos()).abs()
+                    };
+                    candidates.iter().copied().min_by(|a, b| miss(a).total_cmp(&miss(b))).unwrap_or(0)
+                } else {
+                    candidates[0]
                 };
                 &plan.waypoints[chosen]
             }
@@ -676,10 +675,10 @@ mod tests {
         let mut plan =
             Plan { waypoints: vec![straight.clone(), left.clone()], distance: Some(5.0), goal_position: None };
         // Without the probe's estimate, both follow NoMaD's first sample.
-        assert_eq!(SampleChoice::TowardGoal.follow(&plan, None, Surroundings::default), straight.as_slice());
+        assert_eq!(SampleChoice::TowardGoal.follow(&plan, [0.0, 0.0], Surroundings::default), straight.as_slice());
         plan.goal_position = Some([3.0, 3.5]);
-        assert_eq!(SampleChoice::TowardGoal.follow(&plan, None, Surroundings::default), left.as_slice());
-        assert_eq!(SampleChoice::First.follow(&plan, None, Surroundings::default), straight.as_slice());
+        assert_eq!(SampleChoice::TowardGoal.follow(&plan, [0.0, 0.0], Surroundings::default), left.as_slice());
+        assert_eq!(SampleChoice::First.follow(&plan, [0.0, 0.0], Surroundings::default), straight.as_slice());
         assert_eq!("toward-goal".parse::<SampleChoice>().unwrap(), SampleChoice::TowardGoal);
         assert!("best".parse::<SampleChoice>().is_err());
     }
@@ -690,15 +689,15 @@ mod tests {
         let left: Vec<[f32; 2]> = (1..=8).map(|i| [i as f32 * 0.7, i as f32 * 0.7]).collect();
         let plan = Plan { waypoints: vec![straight.clone(), left.clone()], distance: None, goal_position: None };
         // Nothing seen: NoMaD's first sample.
-        assert_eq!(SampleChoice::Clear.follow(&plan, None, Surroundings::default), straight.as_slice());
+        assert_eq!(SampleChoice::Clear.follow(&plan, [0.0, 0.0], Surroundings::default), straight.as_slice());
         // A wall 0.5 m ahead (0.125 m per unit) blocks the straight path, not the one to the left.
         let wall: Vec<[f64; 2]> = (-2..=2).map(|k| [0.5, f64::from(k) * 0.05]).collect();
         let around = Surroundings::new(&wall, 0.125, 0.25);
-        assert_eq!(SampleChoice::Clear.follow(&plan, None, || around.clone()), left.as_slice());
-        assert_eq!(SampleChoice::First.follow(&plan, None, || around.clone()), straight.as_slice());
+        assert_eq!(SampleChoice::Clear.follow(&plan, [0.0, 0.0], || around.clone()), left.as_slice());
+        assert_eq!(SampleChoice::First.follow(&plan, [0.0, 0.0], || around.clone()), straight.as_slice());
         // A body too wide for either path: the one keeping most clear.
         let wide = Surroundings::new(&wall, 0.125, 2.0);
-        assert_eq!(SampleChoice::Clear.follow(&plan, None, || wide.clone()), left.as_slice());
+        assert_eq!(SampleChoice::Clear.follow(&plan, [0.0, 0.0], || wide.clone()), left.as_slice());
         assert_eq!("clear".parse::<SampleChoice>().unwrap(), SampleChoice::Clear);
     }
 
@@ -715,15 +714,15 @@ mod tests {
         let choose = |route, around: &Surroundings| SampleChoice::AlongRoute.follow(&plan, route, || around.clone());
         let open = Surroundings::default();
         // The route turns right: the right sample, though NoMaD's first goes straight.
-        assert_eq!(choose(Some([2.0, -2.5]), &open), right.as_slice());
-        assert_eq!(choose(Some([3.0, 0.2]), &open), straight.as_slice());
+        assert_eq!(choose([2.0, -2.5], &open), right.as_slice());
+        assert_eq!(choose([3.0, 0.2], &open), straight.as_slice());
         // Without a way ahead (the robot at the sub-goal), the first clear sample.
-        assert_eq!(choose(None, &open), straight.as_slice());
-        assert_eq!(choose(Some([0.5, -0.5]), &open), straight.as_slice());
+        assert_eq!(choose([0.0, 0.0], &open), straight.as_slice());
+        assert_eq!(choose([0.5, -0.5], &open), straight.as_slice());
         // A wall on the right, 0.4 m away (0.125 m per unit): the best of the clear ones.
         let wall: Vec<[f64; 2]> = (0..=10).map(|k| [f64::from(k) * 0.1, -0.4]).collect();
         let walled = Surroundings::new(&wall, 0.125, 0.25);
-        assert_eq!(choose(Some([2.0, -2.5]), &walled), straight.as_slice());
+        assert_eq!(choose([2.0, -2.5], &walled), straight.as_slice());
         assert_eq!("along-route".parse::<SampleChoice>().unwrap(), SampleChoice::AlongRoute);
     }
 
