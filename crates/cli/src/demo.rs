@@ -171,7 +171,7 @@ const DEMO_EPISODES: usize = 3;
 /// steered by NoMaD (our weights, over a topological graph of a prior traversal) through the
 /// waypoint controller and the policy; then a few episodes of the paper's protocol.
 fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
-    use quadnav_nav::episode::{Guide, episode, videos_in};
+    use quadnav_nav::episode::{EpisodeEnd, Guide, StuckTest, episode, videos_in};
     use quadnav_nav::evaluate::{NomadSettings, Planner, evaluate, goal_graph, markdown, nomad_guide};
     let building = quadnav_world::Building::generate(0, quadnav_world::BuildingConfig::default());
     let grid = quadnav_world::OccupancyGrid::new(&building, 0.1).inflated(0.4);
@@ -198,7 +198,8 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
         _ => Guide::Expert(&grid),
     };
     let planner_name = guide.name();
-    let result = episode(&mut walker, &mut guide, &grid, goal.pos, 1.0, 180.0, Some(&videos))?;
+    let end = EpisodeEnd { max_seconds: 180.0, ..EpisodeEnd::evaluation(StuckTest::NoProgress) };
+    let result = episode(&mut walker, &mut guide, &grid, goal.pos, end, Some(&videos))?;
     let mut map = quadnav_world::map::Map::new(&building, &quadnav_world::OccupancyGrid::new(&building, 0.1));
     map.draw_path(&result.path, 1);
     map.image.save(dir.join("navigation_map.png"))?;
@@ -242,9 +243,10 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
             policy,
             "random",
             Planner::Nomad(model, NomadSettings::new(DEMO_LOCALIZATION, DEMO_SAMPLE_CHOICE)),
-            DEMO_EPISODES,
+            0..DEMO_EPISODES,
             DEMO_EPISODES,
             1000,
+            EpisodeEnd::evaluation(StuckTest::NoProgress),
         )?;
         println!(
             "short evaluation: {} episodes, success {:.0} %, {:.2} collisions per episode",

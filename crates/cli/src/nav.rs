@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
+use quadnav_nav::episode::EpisodeEnd;
 use quadnav_nav::evaluate::{NomadSettings, Planner, evaluate, markdown};
 
 #[derive(Subcommand)]
@@ -38,16 +39,33 @@ pub enum NavCommand {
         /// localization leans on it (0.9 and 1.1: docs/results/navigation.md)
         #[arg(long, default_value_t = 1.0)]
         odometry_scale: f64,
+        /// The clearance a clear sample keeps beyond the body's half-width (m)
+        #[arg(long, default_value_t = quadnav_nav::topological::CLEAR_MARGIN_M)]
+        clear_margin: f64,
         /// random (a body from the paper's ranges per episode), go2, a1 or a robot file
         #[arg(long, default_value = "random")]
         robot: String,
         #[arg(long, default_value_t = 100)]
         episodes: usize,
+        /// Start at this episode's number: `--first-episode 50 --episodes 50` is the second
+        /// half of a 100-episode evaluation, episode for episode
+        #[arg(long, default_value_t = 0)]
+        first_episode: usize,
         /// Buildings seed, seed + 1, …
         #[arg(long, default_value_t = 1000)]
         seed: u64,
         #[arg(long, default_value_t = 5)]
         buildings: usize,
+        /// When an episode ends as stuck: `no-progress` (under 0.5 m of progress along the
+        /// shortest route in 20 s, a robot walking the wrong way included: stricter than the
+        /// paper) or `stalled` (the base stays within 0.5 m for 20 s: the paper's "irrecoverably
+        /// stuck"; a lost robot walks on to the 5-minute limit)
+        #[arg(long, default_value = "no-progress")]
+        stuck: String,
+        /// An episode ends when the robot is within this of the goal (m): 1 reports both the
+        /// paper's 5 m and 1 m; 5 ends it at the paper's success
+        #[arg(long, default_value_t = 1.0)]
+        stop_within: f64,
         /// Write the result (with every episode) as JSON to a file, or `-` for standard output
         #[arg(long)]
         json: Option<String>,
@@ -65,13 +83,22 @@ pub fn run(command: NavCommand) -> Result<()> {
             localization,
             sample_choice,
             odometry_scale,
+            clear_margin,
             robot,
             episodes,
+            first_episode,
             seed,
             buildings,
+            stuck,
+            stop_within,
             json,
             markdown: md,
         } => {
+            anyhow::ensure!(
+                stop_within.is_finite() && stop_within > 0.0,
+                "--stop-within must be a positive distance in metres, not {stop_within}"
+            );
+            let end = EpisodeEnd { within_m: stop_within, ..EpisodeEnd::evaluation(stuck.parse()?) };
             let model;
             let planner = match planner.as_str() {
                 "expert" => Planner::Expert,
@@ -81,23 +108,30 @@ pub fn run(command: NavCommand) -> Result<()> {
                         odometry_scale.is_finite() && odometry_scale > 0.0,
                         "--odometry-scale must be a positive number, not {odometry_scale}"
                     );
+                    anyhow::ensure!(
+                        clear_margin.is_finite() && clear_margin >= 0.0,
+                        "--clear-margin must be a distance in metres, not {clear_margin}"
+                    );
                     let settings = NomadSettings {
                         localization: localization.parse()?,
                         sample_choice: sample_choice.parse()?,
                         odometry_scale,
+                        clear_margin_m: clear_margin,
                     };
                     Planner::Nomad(&model, settings)
                 }
                 other => anyhow::bail!("unknown planner '{other}' (nomad or expert)"),
             };
-            let result = evaluate(&policy, &robot, planner, episodes, buildings, seed)?;
+            let episodes = first_episode..first_episode + episodes;
+            let result = evaluate(&policy, &robot, planner, episodes, buildings, seed, end)?;
             println!(
-                "{} planner, {}: success {:.1} % (1 m: {:.1} %), {:.2} collisions per episode, {} falls, {} stuck, {} episodes in {:.0} s",
+                "{} planner, {}: success {:.1} % (1 m: {:.1} %), {:.2} collisions per episode ({:.2} before 5 m), {} falls, {} stuck, {} episodes in {:.0} s",
                 result.planner,
                 result.robot,
                 100.0 * result.success_rate,
                 100.0 * result.success_rate_1m,
                 result.collision_rate,
+                result.collision_rate_to_5m,
                 result.falls,
                 result.stuck,
                 result.episodes,

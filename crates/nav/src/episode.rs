@@ -123,21 +123,65 @@ const TURN_POINT_M: f64 = 0.3;
 pub const PLAN_EVERY: usize = 12;
 /// The waypoint the expert heads for: this far along its route (m).
 const LOOKAHEAD_M: f64 = 1.0;
-/// Stuck: less than this progress toward the goal (m along its shortest route) over the
-/// window (s), counted from the end of NoMaD's look-around.
+/// Stuck: less than this progress toward the goal (m along its shortest route), or for
+/// `StuckTest::Stalled` this little motion, over the window (s), counted from the end of
+/// NoMaD's look-around.
 const STUCK_PROGRESS_M: f64 = 0.5;
 const STUCK_WINDOW_S: f64 = 20.0;
+
+/// When an episode ends as stuck.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StuckTest {
+    /// No progress along the shortest route to the goal over the window: a robot that walks
+    /// the wrong way ends too (ours, stricter than the paper, and quick to evaluate).
+    #[default]
+    NoProgress,
+    /// The base stays within `STUCK_PROGRESS_M` of where it is over the window: pinned on an
+    /// obstacle, the paper's "irrecoverably stuck". A robot that wanders walks on to the time
+    /// limit.
+    Stalled,
+}
+
+impl std::str::FromStr for StuckTest {
+    type Err = NavError;
+    fn from_str(s: &str) -> Result<Self, NavError> {
+        match s {
+            "no-progress" | "no_progress" => Ok(Self::NoProgress),
+            "stalled" => Ok(Self::Stalled),
+            other => Err(NavError::Invalid(format!("unknown stuck test '{other}' (no-progress or stalled)"))),
+        }
+    }
+}
+
+/// When an episode ends, besides a fall.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct EpisodeEnd {
+    /// Arrived: within this of the goal (m).
+    pub within_m: f64,
+    pub max_seconds: f64,
+    pub stuck: StuckTest,
+}
 
 #[derive(Clone, Debug, Serialize)]
 pub struct EpisodeResult {
     /// The paper's success: within 5 m of the goal at some point.
     pub reached_5m: bool,
     pub reached_1m: bool,
+    /// Simulated time when it first came within 5 m (s): where the paper's episode ends.
+    pub within_5m_s: Option<f64>,
     pub final_distance_m: f64,
     pub seconds: f64,
     pub collisions: usize,
+    /// When each collision began (s).
+    pub collision_s: Vec<f64>,
+    /// Collisions before it first came within 5 m (all of them if it never did): the paper's
+    /// episode ends at success.
+    pub collisions_to_5m: usize,
     pub fell: bool,
     pub stuck: bool,
+    /// When `StuckTest::NoProgress` ended the episode, or would have (s).
+    pub no_progress_s: Option<f64>,
     /// Whether the planner itself (NoMaD's distance head on the last graph node) judged the
     /// robot at the goal at some point; always false for the expert.
     pub planner_at_goal: bool,
@@ -170,17 +214,26 @@ fn route_distance(grid: &OccupancyGrid, field: &[f64], p: [f64; 2], fallback: f6
     if best.is_finite() { best } else { fallback }
 }
 
-/// Drives the walker to `goal` with waypoints from `guide` until it is within `stop_m` of the
-/// goal, falls, is stuck (no progress along the shortest route on `grid`) or runs out of
-/// `max_seconds` of simulated time. The simulation waits for each plan, so planning never
-/// costs the control loop simulated time.
+/// Over one stuck window's plans (metres still to walk, base position; the last is now):
+/// whether the robot made no progress along the route, and whether its base stalled.
+fn window_verdict(recent: &[(f64, [f64; 2])]) -> (bool, bool) {
+    let (Some(&(before, _)), Some(&(now, here))) = (recent.first(), recent.last()) else {
+        return (false, false);
+    };
+    let stalled = recent.iter().all(|(_, q)| (q[0] - here[0]).hypot(q[1] - here[1]) < STUCK_PROGRESS_M);
+    (before - now < STUCK_PROGRESS_M, stalled)
+}
+
+/// Drives the walker to `goal` with waypoints from `guide` until it is within `end.within_m` of
+/// the goal, falls, is stuck (`end.stuck`, progress measured along the shortest route on
+/// `grid`) or runs out of `end.max_seconds` of simulated time. The simulation waits for each
+/// plan, so planning never costs the control loop simulated time.
 pub fn episode(
     walker: &mut Walker,
     guide: &mut Guide,
     grid: &OccupancyGrid,
     goal: [f64; 2],
-    stop_m: f64,
-    max_seconds: f64,
+    end: EpisodeEnd,
     videos: Option<&Videos>,
 ) -> Result<EpisodeResult, NavError> {
     let (vx_max, wz_max) = walker.speed_range();
@@ -198,25 +251,34 @@ pub fn episode(
     let mut result = EpisodeResult {
         reached_5m: false,
         reached_1m: false,
+        within_5m_s: None,
         final_distance_m: distance(walker.pose().0),
         seconds: 0.0,
         collisions: 0,
+        collision_s: Vec::new(),
+        collisions_to_5m: 0,
         fell: false,
         stuck: false,
+        no_progress_s: None,
         planner_at_goal: false,
         path: Vec::new(),
         localized: Vec::new(),
     };
     let mut waypoint = None;
-    let mut progress: Vec<f64> = Vec::new();
-    let steps = (max_seconds / POLICY_DT) as usize;
+    // Per plan since the look-around: the metres still to walk and where the base was.
+    let mut progress: Vec<(f64, [f64; 2])> = Vec::new();
+    let steps = (end.max_seconds / POLICY_DT) as usize;
     for step in 0..steps {
         let (p, yaw) = walker.pose();
         let d = distance(p);
         result.final_distance_m = d;
-        result.reached_5m |= d <= 5.0;
+        if d <= 5.0 && !result.reached_5m {
+            result.reached_5m = true;
+            result.within_5m_s = Some(result.seconds);
+            result.collisions_to_5m = result.collision_s.len();
+        }
         result.reached_1m |= d <= 1.0;
-        if d <= stop_m {
+        if d <= end.within_m {
             break;
         }
         if step % PLAN_EVERY == 0 {
@@ -226,12 +288,21 @@ pub fn episode(
             if guide.looking_around() {
                 progress.clear();
             }
-            progress.push(route_distance(grid, &field, [p[0], p[1]], d));
+            let here = [p[0], p[1]];
+            progress.push((route_distance(grid, &field, here, d), here));
             let window = (STUCK_WINDOW_S / (PLAN_EVERY as f64 * POLICY_DT)) as usize;
-            let now = progress[progress.len() - 1];
-            if progress.len() > window && progress[progress.len() - 1 - window] - now < STUCK_PROGRESS_M {
-                result.stuck = true;
-                break;
+            if let Some(first) = progress.len().checked_sub(window + 1) {
+                let (no_progress, stalled) = window_verdict(&progress[first..]);
+                if no_progress && result.no_progress_s.is_none() {
+                    result.no_progress_s = Some(result.seconds);
+                }
+                result.stuck = match end.stuck {
+                    StuckTest::NoProgress => no_progress,
+                    StuckTest::Stalled => stalled,
+                };
+                if result.stuck {
+                    break;
+                }
             }
             let (next, at_goal) = guide.waypoint(walker, &camera, goal)?;
             waypoint = next;
@@ -246,7 +317,9 @@ pub fn episode(
         };
         let ending = walker.step(command)?;
         result.seconds = (step + 1) as f64 * POLICY_DT;
-        collisions.update(walker.robot_sim().sim());
+        for _ in 0..collisions.update(walker.robot_sim().sim()) {
+            result.collision_s.push(result.seconds);
+        }
         if let Some(r) = recording.as_mut()
             && step % CHASE_EVERY == 0
         {
@@ -258,6 +331,9 @@ pub fn episode(
         }
     }
     result.collisions = collisions.count;
+    if !result.reached_5m {
+        result.collisions_to_5m = result.collisions;
+    }
     if let Guide::Nomad(nomad) = guide {
         result.localized = std::mem::take(&mut nomad.navigator.trace);
     }
@@ -311,6 +387,20 @@ pub fn videos_in(dir: &Path, name: &str) -> Videos {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_robot_walking_away_makes_no_progress_but_only_a_pinned_one_is_stalled() {
+        let walk = |from: f64, step: f64, still: f64| -> Vec<(f64, [f64; 2])> {
+            (0..=80).map(|i| (from + still * f64::from(i), [step * f64::from(i), 0.0])).collect()
+        };
+        // Walking 8 m down a corridor away from the goal.
+        assert_eq!(window_verdict(&walk(20.0, 0.1, 0.1)), (true, false));
+        // Pressed against a wall, trembling by a few centimetres.
+        assert_eq!(window_verdict(&walk(20.0, 0.001, 0.0)), (true, true));
+        // Walking toward the goal.
+        assert_eq!(window_verdict(&walk(20.0, 0.1, -0.1)), (false, false));
+        assert_eq!(window_verdict(&[]), (false, false));
+    }
 
     #[test]
     fn progress_is_measured_along_the_route_round_a_wall() {

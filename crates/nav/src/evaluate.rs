@@ -15,7 +15,7 @@ use quadnav_planner::Nomad;
 use quadnav_world::sensors::Fisheye;
 
 use crate::NavError;
-use crate::episode::{EpisodeResult, Guide, NomadGuide, episode};
+use crate::episode::{EpisodeEnd, EpisodeResult, Guide, NomadGuide, StuckTest, episode};
 use crate::expert::route;
 use crate::topological::{
     CLEAR_MARGIN_M, Localization, LookAround, SampleChoice, TopologicalGraph, TopologicalNavigator, record_traversal,
@@ -29,6 +29,14 @@ pub const NODE_EVERY: usize = 4;
 pub const TIME_LIMIT_S: f64 = 300.0;
 /// Paper Table 4: success rate and collisions per episode.
 pub const PAPER: (f64, f64) = (0.554, 1.46);
+
+impl EpisodeEnd {
+    /// The evaluation's: the paper's time limit, with the episode going on from the paper's
+    /// success at 5 m to 1 m.
+    pub fn evaluation(stuck: StuckTest) -> Self {
+        Self { within_m: 1.0, max_seconds: TIME_LIMIT_S, stuck }
+    }
+}
 
 #[derive(Clone, Debug, Serialize)]
 pub struct EpisodeRecord {
@@ -46,11 +54,16 @@ pub struct NavEvaluation {
     pub episodes: usize,
     pub success_rate: f64,
     pub success_rate_1m: f64,
+    /// Collisions per episode, counted to the end of the episode.
     pub collision_rate: f64,
+    /// Collisions per episode before the robot first came within 5 m: the paper's episode
+    /// ends at success.
+    pub collision_rate_to_5m: f64,
     pub falls: usize,
     pub stuck: usize,
     pub mean_seconds: f64,
     pub wall_seconds: f64,
+    pub end: EpisodeEnd,
     pub records: Vec<EpisodeRecord>,
 }
 
@@ -71,11 +84,13 @@ pub struct NomadSettings {
     /// The odometry reports the base's displacement times this (1: exactly, as the simulator
     /// knows it): how much filtered localization leans on odometry.
     pub odometry_scale: f64,
+    /// The clearance a clear sample keeps beyond the body's half-width (m).
+    pub clear_margin_m: f64,
 }
 
 impl NomadSettings {
     pub fn new(localization: Localization, sample_choice: SampleChoice) -> Self {
-        Self { localization, sample_choice, odometry_scale: 1.0 }
+        Self { localization, sample_choice, odometry_scale: 1.0, clear_margin_m: CLEAR_MARGIN_M }
     }
 }
 
@@ -118,22 +133,24 @@ pub fn nomad_guide<'a>(
         samples: 8,
         sample_choice: settings.sample_choice,
         odometry_scale: settings.odometry_scale,
-        clearance_m: walker.half_width() + CLEAR_MARGIN_M,
+        clearance_m: walker.half_width() + settings.clear_margin_m,
         rng: ChaCha8Rng::seed_from_u64(seed),
         last_position: None,
         look_around: LookAround::new(graph),
     })))
 }
 
-/// `episodes` episodes in buildings `seed`, `seed + 1`, … (`buildings` of them), in parallel.
-/// `robot`: `random` (a body drawn per episode) or a robot name or file.
+/// The episodes numbered `episodes` (each drawn from its number and `seed`, so a range is a
+/// shard of a longer evaluation) in buildings `seed`, `seed + 1`, … (`buildings` of them), in
+/// parallel. `robot`: `random` (a body drawn per episode) or a robot name or file.
 pub fn evaluate(
     policy: &Path,
     robot: &str,
     planner: Planner,
-    episodes: usize,
+    episodes: std::ops::Range<usize>,
     buildings: usize,
     seed: u64,
+    end: EpisodeEnd,
 ) -> Result<NavEvaluation, NavError> {
     let started = std::time::Instant::now();
     let worlds: Vec<(Building, OccupancyGrid)> = (0..buildings.max(1))
@@ -143,7 +160,7 @@ pub fn evaluate(
             (building, grid)
         })
         .collect();
-    let records = (0..episodes)
+    let records = episodes
         .into_par_iter()
         .map(|e| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (e as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
@@ -155,13 +172,11 @@ pub fn evaluate(
             let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             let mut walker = Walker::new(policy, &name, building, start, yaw, e as u64)?;
             let result = match planner {
-                Planner::Expert => {
-                    episode(&mut walker, &mut Guide::Expert(grid), grid, goal.pos, 1.0, TIME_LIMIT_S, None)?
-                }
+                Planner::Expert => episode(&mut walker, &mut Guide::Expert(grid), grid, goal.pos, end, None)?,
                 Planner::Nomad(model, settings) => {
                     let graph = goal_graph(building, grid, walker.robot(), start, goal)?;
                     let mut guide = nomad_guide(model, &graph, settings, &walker, rng.random())?;
-                    episode(&mut walker, &mut guide, grid, goal.pos, 1.0, TIME_LIMIT_S, None)?
+                    episode(&mut walker, &mut guide, grid, goal.pos, end, None)?
                 }
             };
             Ok(EpisodeRecord { building_seed: building.seed, robot: name, goal: goal.name.clone(), start, result })
@@ -193,10 +208,12 @@ pub fn evaluate(
         success_rate: count(&|r| r.reached_5m) as f64 / n,
         success_rate_1m: count(&|r| r.reached_1m) as f64 / n,
         collision_rate: records.iter().map(|r| r.result.collisions as f64).sum::<f64>() / n,
+        collision_rate_to_5m: records.iter().map(|r| r.result.collisions_to_5m as f64).sum::<f64>() / n,
         falls: count(&|r| r.fell),
         stuck: count(&|r| r.stuck),
         mean_seconds: records.iter().map(|r| r.result.seconds).sum::<f64>() / n,
         wall_seconds: started.elapsed().as_secs_f64(),
+        end,
         records,
     })
 }
@@ -204,22 +221,33 @@ pub fn evaluate(
 /// The paper's row beside ours.
 pub fn markdown(results: &[NavEvaluation]) -> String {
     let mut md = String::from(
-        "| planner | robot | episodes | SR (5 m) | SR (1 m) | CR | falls | stuck | mean time (s) |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| planner | robot | stuck test | episodes | SR (5 m) | SR (1 m) | CR to 5 m | CR to the end | falls | stuck | mean time (s) |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in results {
+        let stuck_test = match r.end.stuck {
+            StuckTest::NoProgress => "no progress in 20 s",
+            StuckTest::Stalled => "stalled for 20 s",
+        };
+        // An episode that ends within more than 1 m of the goal says nothing of 1 m.
+        let sr_1m = if r.end.within_m <= 1.0 { format!("{:.1} %", 100.0 * r.success_rate_1m) } else { "–".into() };
         md += &format!(
-            "| {} | {} | {} | {:.1} % | {:.1} % | {:.2} | {} | {} | {:.0} |\n",
+            "| {} | {} | {stuck_test} | {} | {:.1} % | {sr_1m} | {:.2} | {:.2} | {} | {} | {:.0} |\n",
             r.planner,
             r.robot,
             r.episodes,
             100.0 * r.success_rate,
-            100.0 * r.success_rate_1m,
+            r.collision_rate_to_5m,
             r.collision_rate,
             r.falls,
             r.stuck,
             r.mean_seconds
         );
     }
-    md += &format!("| paper (NoMaD) | random | 100 | {:.1} % | – | {:.2} | – | – | – |\n", 100.0 * PAPER.0, PAPER.1);
+    md += &format!(
+        "| paper (NoMaD) | random | irrecoverably stuck | 100 | {:.1} % | – | {:.2} | – | – | – | – |\n",
+        100.0 * PAPER.0,
+        PAPER.1
+    );
     md
 }

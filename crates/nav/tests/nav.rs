@@ -189,6 +189,12 @@ fn collection_writes_nomad_layout_and_resumes() {
     std::fs::remove_dir_all(&out).ok();
 }
 
+/// An episode that ends within `within_m` of the goal or after `max_seconds`, stuck when it makes
+/// no progress.
+fn until(within_m: f64, max_seconds: f64) -> quadnav_nav::episode::EpisodeEnd {
+    quadnav_nav::episode::EpisodeEnd { within_m, max_seconds, stuck: Default::default() }
+}
+
 #[test]
 fn the_shipped_policy_follows_an_expert_route_through_the_building() {
     use quadnav_nav::episode::{Guide, episode};
@@ -199,7 +205,7 @@ fn the_shipped_policy_follows_an_expert_route_through_the_building() {
     let (start, goal) = (building.goals[0].pos, building.goals[1].pos);
     let initial = (start[0] - goal[0]).hypot(start[1] - goal[1]);
     let mut walker = Walker::new(&policy, "go2", &building, start, 0.0, 1).unwrap();
-    let result = episode(&mut walker, &mut Guide::Expert(&grid), &grid, goal, 0.5, 25.0, None).unwrap();
+    let result = episode(&mut walker, &mut Guide::Expert(&grid), &grid, goal, until(0.5, 25.0), None).unwrap();
     assert!(!result.fell, "the robot fell: {result:?}");
     // Measured: 33.5 → 12.8 m (0.8 m/s, turning from a start facing +x).
     let left = result.final_distance_m;
@@ -222,7 +228,7 @@ fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
         })
         .unwrap();
     let mut walker = Walker::new(&policy, "a1", &building, start, 0.0, 2).unwrap();
-    let result = episode(&mut walker, &mut Guide::Expert(&grid), &grid, nearest.pos, 0.5, 60.0, None).unwrap();
+    let result = episode(&mut walker, &mut Guide::Expert(&grid), &grid, nearest.pos, until(0.5, 60.0), None).unwrap();
     assert!(result.reached_1m && !result.fell && !result.stuck, "{result:?}");
     assert!(result.collisions <= 1, "{} collisions", result.collisions);
     assert!(result.path.len() > 10);
@@ -230,10 +236,17 @@ fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
 
 #[test]
 fn the_navigation_protocol_reports_the_papers_measures() {
+    let end = quadnav_nav::episode::EpisodeEnd::evaluation(Default::default());
     let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
     let result =
-        quadnav_nav::evaluate::evaluate(&policy, "go2", quadnav_nav::evaluate::Planner::Expert, 2, 1, 1000).unwrap();
+        quadnav_nav::evaluate::evaluate(&policy, "go2", quadnav_nav::evaluate::Planner::Expert, 0..2, 1, 1000, end)
+            .unwrap();
     assert_eq!(result.episodes, 2);
+    for r in &result.records {
+        let r = &r.result;
+        assert_eq!(r.collision_s.len(), r.collisions);
+        assert!(r.collisions_to_5m <= r.collisions && r.reached_5m == r.within_5m_s.is_some(), "{r:?}");
+    }
     assert!(result.records.iter().all(|r| r.result.seconds <= quadnav_nav::evaluate::TIME_LIMIT_S + 0.02));
     assert!(result.success_rate >= result.success_rate_1m && (0.0..=1.0).contains(&result.success_rate));
     let md = quadnav_nav::evaluate::markdown(&[result]);
@@ -265,7 +278,7 @@ fn a_nomad_guided_episode_closes_the_loop() {
     let mut guide =
         nomad_guide(&model, &graph, NomadSettings::new(Localization::ImageSimilarity, SampleChoice::Clear), &walker, 1)
             .unwrap();
-    let result = episode(&mut walker, &mut guide, &grid, goal.pos, 0.5, 4.0, None).unwrap();
+    let result = episode(&mut walker, &mut guide, &grid, goal.pos, until(0.5, 4.0), None).unwrap();
     assert_eq!(result.path.len(), 17, "a plan every 0.24 s for 4 s");
     let moved = (result.path[16][0] - start.pos[0]).hypot(result.path[16][1] - start.pos[1]);
     assert!(moved > 0.1 && !result.fell, "moved {moved:.2} m: {result:?}");
@@ -292,7 +305,7 @@ fn filtered_localization_keeps_up_with_a_walking_robot() {
     let mut guide =
         nomad_guide(&model, &graph, NomadSettings::new(Localization::Filtered, SampleChoice::Clear), &walker, 1)
             .unwrap();
-    let result = episode(&mut walker, &mut guide, &grid, goal.pos, 0.5, 25.0, None).unwrap();
+    let result = episode(&mut walker, &mut guide, &grid, goal.pos, until(0.5, 25.0), None).unwrap();
     let trace = &result.localized;
     assert!(trace.len() > 25, "{} plans after the look-around", trace.len());
     let error = trace.iter().map(|[at, nearest]| at.abs_diff(*nearest) as f64).sum::<f64>() / trace.len() as f64;

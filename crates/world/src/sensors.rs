@@ -165,7 +165,7 @@ pub fn scan_obstacles(scan: &[f32], pose: CameraPose) -> Vec<[f64; 2]> {
 /// Counts collisions: the robot's trunk or legs (any of its geoms but the feet) touching a wall
 /// or furniture (any world geom but the floor). A contact that lasts is one collision, and so is
 /// one that chatters (a leg bouncing on a wall touches and leaves it every few steps): contact
-/// with an obstacle is a new collision only after `SEPARATION_STEPS` steps without it.
+/// with an obstacle is a new collision only after `SEPARATION_STEPS` calls of `update` without it.
 pub struct CollisionCounter {
     robot_geoms: Vec<bool>,
     obstacle_geoms: Vec<bool>,
@@ -177,7 +177,8 @@ pub struct CollisionCounter {
     pub hits: Vec<usize>,
 }
 
-/// 0.25 s of physics steps.
+/// 0.25 s when `update` follows every physics step (200 Hz), 1 s in the navigation loop, which
+/// calls it after every 50 Hz control step.
 pub const SEPARATION_STEPS: u64 = 50;
 
 impl CollisionCounter {
@@ -195,7 +196,7 @@ impl CollisionCounter {
         }
     }
 
-    /// Call after every physics step; returns the collisions that began in it.
+    /// Call after every step; returns the collisions that began in it.
     pub fn update(&mut self, sim: &Sim) -> usize {
         self.step += 1;
         let mut began = 0;
