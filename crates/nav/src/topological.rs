@@ -183,8 +183,11 @@ impl SampleChoice {
 const MIN_ROUTE_AHEAD: f32 = 1.0;
 
 /// The clearance a clear sample keeps beyond the body's half-width (m): the scan's rays are
-/// 10° apart, so a corner between two of them a metre away can be 9 cm nearer than either hit.
-pub const CLEAR_MARGIN_M: f64 = 0.1;
+/// 10° apart, so a corner between two of them a metre away can be 9 cm nearer than either hit,
+/// and a walking body's legs swing and its trunk yaws beyond the half-width it stands with. At
+/// 0.1 m robots walked along corridor walls brushing them; 0.2 m cut the collisions of 40
+/// held-out episodes from 57 to 21 at the same success (docs/results/navigation.md).
+pub const CLEAR_MARGIN_M: f64 = 0.2;
 
 /// What the depth scan saw around the robot, in the waypoints' frame and unit (the robot's
 /// frame, in frames of the training data's spacing).
