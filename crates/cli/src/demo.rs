@@ -33,9 +33,9 @@ const STILL_MISSING: &str = "\
 - planner weights trained on our buildings that reach the issue's targets (issue 8: the shipped
   CPU-trained weights take a point robot to 45 % of held-out goals given its true position;
   docs/results/planner.md)
-- NoMaD in the loop at the issue's targets (issue 9: 78 % of 100 episodes within 5 m against the
-  paper's 55 % and the issue's 80 %, 1.31 collisions per episode against the paper's 1.46 and
-  the issue's 0.5; docs/results/navigation.md)
+- NoMaD in the loop at the issue's success target (issue 9: 78 % of 100 episodes within 5 m
+  against the paper's 55 % and the issue's 80 %, at 0.46 collisions per episode before 5 m
+  against the paper's 1.46 and the issue's 0.5; docs/results/navigation.md)
 ";
 
 pub fn run(out: &Path) -> Result<()> {
