@@ -98,20 +98,20 @@ pub fn run(command: NavCommand) -> Result<()> {
                 stop_within.is_finite() && stop_within > 0.0,
                 "--stop-within must be a positive distance in metres, not {stop_within}"
             );
+            anyhow::ensure!(
+                odometry_scale.is_finite() && odometry_scale > 0.0,
+                "--odometry-scale must be a positive number, not {odometry_scale}"
+            );
+            anyhow::ensure!(
+                clear_margin.is_finite() && clear_margin >= 0.0,
+                "--clear-margin must be a distance in metres, not {clear_margin}"
+            );
             let end = EpisodeEnd { within_m: stop_within, ..EpisodeEnd::evaluation(stuck.parse()?) };
             let model;
             let planner = match planner.as_str() {
                 "expert" => Planner::Expert,
                 "nomad" => {
                     model = quadnav_planner::Nomad::load(&weights)?;
-                    anyhow::ensure!(
-                        odometry_scale.is_finite() && odometry_scale > 0.0,
-                        "--odometry-scale must be a positive number, not {odometry_scale}"
-                    );
-                    anyhow::ensure!(
-                        clear_margin.is_finite() && clear_margin >= 0.0,
-                        "--clear-margin must be a distance in metres, not {clear_margin}"
-                    );
                     let settings = NomadSettings {
                         localization: localization.parse()?,
                         sample_choice: sample_choice.parse()?,

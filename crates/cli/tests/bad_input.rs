@@ -117,6 +117,13 @@ fn planner_weights_that_are_missing_or_not_weights() {
 }
 
 #[test]
+fn a_navigation_evaluation_with_an_unknown_stuck_test_or_a_negative_clearance() {
+    assert_one_line_error(&["nav", "eval", "--stuck", "sometimes", "--episodes", "1"], "unknown stuck test");
+    assert_one_line_error(&["nav", "eval", "--clear-margin=-0.1", "--episodes", "1"], "--clear-margin");
+    assert_one_line_error(&["nav", "eval", "--stop-within=0", "--episodes", "1"], "--stop-within");
+}
+
+#[test]
 fn a_world_for_an_unknown_robot_and_a_command_of_two_numbers() {
     assert_one_line_error(
         &["world", "render", "--robot", "/no/such/robot.urdf", "--out", "/tmp/x"],
