@@ -201,7 +201,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
     let end = EpisodeEnd { max_seconds: 180.0, ..EpisodeEnd::evaluation(StuckTest::NoProgress) };
     let result = episode(&mut walker, &mut guide, &grid, goal.pos, end, Some(&videos))?;
     let mut map = quadnav_world::map::Map::new(&building, &quadnav_world::OccupancyGrid::new(&building, 0.1));
-    map.draw_path(&result.path, 1);
+    result.draw(&mut map);
     map.image.save(dir.join("navigation_map.png"))?;
     println!(
         "{DEMO_ROBOT} walked from the reception toward the {} with {planner_name} in {:.0} s: {:.1} m left, {} collisions",
@@ -237,7 +237,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
     } else {
         md += &format!("(No planner weights at {PLANNER_WEIGHTS}, so the expert planner steered.)\n\n");
     }
-    md += "![route](navigation_map.png)\n\n![fisheye](navigation_fisheye.gif) ![chase](navigation_chase.gif)\n\n";
+    md += "The robot's path in green, its collisions in orange:\n\n![route](navigation_map.png)\n\n![fisheye](navigation_fisheye.gif) ![chase](navigation_chase.gif)\n\n";
     if let Some(model) = &model {
         let evaluation = evaluate(
             policy,

@@ -71,6 +71,10 @@ pub enum NavCommand {
         json: Option<String>,
         #[arg(long)]
         markdown: Option<PathBuf>,
+        /// Write each episode's map (the recorded route red, the robot's path green, its collisions orange) to this
+        /// folder as episode_NNN.png
+        #[arg(long)]
+        maps: Option<PathBuf>,
     },
 }
 
@@ -93,6 +97,7 @@ pub fn run(command: NavCommand) -> Result<()> {
             stop_within,
             json,
             markdown: md,
+            maps,
         } => {
             anyhow::ensure!(
                 stop_within.is_finite() && stop_within > 0.0,
@@ -106,6 +111,9 @@ pub fn run(command: NavCommand) -> Result<()> {
                 clear_margin.is_finite() && clear_margin >= 0.0,
                 "--clear-margin must be a distance in metres, not {clear_margin}"
             );
+            if let Some(dir) = &maps {
+                std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            }
             let end = EpisodeEnd { within_m: stop_within, ..EpisodeEnd::evaluation(stuck.parse()?) };
             let model;
             let planner = match planner.as_str() {
@@ -143,6 +151,12 @@ pub fn run(command: NavCommand) -> Result<()> {
             if let Some(path) = md {
                 std::fs::write(&path, markdown(std::slice::from_ref(&result)))
                     .with_context(|| format!("cannot write {}", path.display()))?;
+            }
+            if let Some(dir) = maps {
+                for record in &result.records {
+                    let path = dir.join(format!("episode_{:03}.png", record.episode));
+                    record.map().save(&path).with_context(|| format!("cannot write {}", path.display()))?;
+                }
             }
             Ok(())
         }

@@ -83,7 +83,7 @@ impl Guide<'_> {
                         guide.navigator.report_motion([scale * (p[0] - q[0]), scale * (p[1] - q[1])]);
                     }
                     // The look-around left the robot facing the graph's first view.
-                    None => guide.navigator.face_start(yaw),
+                    None => guide.navigator.face_start(guide.look_around.chosen_heading().unwrap_or(yaw)),
                 }
                 let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
                 let (spacing, clearance_m) = (guide.spacing, guide.clearance_m);
@@ -190,6 +190,19 @@ pub struct EpisodeResult {
     /// NoMaD's localization at each plan, as the node localized at and the node taken nearest
     /// the true position (empty for the expert).
     pub localized: Vec<[usize; 2]>,
+}
+
+impl EpisodeResult {
+    /// The robot's path (green) and where it collided (orange markers) over `map`.
+    pub fn draw(&self, map: &mut quadnav_world::map::Map) {
+        map.draw_path(&self.path, 1);
+        let plan_s = PLAN_EVERY as f64 * POLICY_DT;
+        for t in &self.collision_s {
+            if let Some(&at) = self.path.get((t / plan_s) as usize).or(self.path.last()) {
+                map.draw_marker(at, 3);
+            }
+        }
+    }
 }
 
 /// Where to write the episode's videos: the robot's fisheye view (4 Hz) and a chase camera.

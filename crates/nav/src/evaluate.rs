@@ -40,11 +40,28 @@ impl EpisodeEnd {
 
 #[derive(Clone, Debug, Serialize)]
 pub struct EpisodeRecord {
+    /// The episode's number (what `--first-episode` counts).
+    pub episode: usize,
     pub building_seed: u64,
     pub robot: String,
     pub goal: String,
     pub start: [f64; 2],
+    /// Where the graph's nodes were recorded (m; empty for the expert): the route NoMaD was
+    /// shown, to set beside the path it walked.
+    pub route: Vec<[f64; 2]>,
     pub result: EpisodeResult,
+}
+
+impl EpisodeRecord {
+    /// The building's map with the recorded route (red), the robot's path (green) and its
+    /// collisions (orange), as `planner eval --maps` draws the point robot's.
+    pub fn map(&self) -> image::RgbImage {
+        let building = Building::generate(self.building_seed, BuildingConfig::default());
+        let mut map = quadnav_world::map::Map::new(&building, &OccupancyGrid::new(&building, 0.1));
+        map.draw_path(&self.route, 0);
+        self.result.draw(&mut map);
+        map.image
+    }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -171,15 +188,19 @@ pub fn evaluate(
             let start = grid.centre(starts[rng.random_range(0..starts.len())]);
             let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             let mut walker = Walker::new(policy, &name, building, start, yaw, e as u64)?;
-            let result = match planner {
-                Planner::Expert => episode(&mut walker, &mut Guide::Expert(grid), grid, goal.pos, end, None)?,
+            let (route, result) = match planner {
+                Planner::Expert => {
+                    (Vec::new(), episode(&mut walker, &mut Guide::Expert(grid), grid, goal.pos, end, None)?)
+                }
                 Planner::Nomad(model, settings) => {
                     let graph = goal_graph(building, grid, walker.robot(), start, goal)?;
                     let mut guide = nomad_guide(model, &graph, settings, &walker, rng.random())?;
-                    episode(&mut walker, &mut guide, grid, goal.pos, end, None)?
+                    let result = episode(&mut walker, &mut guide, grid, goal.pos, end, None)?;
+                    (graph.positions, result)
                 }
             };
-            Ok(EpisodeRecord { building_seed: building.seed, robot: name, goal: goal.name.clone(), start, result })
+            let goal = goal.name.clone();
+            Ok(EpisodeRecord { episode: e, building_seed: building.seed, robot: name, goal, start, route, result })
         })
         .collect::<Result<Vec<_>, NavError>>()?;
     let n = records.len().max(1) as f64;

@@ -161,13 +161,8 @@ impl SampleChoice {
             Self::Clear => &plan.waypoints[clear_ones(around())[0]],
             Self::AlongRoute => {
                 let candidates = clear_ones(around());
-                let bearing = |a: [f32; 2]| a[1].atan2(a[0]);
                 let chosen = if route[0].hypot(route[1]) > MIN_ROUTE_AHEAD {
-                    let miss = |&s: &usize| {
-                        let last = plan.waypoints[s].last().copied().unwrap_or([1.0, 0.0]);
-                        let turn = bearing(last) - bearing(route);
-                        turn.sin().atan2(turn.cos()).abs()
-                    };
+                    let miss = |&s: &usize| miss(&plan.waypoints[s], route);
                     candidates.iter().copied().min_by(|a, b| miss(a).total_cmp(&miss(b))).unwrap_or(0)
                 } else {
                     candidates[0]
@@ -181,6 +176,13 @@ impl SampleChoice {
 /// A way ahead shorter than this (waypoint units, frames of travel) gives no bearing to follow:
 /// the robot stands at its sub-goal.
 const MIN_ROUTE_AHEAD: f32 = 1.0;
+
+/// How far the bearing of `sample`'s last waypoint turns from the way ahead's (rad).
+fn miss(sample: &[[f32; 2]], route: [f32; 2]) -> f32 {
+    let bearing = |a: [f32; 2]| a[1].atan2(a[0]);
+    let turn = bearing(sample.last().copied().unwrap_or([1.0, 0.0])) - bearing(route);
+    turn.sin().atan2(turn.cos()).abs()
+}
 
 /// The clearance a clear sample keeps beyond the body's half-width (m): the scan's rays are
 /// 10° apart, so a corner between two of them a metre away can be 9 cm nearer than either hit,
@@ -339,12 +341,13 @@ fn difference(a: &[f32], b: &[f32]) -> f32 {
 /// NoMaD's graph starts where the robot does, but the robot may face any way, and a sub-goal
 /// behind it is one its waypoints cannot find. Before navigating, the robot turns on the spot
 /// once and then faces the heading whose view differed least from the graph's first node
-/// (grey thumbnails, as `Localization::ImageSimilarity`).
+/// (grey thumbnails, as `Localization::ImageSimilarity`), interpolated between the headings it
+/// saw: that heading, not the one the robot stops at, fixes the odometry's frame
+/// (`TopologicalNavigator::face_start`).
 pub struct LookAround {
     first_node: Vec<f32>,
-    /// The least difference seen and the heading it was seen at.
-    best: (f32, f64),
-    turned: f64,
+    /// Each heading seen (rad, unwrapped along the turn) and how its view differed.
+    seen: Vec<(f64, f32)>,
     last_yaw: Option<f64>,
     facing: Option<f64>,
     done: bool,
@@ -355,18 +358,40 @@ const FACING_TOLERANCE: f64 = 0.2;
 
 impl LookAround {
     pub fn new(graph: &TopologicalGraph) -> Self {
-        Self {
-            first_node: thumbnail(&graph.images[0]),
-            best: (f32::INFINITY, 0.0),
-            turned: 0.0,
-            last_yaw: None,
-            facing: None,
-            done: false,
-        }
+        Self { first_node: thumbnail(&graph.images[0]), seen: Vec::new(), last_yaw: None, facing: None, done: false }
     }
 
     pub fn is_done(&self) -> bool {
         self.done
+    }
+
+    /// The heading chosen to navigate from, once the turn is over.
+    pub fn chosen_heading(&self) -> Option<f64> {
+        self.facing
+    }
+
+    /// The heading of the least misfit, refined by a parabola through it and the headings
+    /// seen on either side: a plan every 0.24 s of a turn at up to 1 rad/s sees headings a
+    /// quarter radian apart, and a robot that starts navigating that far off the first node's
+    /// heading walks its whole route at that angle to the odometry's idea of it.
+    fn best_heading(&self) -> f64 {
+        let best = (0..self.seen.len()).min_by(|&a, &b| self.seen[a].1.total_cmp(&self.seen[b].1)).unwrap_or(0);
+        let (h, m) = self.seen[best];
+        match (best.checked_sub(1).and_then(|i| self.seen.get(i)), self.seen.get(best + 1)) {
+            (Some(&(h0, m0)), Some(&(h2, m2))) => {
+                let (m0, m, m2) = (f64::from(m0), f64::from(m), f64::from(m2));
+                // Heading steps differ along the turn: fit the parabola through the three points.
+                let (d0, d2) = (h0 - h, h2 - h);
+                let denominator = d0 * d2 * (d0 - d2);
+                if denominator.abs() < 1e-9 {
+                    return h;
+                }
+                let a = (d2 * (m0 - m) - d0 * (m2 - m)) / denominator;
+                let b = (d0 * d0 * (m2 - m) - d2 * d2 * (m0 - m)) / denominator;
+                if a > 0.0 { h + (-b / (2.0 * a)).clamp(d0.min(d2), d0.max(d2)) } else { h }
+            }
+            _ => h,
+        }
     }
 
     /// The heading the robot, now facing `yaw` and seeing `frame`, should turn toward (on the
@@ -380,14 +405,11 @@ impl LookAround {
             self.done = wrap(target - yaw).abs() < FACING_TOLERANCE;
             return (!self.done).then_some(target);
         }
-        let misfit = difference(&thumbnail(frame), &self.first_node);
-        if misfit < self.best.0 {
-            self.best = (misfit, yaw);
-        }
-        self.turned += self.last_yaw.map_or(0.0, |last| wrap(yaw - last).abs());
+        let unwrapped = self.last_yaw.map_or(yaw, |last| self.seen.last().map_or(yaw, |s| s.0) + wrap(yaw - last));
         self.last_yaw = Some(yaw);
-        if self.turned >= std::f64::consts::TAU {
-            self.facing = Some(self.best.1);
+        self.seen.push((unwrapped, difference(&thumbnail(frame), &self.first_node)));
+        if (unwrapped - self.seen[0].0).abs() >= std::f64::consts::TAU {
+            self.facing = Some(wrap(self.best_heading()));
             return self.heading(frame, yaw);
         }
         Some(yaw + std::f64::consts::FRAC_PI_2)
@@ -738,14 +760,17 @@ mod tests {
         };
         let graph = TopologicalGraph::from_traversal(&[view(2.0), view(0.0)], &[[0.0, 0.0], [1.0, 0.0]], 1);
         let mut look = LookAround::new(&graph);
-        let mut yaw = 0.5;
+        // Headings 0.3 rad apart, none of them the first node's: 1.92 and 2.22 are the nearest.
+        let mut yaw = 0.42;
         let mut turns = 0;
         // Turning left on the spot, 0.3 rad per plan, until it has turned once.
         while let Some(target) = look.heading(&view(yaw), yaw) {
             if (target - (yaw + std::f64::consts::FRAC_PI_2)).abs() > 1e-9 {
-                // Facing the best heading seen: within one step of 2 rad.
-                assert!((target - 2.0).abs() <= 0.3 && turns >= 21, "{target} after {turns} plans");
-                yaw = target;
+                // Facing the heading between the two nearest that fits the first node best.
+                assert!((target - 2.0).abs() <= 0.05 && turns >= 21, "{target} after {turns} plans");
+                assert_eq!(look.chosen_heading(), Some(target));
+                // It stops within the tolerance, not on the heading.
+                yaw = target + 0.15;
                 continue;
             }
             yaw += 0.3;

@@ -248,6 +248,16 @@ fn the_navigation_protocol_reports_the_papers_measures() {
         assert!(r.collisions_to_5m <= r.collisions && r.reached_5m == r.within_5m_s.is_some(), "{r:?}");
     }
     assert!(result.records.iter().all(|r| r.result.seconds <= quadnav_nav::evaluate::TIME_LIMIT_S + 0.02));
+    assert_eq!(result.records.iter().map(|r| r.episode).collect::<Vec<_>>(), vec![0, 1]);
+    // `--maps`: the building with the path drawn in green; the expert was shown no route.
+    let record = &result.records[0];
+    assert!(record.route.is_empty());
+    let green = |image: &image::RgbImage| image.pixels().filter(|p| p.0 == [60, 180, 75]).count();
+    let building = Building::generate(record.building_seed, BuildingConfig::default());
+    let plain = quadnav_world::map::Map::new(&building, &OccupancyGrid::new(&building, 0.1));
+    let walked = record.result.path.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum::<f64>();
+    let drawn = green(&record.map()) as f64 - green(&plain.image) as f64;
+    assert!(drawn > walked * quadnav_world::map::SCALE, "{drawn} green pixels along {walked:.1} m");
     assert!(result.success_rate >= result.success_rate_1m && (0.0..=1.0).contains(&result.success_rate));
     let md = quadnav_nav::evaluate::markdown(&[result]);
     assert!(md.contains("55.4 %") && md.contains("1.46"), "the paper's row: {md}");

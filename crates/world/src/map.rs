@@ -88,4 +88,11 @@ impl Map {
             disc(&mut self.image, p, 4, colour);
         }
     }
+
+    /// A point (m) as a black-ringed disc: where something happened along a trajectory.
+    pub fn draw_marker(&mut self, point: [f64; 2], colour_index: usize) {
+        let p = to_pixel(&self.image, point[0], point[1]);
+        disc(&mut self.image, p, 5, [0, 0, 0]);
+        disc(&mut self.image, p, 3, PALETTE[colour_index % PALETTE.len()]);
+    }
 }
