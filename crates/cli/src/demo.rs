@@ -31,11 +31,8 @@ const NOMAD_REFERENCE: &str = "crates/planner/tests/fixtures/nomad_io.safetensor
 const STILL_MISSING: &str = "\
 - the full locomotion evaluation of paper Table 3 meeting its targets on stairs and boxes (issue 5)
 - planner weights trained on our buildings that reach the issue's targets (issue 8: the shipped
-  CPU-trained weights take a point robot to 45 % of held-out goals given its true position;
-  docs/results/planner.md)
-- NoMaD in the loop at the issue's success target (issue 9: 78 % of 100 episodes within 5 m
-  against the paper's 55 % and the issue's 80 %, at 0.46 collisions per episode before 5 m
-  against the paper's 1.46 and the issue's 0.5; docs/results/navigation.md)
+  CPU-trained weights take a point robot to 17 of 20 held-out goals with the look-around and
+  the sample along the route, against the issue's 90 %; docs/results/planner.md)
 ";
 
 pub fn run(out: &Path) -> Result<()> {
@@ -161,7 +158,7 @@ const DEMO_ROBOT: &str = "seed:3";
 /// (docs/results/navigation.md).
 const DEMO_LOCALIZATION: quadnav_nav::topological::Localization = quadnav_nav::topological::Localization::Filtered;
 /// Which of NoMaD's samples the demo's robot follows: of those clear of what the depth scan
-/// sees, the one heading the way the recorded traversal goes on (78 % of held-out goals against
+/// sees, the one heading the way the recorded traversal goes on (86 % of held-out goals against
 /// the first clear sample's 57 %; docs/results/navigation.md).
 const DEMO_SAMPLE_CHOICE: quadnav_nav::topological::SampleChoice = quadnav_nav::topological::SampleChoice::AlongRoute;
 /// Episodes of the demo's short navigation evaluation (held-out buildings 1000, 1001, …).

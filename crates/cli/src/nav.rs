@@ -31,7 +31,7 @@ pub enum NavCommand {
         /// one passing nearest the goal position the weights' probe predicts), `clear` (the
         /// first keeping the body clear of what the depth scan sees: half the collisions at the
         /// same success) or `along-route` (of the clear ones, the one heading the way the
-        /// recorded traversal goes on; not NoMaD's: 78 % of held-out goals against `clear`'s 57 %;
+        /// recorded traversal goes on; not NoMaD's: 86 % of held-out goals against `clear`'s 57 %;
         /// docs/results/navigation.md)
         #[arg(long, default_value = "along-route")]
         sample_choice: String,

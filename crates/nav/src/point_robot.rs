@@ -14,8 +14,12 @@ use serde::Serialize;
 use crate::NavError;
 use crate::expert::{line_is_free, random_route};
 use crate::topological::{
-    CLEAR_MARGIN_M, Localization, SampleChoice, Surroundings, TopologicalGraph, TopologicalNavigator, record_traversal,
+    CLEAR_MARGIN_M, Localization, LookAround, SampleChoice, Surroundings, TopologicalGraph, TopologicalNavigator,
+    record_traversal,
 };
+
+/// The look-around's turn between two views: a legged robot's plans 0.24 s apart at 1 rad/s.
+const LOOK_STEP_RAD: f64 = 0.24;
 
 #[derive(Clone, Debug, Serialize)]
 pub struct PointRobotConfig {
@@ -119,8 +123,13 @@ pub fn episode(
     let mut position = if line_is_free(&grid, first, shifted) { shifted } else { first };
     let mut yaw = traversal.yaws[0] + rng.random_range(-config.start_yaw_offset..=config.start_yaw_offset);
     let mut navigator = TopologicalNavigator::new(model, &graph, config.localization);
-    // It starts at the first node, facing about the traversal's way.
-    navigator.face_start(yaw);
+    // It starts at the first node, facing about the traversal's way, and looks around as the
+    // legged robot does: the heading it chooses fixes the odometry's frame.
+    let mut look = LookAround::new(&graph);
+    while let Some(target) = look.heading(&scene.view(&mut camera, position, yaw)?, yaw) {
+        yaw = if look.chosen_heading().is_some() { target } else { yaw + LOOK_STEP_RAD };
+    }
+    navigator.face_start(look.chosen_heading().unwrap_or(yaw));
     let budget = (config.time_factor * traversal.positions.len() as f64).ceil() as usize;
     let (mut frames_used, mut collisions, mut localized_at_goal) = (0, 0, false);
     let mut path = vec![position];
