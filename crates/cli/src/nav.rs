@@ -71,8 +71,8 @@ pub enum NavCommand {
         json: Option<String>,
         #[arg(long)]
         markdown: Option<PathBuf>,
-        /// Write each episode's map (the recorded route red, the robot's path green, its collisions orange) to this
-        /// folder as episode_NNN.png
+        /// Write each episode's map to this folder as episode_NNN.png: the recorded route red,
+        /// the robot's path green, its collisions orange
         #[arg(long)]
         maps: Option<PathBuf>,
     },
