@@ -161,8 +161,13 @@ impl SampleChoice {
             Self::Clear => &plan.waypoints[clear_ones(around())[0]],
             Self::AlongRoute => {
                 let candidates = clear_ones(around());
+                let bearing = |a: [f32; 2]| a[1].atan2(a[0]);
                 let chosen = if route[0].hypot(route[1]) > MIN_ROUTE_AHEAD {
-                    let miss = |&s: &usize| miss(&plan.waypoints[s], route);
+                    let miss = |&s: &usize| {
+                        let last = plan.waypoints[s].last().copied().unwrap_or([1.0, 0.0]);
+                        let turn = bearing(last) - bearing(route);
+                        turn.sin().atan2(turn.cos()).abs()
+                    };
                     candidates.iter().copied().min_by(|a, b| miss(a).total_cmp(&miss(b))).unwrap_or(0)
                 } else {
                     candidates[0]
@@ -176,13 +181,6 @@ impl SampleChoice {
 /// A way ahead shorter than this (waypoint units, frames of travel) gives no bearing to follow:
 /// the robot stands at its sub-goal.
 const MIN_ROUTE_AHEAD: f32 = 1.0;
-
-/// How far the bearing of `sample`'s last waypoint turns from the way ahead's (rad).
-fn miss(sample: &[[f32; 2]], route: [f32; 2]) -> f32 {
-    let bearing = |a: [f32; 2]| a[1].atan2(a[0]);
-    let turn = bearing(sample.last().copied().unwrap_or([1.0, 0.0])) - bearing(route);
-    turn.sin().atan2(turn.cos()).abs()
-}
 
 /// The clearance a clear sample keeps beyond the body's half-width (m): the scan's rays are
 /// 10° apart, so a corner between two of them a metre away can be 9 cm nearer than either hit,
