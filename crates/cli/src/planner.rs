@@ -165,11 +165,12 @@ pub enum PlannerCommand {
         /// `similarity` (image similarity) or `position` (the true position: an upper bound)
         #[arg(long, default_value = "filtered")]
         localization: String,
-        /// Which sample the point robot follows: `first` (NoMaD's), `toward-goal` (the one
-        /// passing nearest the goal position the weights' probe predicts), `clear` (the first
-        /// keeping its body clear of what the depth scan sees) or `along-route` (of the clear
-        /// ones, the one heading the way the recorded traversal goes on)
-        #[arg(long, default_value = "first")]
+        /// Which sample the point robot follows: `along-route` (of those keeping its body clear
+        /// of what the depth scan sees, the one heading the way the recorded traversal goes on:
+        /// the legged robot's default, so that the point robot bounds the full stack), `first`
+        /// (NoMaD's: the planner alone, for comparing weights), `toward-goal` (the one passing
+        /// nearest the goal position the weights' probe predicts) or `clear` (the first clear one)
+        #[arg(long, default_value = "along-route")]
         sample_choice: String,
         /// Waypoint samples the point robot's planner draws at each plan [default: 8]
         #[arg(long)]

@@ -59,7 +59,7 @@ impl Default for PointRobotConfig {
             clearance: 0.4,
             body_radius: 0.15,
             localization: Localization::Filtered,
-            sample_choice: SampleChoice::default(),
+            sample_choice: SampleChoice::AlongRoute,
         }
     }
 }
@@ -165,7 +165,7 @@ pub fn episode(
                 position = target;
             } else {
                 collisions += 1;
-                position = slide(&grid, position, target);
+                position = slide(&free_space, &grid, config.body_radius, position, target);
             }
             let last = path[path.len() - 1];
             navigator.report_motion([position[0] - last[0], position[1] - last[1]]);
@@ -194,18 +194,60 @@ pub fn episode(
 }
 
 /// Where a step from `from` toward the blocked `to` ends when the body slides along what it hit,
-/// as a legged robot pushing into a wall does: the longer of the step's free axis-aligned parts
-/// (the buildings' walls and furniture are axis-aligned), or `from` when both are blocked.
-fn slide(grid: &OccupancyGrid, from: [f64; 2], to: [f64; 2]) -> [f64; 2] {
+/// as a legged robot pushing into a wall does: the step less its part into the obstacle nearest
+/// the body (`walls`, not inflated), so that a body pushing past a door jamb's end slides round it
+/// into the doorway rather than along the wall away from it; where that is blocked too (between
+/// two obstacles), the longer of the step's free axis-aligned parts (the buildings' walls and
+/// furniture are axis-aligned); `from` when all are blocked. `grid` is `walls` inflated by the
+/// body's half-width `body_radius`.
+fn slide(walls: &OccupancyGrid, grid: &OccupancyGrid, body_radius: f64, from: [f64; 2], to: [f64; 2]) -> [f64; 2] {
+    let free = |p: [f64; 2]| line_is_free(grid, from, p);
+    let step = [to[0] - from[0], to[1] - from[1]];
+    let reach = body_radius + step[0].hypot(step[1]) + walls.resolution;
+    if let Some(normal) = away_from_nearest(walls, from, reach) {
+        let into = (step[0] * normal[0] + step[1] * normal[1]).min(0.0);
+        let along = [from[0] + step[0] - into * normal[0], from[1] + step[1] - into * normal[1]];
+        if into < 0.0 && free(along) {
+            return along;
+        }
+    }
     let along_x = [to[0], from[1]];
     let along_y = [from[0], to[1]];
-    let free = |p: [f64; 2]| line_is_free(grid, from, p);
     match (free(along_x), free(along_y)) {
-        (true, true) if (to[0] - from[0]).abs() >= (to[1] - from[1]).abs() => along_x,
+        (true, true) if step[0].abs() >= step[1].abs() => along_x,
         (true, true) | (false, true) => along_y,
         (true, false) => along_x,
         (false, false) => from,
     }
+}
+
+/// The unit vector from the occupied cell nearest `point` (within `reach` m; nearest by the
+/// cell's square, so a wall's face gives its normal and a corner the direction from the corner)
+/// to `point`; none when nothing is that near or `point` lies inside an obstacle.
+fn away_from_nearest(walls: &OccupancyGrid, point: [f64; 2], reach: f64) -> Option<[f64; 2]> {
+    let res = walls.resolution;
+    let cells = |centre: f64, n: usize| {
+        let lo = ((centre - reach) / res).floor().max(0.0) as usize;
+        let hi = (((centre + reach) / res).ceil().max(0.0) as usize).min(n);
+        lo..hi
+    };
+    let mut nearest: Option<(f64, [f64; 2])> = None;
+    for r in cells(point[1], walls.rows) {
+        for c in cells(point[0], walls.cols) {
+            if !walls.occupied[r * walls.cols + c] {
+                continue;
+            }
+            let (x0, y0) = (c as f64 * res, r as f64 * res);
+            let on_square = [point[0].clamp(x0, x0 + res), point[1].clamp(y0, y0 + res)];
+            let away = [point[0] - on_square[0], point[1] - on_square[1]];
+            let distance = away[0].hypot(away[1]);
+            if distance <= reach && nearest.is_none_or(|(d, _)| distance < d) {
+                nearest = Some((distance, away));
+            }
+        }
+    }
+    let (distance, away) = nearest?;
+    (distance > 1e-9).then(|| [away[0] / distance, away[1] / distance])
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -216,6 +258,11 @@ pub struct PointSummary {
     pub mean_collisions: f64,
     pub mean_localization_error_nodes: f64,
     pub runs: Vec<PointEpisode>,
+}
+
+/// The random draws of a building's `index`th evaluation episode (route, start, body, samples).
+pub fn episode_rng(building_seed: u64, index: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(building_seed.wrapping_mul(1_000_003) ^ index)
 }
 
 /// `episodes_per_building` episodes in each of buildings `seed`, `seed + 1`, …
@@ -238,8 +285,7 @@ pub fn evaluate(
     for b in 0..buildings as u64 {
         let building = Building::generate(seed + b, BuildingConfig::default());
         for e in 0..episodes_per_building as u64 {
-            let mut rng = ChaCha8Rng::seed_from_u64((seed + b).wrapping_mul(1_000_003) ^ e);
-            runs.push(episode(model, &building, config, &mut rng)?);
+            runs.push(episode(model, &building, config, &mut episode_rng(seed + b, e))?);
             let successes = runs.iter().filter(|r| r.success).count();
             bar.set_message(format!("{successes}/{} reached", runs.len()));
             bar.inc(1);
@@ -263,11 +309,27 @@ mod tests {
 
     #[test]
     fn a_step_into_a_wall_slides_along_it() {
-        // 2 m × 2 m at 0.1 m, a wall along x = 1.0–1.1 m.
-        let grid = crate::walled_grid(20, 10, 0..20);
-        let slid = slide(&grid, [0.9, 0.5], [1.05, 0.6]);
+        // 2 m × 2 m at 0.1 m, a wall along x = 1.0–1.1 m; a body of no width.
+        let walls = crate::walled_grid(20, 10, 0..20);
+        let slid = slide(&walls, &walls, 0.0, [0.9, 0.5], [1.05, 0.6]);
         assert!((slid[0] - 0.9).abs() < 1e-12 && (slid[1] - 0.6).abs() < 1e-12, "{slid:?}");
         // Straight into it: nothing to slide along.
-        assert_eq!(slide(&grid, [0.9, 0.5], [1.05, 0.5]), [0.9, 0.5]);
+        assert_eq!(slide(&walls, &walls, 0.0, [0.9, 0.5], [1.05, 0.5]), [0.9, 0.5]);
+    }
+
+    #[test]
+    fn a_body_pushing_past_a_door_jamb_slides_round_it_into_the_doorway() {
+        // The wall along x = 1.0–1.1 m ends at y = 1.0 m: the doorway is above it. A body
+        // 0.15 m wide, just past the jamb's end and not quite clear of it, steps through the
+        // doorway (+x) and toward the wall (-y), as a plan to a sub-goal beyond the wall asks.
+        let walls = crate::walled_grid(20, 10, 0..10);
+        let grid = walls.inflated(0.15);
+        let (from, to) = ([0.93, 1.11], [1.04, 1.06]);
+        assert!(!line_is_free(&grid, from, to), "the step must be blocked for the test to mean anything");
+        let slid = slide(&walls, &grid, 0.15, from, to);
+        // Round the corner, through the doorway and away from the jamb: the axis-aligned parts
+        // of the step are both blocked, so sliding along the wall's faces would stay put.
+        assert!(slid[0] > from[0] + 0.03 && slid[1] > from[1], "{slid:?}");
+        assert!(line_is_free(&grid, from, slid));
     }
 }

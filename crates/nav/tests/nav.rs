@@ -323,3 +323,22 @@ fn filtered_localization_keeps_up_with_a_walking_robot() {
     assert!(error <= 1.5, "{error:.2} nodes off on average: {trace:?}");
     assert!(nearest >= 6 && localized >= 5, "walked to node {nearest}, localized at {localized}: {trace:?}");
 }
+
+/// The point robot with the shipped weights reaches a held-out goal (building 1004's second
+/// evaluation episode, a 7.4 m route from the corridor through a door): the episode that pushed
+/// into the door's jamb for its whole budget (171 refused moves) while a blocked step slid only
+/// along the walls' faces, and now slides round the jamb (docs/results/planner.md).
+#[test]
+fn the_point_robot_reaches_a_held_out_goal_through_a_door() {
+    use quadnav_nav::point_robot::{PointRobotConfig, episode, episode_rng};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let model = quadnav_planner::Nomad::load(&root.join("assets/planner/nomad-sim.safetensors")).unwrap();
+    let building = Building::generate(1004, BuildingConfig::default());
+    let run = episode(&model, &building, &PointRobotConfig::default(), &mut episode_rng(1004, 1)).unwrap();
+    assert!(
+        run.success && run.collisions < 20,
+        "{:.2} m short, {} refused moves",
+        run.final_distance_m,
+        run.collisions
+    );
+}
