@@ -30,9 +30,6 @@ const NOMAD_REFERENCE: &str = "crates/planner/tests/fixtures/nomad_io.safetensor
 
 const STILL_MISSING: &str = "\
 - the full locomotion evaluation of paper Table 3 meeting its targets on stairs and boxes (issue 5)
-- planner weights trained on our buildings that reach the issue's targets (issue 8: the shipped
-  CPU-trained weights take a point robot to 17 of 20 held-out goals with the look-around and
-  the sample along the route, against the issue's 90 %; docs/results/planner.md)
 ";
 
 pub fn run(out: &Path) -> Result<()> {
