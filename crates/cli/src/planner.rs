@@ -160,7 +160,8 @@ pub enum PlannerCommand {
         #[arg(long, default_value = "runs/planner-eval-data")]
         cache: PathBuf,
         /// How the point robot localizes on its graph: `filtered` (the distance head in a Bayes
-        /// filter with odometry: 6 of 20 goals against NoMaD's argmin's 0–1 of 10,
+        /// filter with odometry: 18 of 20 held-out goals at the defaults; with NoMaD's first
+        /// sample and no look-around 6 of 20, NoMaD's argmin 0–1 of 10;
         /// docs/results/planner.md), `distance` (NoMaD's argmin of its distance head),
         /// `similarity` (image similarity) or `position` (the true position: an upper bound)
         #[arg(long, default_value = "filtered")]
