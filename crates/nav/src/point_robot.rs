@@ -204,11 +204,17 @@ fn slide(walls: &OccupancyGrid, grid: &OccupancyGrid, body_radius: f64, from: [f
     let free = |p: [f64; 2]| line_is_free(grid, from, p);
     let step = [to[0] - from[0], to[1] - from[1]];
     let reach = body_radius + step[0].hypot(step[1]) + walls.resolution;
-    if let Some(normal) = away_from_nearest(walls, from, reach) {
-        let into = (step[0] * normal[0] + step[1] * normal[1]).min(0.0);
-        let along = [from[0] + step[0] - into * normal[0], from[1] + step[1] - into * normal[1]];
-        if into < 0.0 && free(along) {
-            return along;
+    if let Some(contact) = walls.nearest_occupied_point(from, reach) {
+        let away = [from[0] - contact[0], from[1] - contact[1]];
+        let distance = away[0].hypot(away[1]);
+        if distance > 1e-9 {
+            let normal = [away[0] / distance, away[1] / distance];
+            // The step's component along the contact's normal: negative where it pushes in.
+            let into = step[0] * normal[0] + step[1] * normal[1];
+            let along = [to[0] - into * normal[0], to[1] - into * normal[1]];
+            if into < 0.0 && free(along) {
+                return along;
+            }
         }
     }
     let along_x = [to[0], from[1]];
@@ -219,35 +225,6 @@ fn slide(walls: &OccupancyGrid, grid: &OccupancyGrid, body_radius: f64, from: [f
         (true, false) => along_x,
         (false, false) => from,
     }
-}
-
-/// The unit vector from the occupied cell nearest `point` (within `reach` m; nearest by the
-/// cell's square, so a wall's face gives its normal and a corner the direction from the corner)
-/// to `point`; none when nothing is that near or `point` lies inside an obstacle.
-fn away_from_nearest(walls: &OccupancyGrid, point: [f64; 2], reach: f64) -> Option<[f64; 2]> {
-    let res = walls.resolution;
-    let cells = |centre: f64, n: usize| {
-        let lo = ((centre - reach) / res).floor().max(0.0) as usize;
-        let hi = (((centre + reach) / res).ceil().max(0.0) as usize).min(n);
-        lo..hi
-    };
-    let mut nearest: Option<(f64, [f64; 2])> = None;
-    for r in cells(point[1], walls.rows) {
-        for c in cells(point[0], walls.cols) {
-            if !walls.occupied[r * walls.cols + c] {
-                continue;
-            }
-            let (x0, y0) = (c as f64 * res, r as f64 * res);
-            let on_square = [point[0].clamp(x0, x0 + res), point[1].clamp(y0, y0 + res)];
-            let away = [point[0] - on_square[0], point[1] - on_square[1]];
-            let distance = away[0].hypot(away[1]);
-            if distance <= reach && nearest.is_none_or(|(d, _)| distance < d) {
-                nearest = Some((distance, away));
-            }
-        }
-    }
-    let (distance, away) = nearest?;
-    (distance > 1e-9).then(|| [away[0] / distance, away[1] / distance])
 }
 
 #[derive(Clone, Debug, Serialize)]

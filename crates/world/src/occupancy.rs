@@ -150,6 +150,30 @@ impl OccupancyGrid {
         best.map(|(_, cell)| cell)
     }
 
+    /// The point of an occupied cell nearest `point` within `reach` (m), each cell taken as its
+    /// square: straight across from `point` on a wall's face, on the corner past a wall's end.
+    /// What a body sliding along an obstacle pushes against.
+    pub fn nearest_occupied_point(&self, point: [f64; 2], reach: f64) -> Option<[f64; 2]> {
+        let res = self.resolution;
+        let window = |centre: f64, n: usize| {
+            let lo = ((centre - reach) / res).floor().max(0.0) as usize;
+            let hi = (((centre + reach) / res).ceil().max(0.0) as usize).min(n);
+            lo..hi
+        };
+        let mut nearest: Option<(f64, [f64; 2])> = None;
+        for r in window(point[1], self.rows) {
+            for c in window(point[0], self.cols).filter(|&c| self.occupied[r * self.cols + c]) {
+                let (x0, y0) = (c as f64 * res, r as f64 * res);
+                let on_square = [point[0].clamp(x0, x0 + res), point[1].clamp(y0, y0 + res)];
+                let distance = (point[0] - on_square[0]).hypot(point[1] - on_square[1]);
+                if distance <= reach && nearest.is_none_or(|(d, _)| distance < d) {
+                    nearest = Some((distance, on_square));
+                }
+            }
+        }
+        nearest.map(|(_, p)| p)
+    }
+
     /// A shortest free path (cell centres, m) between two points, if there is one; an end in an
     /// obstacle's margin starts from the nearest free cell within half a metre.
     pub fn path(&self, from: [f64; 2], to: [f64; 2]) -> Option<Vec<[f64; 2]>> {

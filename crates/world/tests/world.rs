@@ -150,3 +150,18 @@ fn any_robot_joins_the_building_with_its_camera_at_its_own_height() {
     let spread = heights.iter().cloned().fold(f64::MIN, f64::max) - heights.iter().cloned().fold(f64::MAX, f64::min);
     assert!(spread > 0.03, "camera heights {heights:?}");
 }
+
+#[test]
+fn the_nearest_occupied_point_is_across_a_face_or_on_a_corner() {
+    // 2 m × 2 m at 0.1 m; one wall cell column at x = 1.0–1.1 m for y = 0–1.0 m.
+    let mut grid = OccupancyGrid { resolution: 0.1, cols: 20, rows: 20, occupied: vec![false; 400] };
+    for r in 0..10 {
+        grid.occupied[r * 20 + 10] = true;
+    }
+    let near = |p: [f64; 2], reach: f64| grid.nearest_occupied_point(p, reach);
+    let across = near([0.8, 0.45], 0.5).unwrap();
+    assert!((across[0] - 1.0).abs() < 1e-12 && (across[1] - 0.45).abs() < 1e-12, "{across:?}");
+    let corner = near([0.9, 1.2], 0.5).unwrap();
+    assert!((corner[0] - 1.0).abs() < 1e-12 && (corner[1] - 1.0).abs() < 1e-12, "{corner:?}");
+    assert_eq!(near([0.3, 0.45], 0.5), None, "0.7 m away, out of reach");
+}
