@@ -16,7 +16,9 @@ pub mod math;
 #[cfg(feature = "render")]
 pub mod render;
 
-/// Simulation time step used throughout quadnav (DESIGN §1: physics at 200 Hz).
+/// Simulation time step used throughout quadnav (DESIGN §1: physics at 200 Hz): every generated
+/// body's, and a loaded file's unless its model needs a smaller one (`quadnav_robots::external`);
+/// a robot's simulation always advances this much per step it is asked for.
 pub const TIMESTEP: f64 = 0.005;
 
 /// A joint speed (rad/s or m/s) beyond which a state is treated as diverged. MuJoCo's own check
@@ -210,6 +212,11 @@ impl Sim {
             .map_err(|e| PhysicsError::Load(format!("cannot restore a saved state: {e}")))?;
         self.data.forward();
         Ok(())
+    }
+
+    /// Simulated time (s) since the last reset.
+    pub fn time(&self) -> f64 {
+        self.data.time()
     }
 
     /// Recomputes positions, velocities and contacts after the state was written by hand.

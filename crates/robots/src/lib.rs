@@ -9,12 +9,15 @@
 //! - [`RobotSim`]: a robot in a world, driven by quadnav's own PD.
 
 pub mod builder;
+pub mod canonical;
 pub mod external;
 pub mod morphology;
 pub mod presets;
 pub mod robot;
 pub mod sim;
+pub mod twin;
 
+pub use canonical::{JointMap, KneeBend, PoseSource};
 pub use morphology::{Morphology, MorphologyError, RANGES};
 pub use robot::{FLAT_GROUND, Foot, Origin, Robot, RobotError, canonical_joint};
 pub use sim::{RobotSim, StandReport, stand_test};

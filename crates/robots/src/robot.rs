@@ -12,6 +12,10 @@ use quadnav_physics::{MjtObjBase, Model, Sim};
 use serde::{Deserialize, Serialize};
 
 use crate::Morphology;
+use crate::canonical::{
+    JointMap, KneeBend, PoseSource, axis_sign, into_range, knee_bend, knee_configuration, knee_opening,
+    level_thigh_axis, signed_angle, wrap_angle,
+};
 
 /// Leg order of the canonical joint layout (DESIGN §3).
 pub const LEGS: [&str; 4] = ["FL", "FR", "RL", "RR"];
@@ -75,9 +79,15 @@ pub fn motor_rule(total_mass: f64, leg_length: f64, hip_spacing: f64) -> MotorRu
 /// foot; the hip then stands higher, so that the calf leans at most 60° from the line between
 /// foot and hip: `b² + h² - a² = b h`.
 pub fn standing_pose(thigh_length: f64, calf_length: f64, foot_x: f64) -> (f64, f64) {
+    standing_pose_at(thigh_length, calf_length, foot_x, STANCE_HEIGHT_FRACTION)
+}
+
+/// [`standing_pose`] with the hip at `height_fraction` of the stretched leg instead of
+/// [`STANCE_HEIGHT_FRACTION`] (the stand search tries a few).
+pub fn standing_pose_at(thigh_length: f64, calf_length: f64, foot_x: f64, height_fraction: f64) -> (f64, f64) {
     let (a, b) = (thigh_length, calf_length);
     let calf_down = 0.5 * (b + (4.0 * a * a - 3.0 * b * b).max(0.0).sqrt());
-    let h = (STANCE_HEIGHT_FRACTION * (a + b)).max(calf_down).min(0.95 * (a + b));
+    let h = (height_fraction * (a + b)).max(calf_down).min(0.95 * (a + b));
     let d = (h * h + foot_x * foot_x).sqrt();
     let knee_interior = ((a * a + b * b - d * d) / (2.0 * a * b)).clamp(-1.0, 1.0).acos();
     let thigh_from_foot_line = ((a * a + d * d - b * b) / (2.0 * a * d)).clamp(-1.0, 1.0).acos();
@@ -114,12 +124,33 @@ pub struct Robot {
     pub base_body: String,
     /// The file's joint names in canonical order (FL, FR, RL, RR × hip, thigh, calf).
     pub joints: [String; 12],
+    /// The sign of each joint against the canonical direction, read from the geometry.
+    /// [`crate::RobotSim`] applies it; everything below is already canonical.
+    #[serde(default)]
+    pub joint_map: JointMap,
     pub feet: [Foot; 4],
+    /// Canonical joint angles: knees bent back, flexion negative.
     pub default_pose: [f64; 12],
+    /// Where the default pose came from.
+    #[serde(default = "keyframe_home")]
+    pub pose_source: PoseSource,
+    /// How the file's own keyframe bends each knee (FL, FR, RL, RR); `None` without one. The
+    /// default pose always bends them back.
+    #[serde(default)]
+    pub file_knees: Option<[KneeBend; 4]>,
     pub kp: [f64; 12],
     pub kd: [f64; 12],
     pub torque_limit: [f64; 12],
+    /// Canonical joint ranges (a file's range mapped through its signs); equal bounds: unlimited.
     pub joint_range: [[f64; 2]; 12],
+    /// The physics step the model is compiled with (s). [`crate::RobotSim::step`] advances
+    /// [`quadnav_physics::TIMESTEP`] in as many of them as that takes, so the policy's rate never
+    /// changes.
+    #[serde(default = "stack_timestep")]
+    pub timestep: f64,
+    /// Why the step is smaller than the stack's, where it is.
+    #[serde(default)]
+    pub timestep_reason: Option<String>,
     pub total_mass: f64,
     pub thigh_length: f64,
     pub calf_length: f64,
@@ -127,6 +158,14 @@ pub struct Robot {
     pub standing_height: f64,
     /// The site the planner's camera is mounted on, where the file has one.
     pub camera_site: Option<String>,
+}
+
+fn keyframe_home() -> PoseSource {
+    PoseSource::Keyframe { name: "home".to_string() }
+}
+
+fn stack_timestep() -> f64 {
+    quadnav_physics::TIMESTEP
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -137,8 +176,13 @@ pub enum RobotError {
     Morphology(#[from] crate::MorphologyError),
     #[error("not a 12-joint quadruped: {0}")]
     NotAQuadruped(String),
+    /// A 12-joint quadruped the stack cannot walk, with the reason.
+    #[error("unsupported quadruped: {0}")]
+    Unsupported(String),
     #[error("not a morphology: {0}")]
     BadMorphologyFile(String),
+    #[error("{0} is not a finite number")]
+    NonFinite(String),
     #[error("unknown robot '{0}': expected go2, a1, seed:N, a morphology .json, or an MJCF or URDF file")]
     Unknown(String),
 }
@@ -177,9 +221,14 @@ fn leg_from_name(name: &str) -> Option<usize> {
 
 impl Robot {
     /// Reads a robot from a standalone MJCF document: finds the floating base, the 12 hinges
-    /// and their legs, the feet, the default pose (the `home` keyframe, else the first
-    /// keyframe, else [`standing_pose`]), the torque limits (the file's actuators, else
+    /// and their legs, the feet, each joint's sign against the canonical direction
+    /// ([`crate::canonical`]), the default pose, the torque limits (the file's actuators, else
     /// [`motor_rule`]) and the nominal gains ([`motor_rule`] times `gain_factors`).
+    ///
+    /// The default pose is the `home` keyframe, else the first keyframe, as long as it bends
+    /// every knee back. Without a keyframe, or where one bends a knee forward, it is the stand
+    /// search's ([`Kinematics::stand_search`]): the policy only knows knees that point back, so a
+    /// forward knee is turned back where the joint ranges allow it and refused where they do not.
     pub fn describe(
         name: &str,
         origin: Origin,
@@ -201,7 +250,21 @@ impl Robot {
         gain_factors: (f64, f64),
         world: &str,
     ) -> Result<(Self, Model), RobotError> {
+        Self::describe_with(name, origin, morphology, mjcf, gain_factors, world, STANCE_HEIGHT_FRACTION)
+    }
+
+    /// [`Robot::describe_in`] with the stand search's hip height (a share of the stretched leg).
+    pub(crate) fn describe_with(
+        name: &str,
+        origin: Origin,
+        morphology: Option<Morphology>,
+        mjcf: String,
+        gain_factors: (f64, f64),
+        world: &str,
+        stand_fraction: f64,
+    ) -> Result<(Self, Model), RobotError> {
         let model = Model::from_mjcf(&with_world(&mjcf, world))?;
+        check_finite(model.raw())?;
         let raw = model.raw();
         let jnt_type = raw.jnt_type();
         let jnt_body = raw.jnt_bodyid();
@@ -262,11 +325,9 @@ impl Robot {
         }
 
         let mut sim = Sim::new(&model);
-        let key = (0..raw.ffi().nkey as usize)
-            .find(|&k| model.name(MjtObjBase::mjOBJ_KEY, k) == Some("home"))
-            .or(if raw.ffi().nkey > 0 { Some(0) } else { None });
         let qposadr = raw.jnt_qposadr();
-        // Anchors and feet are read in the reference configuration, base at the origin.
+        // Legs and feet are found in the reference configuration. The hips sit in the base body
+        // and a foot is the end of its calf, so neither depends on the file's zero pose.
         sim.forward();
         let base_pos = sim.body_pos(base);
         let base_quat = sim.body_quat(base);
@@ -309,14 +370,15 @@ impl Robot {
         }
         let legs: Vec<Vec<usize>> = legs.into_iter().map(|l| l.expect("four distinct legs")).collect();
 
-        // Feet: the lowest geom below each knee, spheres first.
+        // Feet: below each knee, the geom reaching farthest from it, spheres first.
         let geom_body = raw.geom_bodyid();
         let geom_type = raw.geom_type();
         let geom_size = raw.geom_size();
         let rbound = raw.geom_rbound();
         let mut feet = Vec::new();
+        let mut foot_geoms = [0; 4];
         let (mut thigh_lengths, mut calf_lengths) = (Vec::new(), Vec::new());
-        for chain in &legs {
+        for (leg, chain) in legs.iter().enumerate() {
             let knee_body = jnt_body[chain[2]] as usize;
             let below_knee = |g: usize| {
                 let b = geom_body[g] as usize;
@@ -326,11 +388,13 @@ impl Robot {
             let spheres: Vec<usize> =
                 candidates.iter().copied().filter(|&g| geom_type[g] == MjtGeomBase::mjGEOM_SPHERE).collect();
             let pool = if spheres.is_empty() { &candidates } else { &spheres };
-            let bottom = |g: usize| in_base(sim.geom_pos(g))[2] - rbound[g];
+            let knee = sim.joint_anchor(chain[2]);
+            let reach = |g: usize| norm(sub(sim.geom_pos(g), knee)) + rbound[g];
             let foot =
-                pool.iter().copied().min_by(|&a, &b| bottom(a).total_cmp(&bottom(b))).ok_or_else(|| {
+                pool.iter().copied().max_by(|&a, &b| reach(a).total_cmp(&reach(b))).ok_or_else(|| {
                     not_quadruped(format!("no geom below the knee {} to stand on", joint_name(chain[2])))
                 })?;
+            foot_geoms[leg] = foot;
             let body = geom_body[foot] as usize;
             let geom_in_body = (0..foot).filter(|&g| geom_body[g] as usize == body).count();
             let radius = if geom_type[foot] == MjtGeomBase::mjGEOM_SPHERE { geom_size[foot][0] } else { rbound[foot] };
@@ -355,33 +419,80 @@ impl Robot {
 
         let canonical: Vec<usize> = legs.iter().flatten().copied().collect();
         let jnt_range = raw.jnt_range();
-        let joint_range: [[f64; 2]; 12] = std::array::from_fn(|i| jnt_range[canonical[i]]);
-        let default_pose: [f64; 12] = match key {
+        let file_range: [[f64; 2]; 12] = std::array::from_fn(|i| jnt_range[canonical[i]]);
+        let mut kin = Kinematics {
+            sim,
+            base,
+            free_adr: qposadr[free[0]] as usize,
+            qpos_adr: std::array::from_fn(|i| qposadr[canonical[i]] as usize),
+            joints: std::array::from_fn(|i| canonical[i]),
+            joint_body: std::array::from_fn(|i| jnt_body[canonical[i]] as usize),
+            local_axis: std::array::from_fn(|i| raw.jnt_axis()[canonical[i]]),
+            foot_geoms,
+        };
+        let name_of = |i: usize| joint_name(canonical[i]);
+
+        // The default pose: the keyframe where it bends every knee back, else the stand search.
+        let zero: [f64; 12] = std::array::from_fn(|i| raw.qpos0()[kin.qpos_adr[i]]);
+        // A key that is unnamed and holds exactly the reference pose was only sized (`<size
+        // nkey>`), never written; it says nothing about standing.
+        let nq = raw.ffi().nq as usize;
+        let written = |k: usize| {
+            model.name(MjtObjBase::mjOBJ_KEY, k).is_some() || raw.key_qpos()[k * nq..(k + 1) * nq] != *raw.qpos0()
+        };
+        let key = (0..raw.ffi().nkey as usize)
+            .find(|&k| model.name(MjtObjBase::mjOBJ_KEY, k) == Some("home"))
+            .or((0..raw.ffi().nkey as usize).find(|&k| written(k)));
+        let (file_pose, pose_source, file_knees) = match key {
             Some(k) => {
-                let nq = raw.ffi().nq as usize;
+                let key_name = model.name(MjtObjBase::mjOBJ_KEY, k).map(str::to_string).unwrap_or(format!("{k}"));
                 let q = &raw.key_qpos()[k * nq..(k + 1) * nq];
-                std::array::from_fn(|i| q[qposadr[canonical[i]] as usize])
+                let pose: [f64; 12] = std::array::from_fn(|i| q[kin.qpos_adr[i]]);
+                for (i, (&q, range)) in pose.iter().zip(file_range).enumerate() {
+                    if range[0] < range[1] && !(range[0] - 1e-6..=range[1] + 1e-6).contains(&q) {
+                        return Err(not_quadruped(format!(
+                            "the default pose puts {} at {q:.3} rad, outside its range [{:.3}, {:.3}]",
+                            name_of(i),
+                            range[0],
+                            range[1]
+                        )));
+                    }
+                }
+                kin.set(&pose);
+                let map = kin.joint_map(&name_of)?;
+                let knees = kin.knees(&map);
+                if knees.iter().all(|&b| b == KneeBend::Back) {
+                    (pose, PoseSource::Keyframe { name: key_name }, Some(knees))
+                } else {
+                    let bent: Vec<&str> = (0..4).filter(|&l| knees[l] == KneeBend::Forward).map(|l| LEGS[l]).collect();
+                    let what = format!(
+                        "keyframe '{key_name}' bends the {} knees forward ({})",
+                        bent.join(", "),
+                        knee_configuration(&knees)
+                    );
+                    let searched = kin.stand_search(pose, &file_range, stand_fraction, &name_of).map_err(|e| {
+                        RobotError::Unsupported(format!(
+                            "{what} and they cannot stand bent back: {e}; the policy walks on knees that point back"
+                        ))
+                    })?;
+                    (searched, PoseSource::StandSearch { height_fraction: stand_fraction, why: what }, Some(knees))
+                }
             }
             None => {
-                let (thigh, calf) = standing_pose(thigh_length, calf_length, 0.0);
-                std::array::from_fn(|i| match i % 3 {
-                    0 => 0.0,
-                    1 => thigh,
-                    _ => calf,
-                })
+                let searched = kin.stand_search(zero, &file_range, stand_fraction, &name_of).map_err(|e| {
+                    RobotError::Unsupported(format!(
+                        "the file has no keyframe and the stand search found no standing pose with the knees \
+                         back: {e}; the policy walks on knees that point back"
+                    ))
+                })?;
+                let why = "the file has no keyframe".to_string();
+                (searched, PoseSource::StandSearch { height_fraction: stand_fraction, why }, None)
             }
         };
-        for (i, (&q, range)) in default_pose.iter().zip(joint_range).enumerate() {
-            let limited = range[0] < range[1];
-            if limited && !(range[0] - 1e-6..=range[1] + 1e-6).contains(&q) {
-                return Err(not_quadruped(format!(
-                    "the default pose puts {} at {q:.3} rad, outside its range [{:.3}, {:.3}]",
-                    joint_name(canonical[i]),
-                    range[0],
-                    range[1]
-                )));
-            }
-        }
+        kin.set(&file_pose);
+        let joint_map = kin.joint_map(&name_of)?;
+        let default_pose = joint_map.to_canonical(file_pose);
+        let joint_range: [[f64; 2]; 12] = std::array::from_fn(|i| joint_map.range_to_canonical(i, file_range[i]));
 
         let total_mass: f64 = (1..raw.ffi().nbody as usize)
             .filter(|&b| b == base || is_ancestor(base, b))
@@ -393,25 +504,10 @@ impl Robot {
             std::array::from_fn(|i| actuator_limits.get(&canonical[i]).copied().unwrap_or(rule.torque_limit[i % 3]));
 
         // Standing height: base at the origin, default pose, lowest foot bottom below it.
-        {
-            let adr = qposadr[free[0]] as usize;
-            let q = sim.qpos_mut();
-            q[adr..adr + 7].copy_from_slice(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
-            for (i, &j) in canonical.iter().enumerate() {
-                q[qposadr[j] as usize] = default_pose[i];
-            }
-        }
-        sim.forward();
-        let lowest = legs
-            .iter()
-            .zip(&feet)
-            .map(|(_, foot)| {
-                let body = model.body_id(&foot.body).expect("foot body exists");
-                let g = (0..geom_body.len()).filter(|&g| geom_body[g] as usize == body).nth(foot.geom_in_body).unwrap();
-                sim.geom_pos(g)[2] - foot.radius
-            })
-            .fold(f64::INFINITY, f64::min);
-        let standing_height = sim.body_pos(base)[2] - lowest;
+        kin.set(&file_pose);
+        let lowest =
+            (0..4).map(|leg| kin.sim.geom_pos(kin.foot_geoms[leg])[2] - feet[leg].radius).fold(f64::INFINITY, f64::min);
+        let standing_height = kin.sim.body_pos(base)[2] - lowest;
 
         let camera_site = model.id(MjtObjBase::mjOBJ_SITE, "front_camera").map(|_| "front_camera".to_string());
         let base_body = model.name(MjtObjBase::mjOBJ_BODY, base).unwrap_or("").to_string();
@@ -424,12 +520,17 @@ impl Robot {
             morphology,
             base_body,
             joints: std::array::from_fn(|i| joint_name(canonical[i])),
+            joint_map,
             feet: feet.try_into().expect("four feet"),
             default_pose,
+            pose_source,
+            file_knees,
             kp: [rule.kp * gain_factors.0; 12],
             kd: [rule.kd * gain_factors.1; 12],
             torque_limit,
             joint_range,
+            timestep: model.timestep(),
+            timestep_reason: None,
             total_mass,
             thigh_length,
             calf_length,
@@ -452,6 +553,144 @@ impl Robot {
     }
 }
 
+/// At most this many rounds of the stand search per leg; a planar leg needs two.
+const STAND_SEARCH_ROUNDS: usize = 20;
+
+/// The robot's kinematics on its own model, base at the origin, for reading axes, anchors and
+/// feet at any joint angles (given as the file's, in canonical order).
+struct Kinematics {
+    sim: Sim,
+    base: usize,
+    free_adr: usize,
+    qpos_adr: [usize; 12],
+    joints: [usize; 12],
+    joint_body: [usize; 12],
+    local_axis: [[f64; 3]; 12],
+    foot_geoms: [usize; 4],
+}
+
+impl Kinematics {
+    fn set(&mut self, pose: &[f64; 12]) {
+        let q = self.sim.qpos_mut();
+        q[self.free_adr..self.free_adr + 7].copy_from_slice(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
+        for i in 0..12 {
+            q[self.qpos_adr[i]] = pose[i];
+        }
+        self.sim.forward();
+    }
+
+    fn in_base(&self, p: [f64; 3]) -> [f64; 3] {
+        quadnav_physics::math::rotate_inverse(self.sim.body_quat(self.base), sub(p, self.sim.body_pos(self.base)))
+    }
+
+    /// Joint `i`'s axis in the base frame, in the file's direction.
+    fn axis(&self, i: usize) -> [f64; 3] {
+        let world = quadnav_physics::math::rotate(self.sim.body_quat(self.joint_body[i]), self.local_axis[i]);
+        quadnav_physics::math::rotate_inverse(self.sim.body_quat(self.base), world)
+    }
+
+    fn anchor(&self, i: usize) -> [f64; 3] {
+        self.in_base(self.sim.joint_anchor(self.joints[i]))
+    }
+
+    fn foot(&self, leg: usize) -> [f64; 3] {
+        self.in_base(self.sim.geom_pos(self.foot_geoms[leg]))
+    }
+
+    /// Each joint's sign against its canonical axis at the current pose.
+    fn joint_map(&self, name: &impl Fn(usize) -> String) -> Result<JointMap, RobotError> {
+        let mut map = JointMap::default();
+        for i in 0..12 {
+            map.sign[i] = axis_sign(i % 3, self.axis(i)).map_err(|e| {
+                not_quadruped(format!("{} joint {} {e}", ["abduction", "thigh", "knee"][i % 3], name(i)))
+            })?;
+        }
+        Ok(map)
+    }
+
+    /// How each knee bends at the current pose, seen about its canonical axis.
+    fn knees(&self, map: &JointMap) -> [KneeBend; 4] {
+        std::array::from_fn(|leg| {
+            let (t, k) = (3 * leg + 1, 3 * leg + 2);
+            let axis = quadnav_physics::math::scale(self.axis(k), map.sign[k]);
+            knee_bend(knee_opening(self.anchor(t), self.anchor(k), self.foot(leg), axis))
+        })
+    }
+
+    /// The stand search: joint angles (the file's) that stand each leg in a vertical plane with
+    /// its foot under the thigh joint, the hip at `fraction` of the stretched leg (as
+    /// [`standing_pose_at`]) and the knee bent back, found from the axes and anchors the model
+    /// has rather than from its zero pose, so a file whose zero folds or stretches the legs
+    /// stands like one whose zero hangs them straight. Starting from `start`, per leg: the hip
+    /// turns the thigh axis level, the knee opens to the angle the height needs, the thigh
+    /// swings the foot under itself, repeated until nothing moves (legs that are not quite planar
+    /// couple the three).
+    fn stand_search(
+        &mut self,
+        start: [f64; 12],
+        ranges: &[[f64; 2]; 12],
+        fraction: f64,
+        name: &impl Fn(usize) -> String,
+    ) -> Result<[f64; 12], String> {
+        let mut q = start;
+        for leg in 0..4 {
+            let (h, t, k) = (3 * leg, 3 * leg + 1, 3 * leg + 2);
+            for _ in 0..STAND_SEARCH_ROUNDS {
+                let before = [q[h], q[t], q[k]];
+                self.set(&q);
+                q[h] += level_thigh_axis(self.axis(h), self.axis(t));
+                self.set(&q);
+                let st = axis_sign(1, self.axis(t)).map_err(|e| format!("thigh joint {} {e}", name(t)))?;
+                let sk = axis_sign(2, self.axis(k)).map_err(|e| format!("knee joint {} {e}", name(k)))?;
+                let (yt, yk) =
+                    (quadnav_physics::math::scale(self.axis(t), st), quadnav_physics::math::scale(self.axis(k), sk));
+                let (hip, knee, foot) = (self.anchor(t), self.anchor(k), self.foot(leg));
+                let planar = |v: [f64; 3], axis: [f64; 3]| {
+                    let n = quadnav_physics::math::scale(axis, 1.0 / norm(axis));
+                    let along = v[0] * n[0] + v[1] * n[1] + v[2] * n[2];
+                    norm(sub(v, quadnav_physics::math::scale(n, along)))
+                };
+                let (a, b) = (planar(sub(knee, hip), yt), planar(sub(foot, knee), yk));
+                let (_, knee_angle) = standing_pose_at(a, b, 0.0, fraction);
+                let opening = std::f64::consts::PI + knee_angle;
+                q[k] += sk * wrap_angle(opening - knee_opening(hip, knee, foot, yk));
+                self.set(&q);
+                let (hip, foot) = (self.anchor(t), self.foot(leg));
+                q[t] += st * signed_angle(sub(foot, hip), [0.0, 0.0, -1.0], yt);
+                if before.iter().zip([q[h], q[t], q[k]]).all(|(a, b)| (a - b).abs() < 1e-12) {
+                    break;
+                }
+            }
+            for j in [h, t, k] {
+                q[j] = into_range(q[j], ranges[j], start[j]).ok_or_else(|| {
+                    format!(
+                        "{} would stand at {:.3} rad, outside its range [{:.3}, {:.3}]",
+                        name(j),
+                        wrap_angle(q[j]),
+                        ranges[j][0],
+                        ranges[j][1]
+                    )
+                })?;
+            }
+        }
+        self.set(&q);
+        let map = self.joint_map(name).map_err(|e| e.to_string())?;
+        let knees = self.knees(&map);
+        for (leg, (bend, leg_name)) in knees.iter().zip(LEGS).enumerate() {
+            let (t, k) = (3 * leg + 1, 3 * leg + 2);
+            let (hip, foot) = (self.anchor(t), self.foot(leg));
+            if (foot[0] - hip[0]).abs() > 0.01 || foot[2] > hip[2] || *bend != KneeBend::Back {
+                return Err(format!(
+                    "no pose of {} and {} puts the {leg_name} foot under its hip with the knee back",
+                    name(t),
+                    name(k)
+                ));
+            }
+        }
+        Ok(q)
+    }
+}
+
 fn with_world(mjcf: &str, world: &str) -> String {
     let end = mjcf.rfind("</mujoco>").expect("an MJCF document ends with </mujoco>");
     format!("{}{}\n</mujoco>\n", &mjcf[..end], world)
@@ -471,6 +710,52 @@ fn chain_names(chain: &[usize], joint_name: &impl Fn(usize) -> String) -> String
 /// Torque limits that a file declares, by joint id: a joint's actuator force range (URDF
 /// `effort` becomes one), else its actuator's force range, else the control range times the
 /// gear for plain motors.
+/// Refuses a model parameter that is NaN or infinite, by element and attribute: MuJoCo compiles
+/// some (a body's offset, a joint's range) with no more than a warning, and writing the model
+/// back as MJCF then drops them, so that the robot silently loses a leg offset or a joint limit.
+pub(crate) fn check_finite(raw: &quadnav_physics::MjModel) -> Result<(), RobotError> {
+    fn rows<const N: usize>(rows: &[[f64; N]]) -> Option<usize> {
+        rows.iter().position(|r| r.iter().any(|x| !x.is_finite()))
+    }
+    fn scalars(values: &[f64]) -> Option<usize> {
+        values.iter().position(|x| !x.is_finite())
+    }
+    let of_dof = |dof: Option<usize>| dof.map(|d| raw.dof_jntid()[d] as usize);
+    let nq = raw.ffi().nq.max(1) as usize;
+    let (body, joint, geom, actuator) =
+        (MjtObjBase::mjOBJ_BODY, MjtObjBase::mjOBJ_JOINT, MjtObjBase::mjOBJ_GEOM, MjtObjBase::mjOBJ_ACTUATOR);
+    let checks = [
+        (body, "body", "pos", rows(raw.body_pos())),
+        (body, "body", "quat", rows(raw.body_quat())),
+        (body, "body", "mass", scalars(raw.body_mass())),
+        (body, "body", "inertia", rows(raw.body_inertia())),
+        (body, "body", "ipos", rows(raw.body_ipos())),
+        (joint, "joint", "pos", rows(raw.jnt_pos())),
+        (joint, "joint", "axis", rows(raw.jnt_axis())),
+        (joint, "joint", "range", rows(raw.jnt_range())),
+        (joint, "joint", "actuatorfrcrange", rows(raw.jnt_actfrcrange())),
+        (joint, "joint", "damping", of_dof(scalars(raw.dof_damping()))),
+        (joint, "joint", "armature", of_dof(scalars(raw.dof_armature()))),
+        (joint, "joint", "frictionloss", of_dof(scalars(raw.dof_frictionloss()))),
+        (geom, "geom", "size", rows(raw.geom_size())),
+        (geom, "geom", "pos", rows(raw.geom_pos())),
+        (geom, "geom", "quat", rows(raw.geom_quat())),
+        (geom, "geom", "friction", rows(raw.geom_friction())),
+        (actuator, "actuator", "gear", rows(raw.actuator_gear())),
+        (actuator, "actuator", "ctrlrange", rows(raw.actuator_ctrlrange())),
+        (actuator, "actuator", "forcerange", rows(raw.actuator_forcerange())),
+        (MjtObjBase::mjOBJ_KEY, "keyframe", "qpos", scalars(raw.key_qpos()).map(|i| i / nq)),
+    ];
+    for (kind, what, attribute, bad) in checks {
+        if let Some(i) = bad {
+            let name = raw.id_to_name(kind, i).filter(|n| !n.is_empty());
+            let element = name.map_or(format!("{what} {i}"), |n| format!("{what} '{n}'"));
+            return Err(RobotError::NonFinite(format!("the {attribute} of {element}")));
+        }
+    }
+    Ok(())
+}
+
 fn actuator_torque_limits(raw: &quadnav_physics::MjModel) -> BTreeMap<usize, f64> {
     use mujoco_rs::prelude::{MjtBias, MjtTrn};
     let mut limits = BTreeMap::new();

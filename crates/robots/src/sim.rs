@@ -1,11 +1,17 @@
 //! A robot in a world, driven by quadnav's own joint PD (DESIGN §3):
 //! `tau = Kp (q_target - q) - Kd qdot`, clipped to the motor's limit, applied as generalized
 //! forces whatever actuators the file declared.
+//!
+//! This is the boundary between the canonical joint convention and the file's: every joint
+//! angle, velocity and torque that crosses it goes through the robot's [`JointMap`], so callers
+//! only ever see canonical values (DESIGN §3). It is also where a model with a physics step
+//! smaller than the stack's is stepped several times per [`RobotSim::step`].
 
 use mujoco_rs::prelude::MjtJoint;
 use quadnav_physics::math::{Quat, Vec3, rotate_inverse};
 use quadnav_physics::{Model, PhysicsError, Sim};
 
+use crate::canonical::JointMap;
 use crate::robot::{Robot, RobotError};
 
 pub struct RobotSim {
@@ -16,6 +22,7 @@ pub struct RobotSim {
     qpos_adr: [usize; 12],
     dof_adr: [usize; 12],
     foot_geoms: [usize; 4],
+    map: JointMap,
     default_pose: [f64; 12],
     standing_height: f64,
     /// Gains and limits in use; the environment randomizes them per episode.
@@ -62,6 +69,7 @@ impl RobotSim {
             qpos_adr,
             dof_adr,
             foot_geoms,
+            map: robot.joint_map,
             default_pose: robot.default_pose,
             standing_height: robot.standing_height,
             kp: robot.kp,
@@ -81,29 +89,45 @@ impl RobotSim {
         let (s, c) = (0.5 * yaw).sin_cos();
         let base = [xy[0], xy[1], self.standing_height + clearance, c, 0.0, 0.0, s];
         let adr = self.base_qpos;
+        let pose = self.map.to_file(self.default_pose);
         let q = self.sim.qpos_mut();
         q[adr..adr + 7].copy_from_slice(&base);
         for i in 0..12 {
-            q[self.qpos_adr[i]] = self.default_pose[i];
+            q[self.qpos_adr[i]] = pose[i];
         }
         self.torques = [0.0; 12];
         self.sim.forward();
     }
 
-    /// One physics step with the PD tracking `targets` (absolute joint angles, canonical order).
+    /// Advances [`quadnav_physics::TIMESTEP`] (one of the policy's four steps at 50 Hz) with the
+    /// PD tracking `targets` (absolute joint angles, canonical order).
+    ///
+    /// A model whose physics step is smaller (a stiff file, see [`crate::external`]) takes as
+    /// many steps as reach the next multiple of the stack's step, the PD recomputed before
+    /// each: 2 with 2.5 ms, 5 with 1 ms, and 3 and 2 in turn with 2 ms, so the policy's 20 ms
+    /// are 10 steps exactly. Counting from the simulated time keeps that true across a
+    /// restored state.
     pub fn step(&mut self, targets: &[f64; 12]) -> Result<(), PhysicsError> {
-        let q = self.joint_pos();
-        let qd = self.joint_vel();
-        for i in 0..12 {
-            let tau = self.kp[i] * (targets[i] - q[i]) - self.kd[i] * qd[i];
-            self.torques[i] = tau.clamp(-self.torque_limit[i], self.torque_limit[i]);
+        let h = self.sim.model().opt().timestep;
+        let t = self.sim.time();
+        let period = quadnav_physics::TIMESTEP;
+        let end = ((t / period).round() + 1.0) * period;
+        let substeps = ((end - t) / h).round().max(1.0) as usize;
+        for _ in 0..substeps {
+            let q = self.joint_pos();
+            let qd = self.joint_vel();
+            for i in 0..12 {
+                let tau = self.kp[i] * (targets[i] - q[i]) - self.kd[i] * qd[i];
+                self.torques[i] = tau.clamp(-self.torque_limit[i], self.torque_limit[i]);
+            }
+            let (dofs, torques) = (self.dof_adr, self.map.to_file(self.torques));
+            let applied = self.sim.qfrc_applied_mut();
+            for i in 0..12 {
+                applied[dofs[i]] = torques[i];
+            }
+            self.sim.step()?;
         }
-        let (dofs, torques) = (self.dof_adr, self.torques);
-        let applied = self.sim.qfrc_applied_mut();
-        for i in 0..12 {
-            applied[dofs[i]] = torques[i];
-        }
-        self.sim.step()
+        Ok(())
     }
 
     /// Adds passive damping (`damping` × the joint's nominal Kd) and friction loss (`friction` ×
@@ -128,18 +152,24 @@ impl RobotSim {
         self.standing_height
     }
 
-    /// Joint angles in canonical order.
+    /// Joint angles in canonical order and direction.
     pub fn joint_pos(&self) -> [f64; 12] {
         let q = self.sim.qpos();
-        self.qpos_adr.map(|a| q[a])
+        self.map.to_canonical(self.qpos_adr.map(|a| q[a]))
     }
 
+    /// Joint velocities in canonical order and direction.
     pub fn joint_vel(&self) -> [f64; 12] {
         let v = self.sim.qvel();
-        self.dof_adr.map(|a| v[a])
+        self.map.to_canonical(self.dof_adr.map(|a| v[a]))
     }
 
-    /// The torques the PD applied in the last step.
+    /// The joint map this simulation applies (the robot's).
+    pub fn joint_map(&self) -> &JointMap {
+        &self.map
+    }
+
+    /// The torques the PD applied in the last physics step, canonical.
     pub fn torques(&self) -> &[f64; 12] {
         &self.torques
     }
@@ -206,8 +236,8 @@ pub fn stand_test(robot: &Robot, seconds: f64) -> Result<StandReport, RobotError
     let mut sim = RobotSim::new(robot, &model)?;
     sim.reset_standing([0.0, 0.0], 0.3, 0.02);
     let targets = *sim.default_pose();
-    let steps = (seconds / model.timestep()).round() as usize;
-    let settle = (0.5 / model.timestep()).round() as usize;
+    let steps = (seconds / quadnav_physics::TIMESTEP).round() as usize;
+    let settle = (0.5 / quadnav_physics::TIMESTEP).round() as usize;
     let (mut worst_ratio, mut max_tilt) = (1.0f64, 0.0f64);
     for step in 0..steps {
         sim.step(&targets)?;
