@@ -16,9 +16,9 @@ pub enum BenchCommand {
     /// Environment steps per second with random actions on the mixed curriculum (observations,
     /// rewards and resets included), against the raw physics of the same models.
     Env {
-        #[arg(long, default_value_t = 256)]
+        #[arg(long, default_value_t = 256, value_parser = crate::args::count(1, 65_536))]
         envs: usize,
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = 200, value_parser = crate::args::count(1, 1_000_000))]
         steps: usize,
         #[arg(long)]
         json: bool,
@@ -31,9 +31,9 @@ pub enum BenchCommand {
     Ppo {
         #[arg(long)]
         json: bool,
-        #[arg(long, default_value_t = 256)]
+        #[arg(long, default_value_t = 256, value_parser = crate::args::count(1, 65_536))]
         envs: usize,
-        #[arg(long, default_value_t = 3)]
+        #[arg(long, default_value_t = 3, value_parser = crate::args::count(1, 10_000))]
         iterations: usize,
     },
     /// One NoMaD plan (encoders, distance, 10 denoising steps for 8 samples) from 96 × 96 frames,
@@ -45,7 +45,7 @@ pub enum BenchCommand {
         /// NoMaD weights (the default: the reference weights in the test fixtures)
         #[arg(long, default_value = "crates/planner/tests/fixtures/nomad_weights_f16.safetensors")]
         weights: std::path::PathBuf,
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = 10, value_parser = crate::args::count(1, 100_000))]
         runs: usize,
     },
     /// NoMaD training steps (forward, backward, AdamW, EMA) on random batches: samples per
@@ -55,9 +55,9 @@ pub enum BenchCommand {
         json: bool,
         #[arg(long, default_value = "cpu")]
         config: String,
-        #[arg(long, default_value_t = 32)]
+        #[arg(long, default_value_t = 32, value_parser = crate::args::count(1, 4096))]
         batch: usize,
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, default_value_t = 5, value_parser = crate::args::count(1, 100_000))]
         steps: usize,
     },
     /// The robot's senses in the default building, on one core: a 96 × 96 170° fisheye frame
@@ -65,7 +65,7 @@ pub enum BenchCommand {
     Camera {
         #[arg(long)]
         json: bool,
-        #[arg(long, default_value_t = 50)]
+        #[arg(long, default_value_t = 50, value_parser = crate::args::count(1, 100_000))]
         frames: usize,
     },
     /// MuJoCo steps of 5 ms per second on one core, PD control on flat ground, for the Go2 and
@@ -75,7 +75,7 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
         /// Steps timed per robot
-        #[arg(long, default_value_t = 4000)]
+        #[arg(long, default_value_t = 4000, value_parser = crate::args::count(4, 100_000_000))]
         steps: usize,
     },
 }

@@ -68,12 +68,19 @@ pub enum LocoCommand {
         #[arg(long, default_value = "flat")]
         terrain: String,
         /// vx,vy,wz (m/s, m/s, rad/s)
-        #[arg(long, default_value = "0.6,0,0", value_delimiter = ',', allow_hyphen_values = true)]
+        #[arg(
+            long,
+            default_value = "0.6,0,0",
+            value_delimiter = ',',
+            allow_hyphen_values = true,
+            value_parser = crate::args::within(-crate::args::MAX_COMMAND, crate::args::MAX_COMMAND)
+        )]
         command: Vec<f64>,
-        #[arg(long, default_value_t = 8.0)]
+        #[arg(long, default_value_t = 8.0, value_parser = crate::args::within(0.1, crate::args::MAX_SECONDS))]
         seconds: f64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// The GIF; the velocity plot (.png) and its trace (.csv) are written beside it
         #[arg(long, default_value = "walk.gif")]
         out: PathBuf,
     },
@@ -117,6 +124,12 @@ pub fn run(command: LocoCommand) -> Result<()> {
             }
         }
         LocoCommand::Eval { policy, robot, terrain, episodes, seed, json, markdown } => {
+            if let Some(dest) = &json {
+                crate::args::check_dest(dest)?;
+            }
+            if let Some(path) = &markdown {
+                crate::args::check_file(path)?;
+            }
             let results = evaluate_all(&policy, &robot, &terrain, episodes, seed)?;
             let value =
                 if results.len() == 1 { serde_json::to_value(&results[0])? } else { serde_json::to_value(&results)? };
@@ -147,6 +160,14 @@ pub fn run(command: LocoCommand) -> Result<()> {
             let [vx, vy, wz] = command[..] else {
                 anyhow::bail!("--command takes three numbers, vx,vy,wz; got {}", command.len());
             };
+            // The plot and the trace take the GIF's name with their own extensions: any other
+            // name than a .gif would have one of them overwrite the GIF.
+            if !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif")) {
+                anyhow::bail!("--out names the GIF and must end in .gif, not {}", out.display());
+            }
+            for path in [out.clone(), out.with_extension("png"), out.with_extension("csv")] {
+                crate::args::check_file(&path)?;
+            }
             let terrain = quadnav_loco::eval::terrain_names(&terrain).remove(0).1;
             let report = quadnav_loco::play::play(&policy, &robot, &terrain, [vx, vy, wz], seconds, seed, &out)?;
             println!(
@@ -163,6 +184,7 @@ pub fn run(command: LocoCommand) -> Result<()> {
             println!("wrote {}", quadnav_loco::plot::learning_curve(&run)?.display());
         }
         LocoCommand::Export { checkpoint, out } => {
+            crate::args::check_file(&out)?;
             export_policy(&checkpoint, &out)?;
             println!("wrote {}", out.display());
         }

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod args;
 mod bench;
 mod demo;
 mod loco;
@@ -111,7 +112,10 @@ fn main() -> ExitCode {
     if let Some(code) = rerun_with_thread_count() {
         return code;
     }
-    let cli = Cli::parse();
+    let cli = match args::parse::<Cli>() {
+        Ok(cli) => cli,
+        Err(code) => return code,
+    };
     let result = match cli.command {
         Command::Demo { out } => demo::run(&out),
         Command::Robot { command } => robot::run(command),

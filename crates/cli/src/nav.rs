@@ -37,24 +37,28 @@ pub enum NavCommand {
         sample_choice: String,
         /// The odometry reports each displacement times this (1: exactly): how much filtered
         /// localization leans on it (0.9 and 1.1: docs/results/navigation.md)
-        #[arg(long, default_value_t = 1.0)]
+        #[arg(long, default_value_t = 1.0, value_parser = crate::args::positive(10.0))]
         odometry_scale: f64,
         /// The clearance a clear sample keeps beyond the body's half-width (m)
-        #[arg(long, default_value_t = quadnav_nav::topological::CLEAR_MARGIN_M)]
+        #[arg(
+            long,
+            default_value_t = quadnav_nav::topological::CLEAR_MARGIN_M,
+            value_parser = crate::args::within(0.0, 5.0)
+        )]
         clear_margin: f64,
         /// random (a body from the paper's ranges per episode), go2, a1 or a robot file
         #[arg(long, default_value = "random")]
         robot: String,
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, default_value_t = 100, value_parser = crate::args::count(1, 100_000))]
         episodes: usize,
         /// Start at this episode's number: `--first-episode 50 --episodes 50` is the second
         /// half of a 100-episode evaluation, episode for episode
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 0, value_parser = crate::args::count(0, 1_000_000))]
         first_episode: usize,
         /// Buildings seed, seed + 1, …
         #[arg(long, default_value_t = 1000)]
         seed: u64,
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, default_value_t = 5, value_parser = crate::args::count(1, 1000))]
         buildings: usize,
         /// When an episode ends as stuck: `no-progress` (under 0.5 m of progress along the
         /// shortest route in 20 s, a robot walking the wrong way included: stricter than the
@@ -64,7 +68,7 @@ pub enum NavCommand {
         stuck: String,
         /// An episode ends when the robot is within this of the goal (m): 1 reports both the
         /// paper's 5 m and 1 m; 5 ends it at the paper's success
-        #[arg(long, default_value_t = 1.0)]
+        #[arg(long, default_value_t = 1.0, value_parser = crate::args::positive(100.0))]
         stop_within: f64,
         /// Write the result (with every episode) as JSON to a file, or `-` for standard output
         #[arg(long)]
@@ -99,20 +103,14 @@ pub fn run(command: NavCommand) -> Result<()> {
             markdown: md,
             maps,
         } => {
-            anyhow::ensure!(
-                stop_within.is_finite() && stop_within > 0.0,
-                "--stop-within must be a positive distance in metres, not {stop_within}"
-            );
-            anyhow::ensure!(
-                odometry_scale.is_finite() && odometry_scale > 0.0,
-                "--odometry-scale must be a positive number, not {odometry_scale}"
-            );
-            anyhow::ensure!(
-                clear_margin.is_finite() && clear_margin >= 0.0,
-                "--clear-margin must be a distance in metres, not {clear_margin}"
-            );
+            if let Some(dest) = &json {
+                crate::args::check_dest(dest)?;
+            }
+            if let Some(path) = &md {
+                crate::args::check_file(path)?;
+            }
             if let Some(dir) = &maps {
-                std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+                crate::args::check_dir(dir)?;
             }
             let end = EpisodeEnd { within_m: stop_within, ..EpisodeEnd::evaluation(stuck.parse()?) };
             let model;
@@ -153,6 +151,7 @@ pub fn run(command: NavCommand) -> Result<()> {
                     .with_context(|| format!("cannot write {}", path.display()))?;
             }
             if let Some(dir) = maps {
+                std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
                 for record in &result.records {
                     let path = dir.join(format!("episode_{:03}.png", record.episode));
                     record.map().save(&path).with_context(|| format!("cannot write {}", path.display()))?;

@@ -24,7 +24,7 @@ pub enum PlannerCommand {
         context: Vec<PathBuf>,
         #[arg(long)]
         goal: Option<PathBuf>,
-        #[arg(long, default_value_t = 8)]
+        #[arg(long, default_value_t = 8, value_parser = crate::args::count(1, crate::args::MAX_SAMPLES))]
         samples: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -32,40 +32,44 @@ pub enum PlannerCommand {
         #[arg(long, default_value = "-")]
         json: String,
     },
-    /// Reproduce a reference file of official inputs and outputs; prints the relative errors.
+    /// Reproduce a reference file of official inputs and outputs; prints the relative errors,
+    /// and fails when one is above the tolerance or not a number.
     Verify {
         #[arg(long)]
         weights: PathBuf,
         #[arg(long)]
         reference: PathBuf,
+        /// The largest relative error (max |ours − reference| / max |reference|) any output may have
+        #[arg(long, default_value_t = 1e-4, value_parser = crate::args::positive(1.0))]
+        tolerance: f64,
         #[arg(long, default_value = "-")]
         json: String,
     },
     /// Collect planner training data: expert walks through seeded buildings, fisheye frames at
     /// 4 Hz from camera heights of sampled bodies, in NoMaD's dataset layout (resumable).
     Collect {
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = 10, value_parser = crate::args::count(1, 100_000))]
         buildings: usize,
         /// The first building's seed (the others follow); keep evaluation buildings apart
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, default_value_t = 20, value_parser = crate::args::count(1, 10_000))]
         trajectories: usize,
         /// Standard deviation of the wandering heading noise (rad; it is clamped at twice this)
-        #[arg(long, default_value_t = 0.12)]
+        #[arg(long, default_value_t = 0.12, value_parser = crate::args::within(0.0, std::f64::consts::PI))]
         heading_noise: f64,
         /// Steering error of the walk along the route (rad; 0 walks the route exactly): the walk
         /// leaves the route and comes back, so the data shows recoveries
-        #[arg(long, default_value_t = 0.5)]
+        #[arg(long, default_value_t = 0.5, value_parser = crate::args::within(0.0, std::f64::consts::PI))]
         drift: f64,
         /// Instead of a drift: turn off the route to a wall every this many metres on average,
         /// stop facing it and walk back, so the data shows how to turn away from a wall (set
         /// --drift 0 with it)
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = crate::args::within(0.0, f64::INFINITY))]
         wall_approach_every: f64,
         /// Instead of a drift: turn back every this many metres on average, walk 0.5–1.5 m the
         /// wrong way, stop and walk back, so the data shows how to turn round (set --drift 0)
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = crate::args::within(0.0, f64::INFINITY))]
         turn_back_every: f64,
         #[arg(long, default_value = "runs/planner-data")]
         out: PathBuf,
@@ -84,35 +88,35 @@ pub enum PlannerCommand {
         /// `cpu` (narrower, what a 2-core machine trains) or `full` (the authors')
         #[arg(long, default_value = "cpu")]
         config: String,
-        #[arg(long, default_value_t = 1.0)]
+        #[arg(long, default_value_t = 1.0, value_parser = crate::args::positive(10_000.0))]
         epochs: f64,
-        #[arg(long, default_value_t = 32)]
+        #[arg(long, default_value_t = 32, value_parser = crate::args::count(1, 4096))]
         batch: usize,
-        #[arg(long, default_value_t = 1e-4)]
+        #[arg(long, default_value_t = 1e-4, value_parser = crate::args::positive(1.0))]
         lr: f64,
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = 200, value_parser = crate::args::count(0, 100_000_000))]
         warmup_steps: usize,
         /// Override the transformer's training dropout (the reference model's 0.1)
-        #[arg(long)]
+        #[arg(long, value_parser = crate::args::within(0.0, 1.0))]
         dropout: Option<f64>,
         /// Override EfficientNet's stochastic depth (the reference model's 0.2)
-        #[arg(long)]
+        #[arg(long, value_parser = crate::args::within(0.0, 1.0))]
         drop_connect: Option<f64>,
         /// α, the distance loss's weight (NoMaD's 1e-4)
-        #[arg(long, default_value_t = 1e-4)]
+        #[arg(long, default_value_t = 1e-4, value_parser = crate::args::within(0.0, f64::INFINITY))]
         distance_weight: f64,
         /// β, the weight of an auxiliary loss on where the goal was taken, predicted from the
         /// context encoding (0: NoMaD's objective)
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = crate::args::within(0.0, f64::INFINITY))]
         goal_pose_weight: f64,
         /// How often the goal is drawn from the frames behind the current one, labelled as a
         /// negative (0: NoMaD's sampling)
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = crate::args::within(0.0, 1.0))]
         behind_probability: f64,
         /// How often the goal is a frame of another walk in the same building, taken where this
         /// one passes within 20 frames, labelled with the frames until it passes there (0:
         /// NoMaD's sampling, every goal from the same walk)
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = crate::args::within(0.0, 1.0))]
         crossing_probability: f64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -126,10 +130,10 @@ pub enum PlannerCommand {
         #[arg(long)]
         resume: bool,
         /// Steps between checkpoints (and test-set evaluations)
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, default_value_t = 100, value_parser = crate::args::count(1, 100_000_000))]
         checkpoint_every: usize,
         /// Stop after this step (the end of a stage; continue with --resume)
-        #[arg(long)]
+        #[arg(long, value_parser = crate::args::count(1, 100_000_000))]
         until_step: Option<usize>,
         /// Leave the parameters whose names start with this at their initialization instead of
         /// loading them from --init (repeatable; `noise_pred_net`: a fresh diffusion policy)
@@ -142,19 +146,19 @@ pub enum PlannerCommand {
     Eval {
         #[arg(long)]
         weights: PathBuf,
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, default_value_t = 5, value_parser = crate::args::count(1, 1000))]
         buildings: usize,
         /// The first building's seed (keep it apart from the training buildings')
         #[arg(long, default_value_t = 1000)]
         seed: u64,
-        #[arg(long, default_value_t = 4)]
+        #[arg(long, default_value_t = 4, value_parser = crate::args::count(1, 1000))]
         episodes_per_building: usize,
         /// Batches of 32 for the offline metrics
-        #[arg(long, default_value_t = 8)]
+        #[arg(long, default_value_t = 8, value_parser = crate::args::count(1, 100_000))]
         offline_batches: usize,
         /// Frames of the held-out walks localized on their own walk's graph, and as many on
         /// the graph of another walk that passes them (the offline localization measures)
-        #[arg(long, default_value_t = 128)]
+        #[arg(long, default_value_t = 128, value_parser = crate::args::count(1, 1_000_000))]
         localization_frames: usize,
         /// Where the held-out traversals are collected (once; reused after)
         #[arg(long, default_value = "runs/planner-eval-data")]
@@ -174,10 +178,10 @@ pub enum PlannerCommand {
         #[arg(long, default_value = "along-route")]
         sample_choice: String,
         /// Waypoint samples the point robot's planner draws at each plan [default: 8]
-        #[arg(long)]
+        #[arg(long, value_parser = crate::args::count(1, crate::args::MAX_SAMPLES))]
         samples: Option<usize>,
         /// Waypoints (frames of travel) the point robot executes per plan [default: 2]
-        #[arg(long)]
+        #[arg(long, value_parser = crate::args::count(1, 1000))]
         frames_per_plan: Option<usize>,
         #[arg(long, default_value = "-")]
         json: String,
@@ -198,15 +202,27 @@ pub enum PlannerCommand {
 pub fn run(command: PlannerCommand) -> Result<()> {
     match command {
         PlannerCommand::Run { weights, context, goal, samples, seed, json } => {
+            crate::args::check_dest(&json)?;
             let model = Nomad::load(&weights)?;
             let frames = context.iter().map(|p| images::load(p)).collect::<Result<Vec<_>, _>>()?;
             let goal = goal.map(|p| images::load(&p)).transpose()?;
             let plan = model.plan(&frames, goal.as_ref(), samples, &mut ChaCha8Rng::seed_from_u64(seed))?;
             write_json(&json, &serde_json::to_value(&plan)?)
         }
-        PlannerCommand::Verify { weights, reference, json } => {
+        PlannerCommand::Verify { weights, reference, tolerance, json } => {
+            crate::args::check_dest(&json)?;
             let model = Nomad::load(&weights)?;
             let result = verify(&model, &reference)?;
+            // Written only when it passes: a failed check leaves no file that reads like a result.
+            if let Some((name, error)) = result.worst() {
+                let over = result.outputs.values().filter(|e| e.is_nan() || **e > tolerance).count();
+                let of = format!("{over} of {} outputs fail", result.outputs.len());
+                anyhow::ensure!(!error.is_nan(), "{name}: ours or the reference holds a non-finite value ({of})");
+                anyhow::ensure!(
+                    error <= tolerance,
+                    "{name}: relative error {error:.2e} against the reference, above --tolerance {tolerance:e} ({of})"
+                );
+            }
             write_json(&json, &serde_json::to_value(&result)?)
         }
         PlannerCommand::Collect {
@@ -219,6 +235,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             turn_back_every,
             out,
         } => {
+            crate::args::check_dir(&out)?;
             let config = quadnav_nav::dataset::CollectConfig {
                 buildings,
                 seed,
@@ -262,6 +279,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             until_step,
             fresh,
         } => {
+            crate::args::check_dir(&out)?;
             let mut model_config = model_config(&config)?;
             model_config.dropout = dropout.unwrap_or(model_config.dropout);
             model_config.efficientnet.drop_connect = drop_connect.unwrap_or(model_config.efficientnet.drop_connect);
@@ -323,6 +341,11 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             json,
             maps,
         } => {
+            crate::args::check_dest(&json)?;
+            crate::args::check_dir(&cache)?;
+            if let Some(dir) = &maps {
+                crate::args::check_dir(dir)?;
+            }
             let model = Nomad::load(&weights)?;
             // The point robot's own defaults where the flags are left out, kept in one place.
             let defaults = quadnav_nav::point_robot::PointRobotConfig::default();
@@ -387,6 +410,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             write_json(&json, &report)
         }
         PlannerCommand::Convert { input, output, f16 } => {
+            crate::args::check_file(&output)?;
             Nomad::load(&input)?;
             let tensors = read_weights(&input)?;
             quadnav_planner::nomad::write_weights(

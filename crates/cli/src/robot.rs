@@ -35,7 +35,8 @@ pub enum RobotCommand {
         robot: Option<String>,
         #[arg(long, conflicts_with = "robot")]
         seed: Option<u64>,
-        #[arg(long, default_value_t = 3.0)]
+        /// Simulated seconds, more than the drop's settling at the start (which is not judged)
+        #[arg(long, default_value_t = 3.0, value_parser = crate::args::within(1.0, crate::args::MAX_SECONDS))]
         seconds: f64,
     },
 }

@@ -25,6 +25,7 @@ pub enum WorldCommand {
 pub fn run(command: WorldCommand) -> Result<()> {
     match command {
         WorldCommand::Render { seed, robot, out } => {
+            crate::args::check_dir(&out)?;
             let building = Building::generate(seed, BuildingConfig::default());
             quadnav_world::scene::render_goals(&building, &resolve(&robot)?, &out)?;
             println!(

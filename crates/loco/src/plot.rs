@@ -27,7 +27,8 @@ fn register_font() -> Result<(), LocoError> {
 /// columns drawn in it (the first in blue, the second in red).
 pub fn plot_columns(csv: &Path, x_column: &str, panels: &[(&str, &[&str])], out: &Path) -> Result<(), LocoError> {
     register_font()?;
-    let text = std::fs::read_to_string(csv).map_err(|e| LocoError::Io(csv.display().to_string(), e.to_string()))?;
+    let text =
+        std::fs::read_to_string(csv).map_err(|e| LocoError::Invalid(format!("cannot read {}: {e}", csv.display())))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();

@@ -39,12 +39,16 @@ static LOG_HOOK: Once = Once::new();
 
 /// Routes MuJoCo's console messages (warnings about unstable states, mostly) to the `log` crate,
 /// so that a diverging environment does not flood the terminal; divergence is reported through
-/// [`PhysicsError::Diverged`] instead.
-fn quiet_mujoco() {
+/// [`PhysicsError::Diverged`] instead. MuJoCo's own handler also appends every warning to
+/// MUJOCO_LOG.TXT in the working directory. [`Model`]'s constructors call this; code that uses
+/// MuJoCo another way (mujoco-rs's `MjSpec`) calls it first.
+pub fn quiet_mujoco() {
     LOG_HOOK.call_once(|| {
         // SAFETY: mujoco-rs requires that no other thread uses MuJoCo during this call. Every
-        // model in quadnav is created through `Model`, whose constructors all pass through this
-        // `Once`; a thread that arrives while it runs blocks here until it has finished.
+        // use of MuJoCo in quadnav starts here: models are created through `Model`, whose
+        // constructors all pass through this `Once`, and the one other entry (`MjSpec` in
+        // quadnav-robots) calls this first; a thread that arrives while it runs blocks here
+        // until it has finished.
         unsafe { install_logging_hook() };
     });
 }

@@ -159,7 +159,7 @@ pub struct Nomad {
 }
 
 /// Every tensor of a weight file, widened to f32: a safetensors file, or a PyTorch `torch.save`
-/// of the state dict (`.pth`, `.pt`, `.bin`).
+/// of the state dict (`.pth`, `.pt`, `.bin`). A file holding a NaN or infinite value is refused.
 pub fn read_weights(path: &Path) -> std::result::Result<HashMap<String, Tensor>, PlannerError> {
     let bad = |e| weights_error(path, e);
     if !path.exists() {
@@ -171,7 +171,18 @@ pub fn read_weights(path: &Path) -> std::result::Result<HashMap<String, Tensor>,
     } else {
         candle_core::safetensors::load(path, &Device::Cpu).map_err(bad)?.into_iter().collect()
     };
-    tensors.into_iter().map(|(name, t)| Ok((name, t.to_dtype(DType::F32).map_err(bad)?))).collect()
+    // A non-finite weight is refused here: it need not show in every output (a ReLU turns a NaN
+    // into 0), so a plan can look sound while parts of the network are broken.
+    tensors
+        .into_iter()
+        .map(|(name, t)| {
+            let t = t.to_dtype(DType::F32).map_err(bad)?;
+            if t.flatten_all().and_then(|v| v.to_vec1::<f32>()).map_err(bad)?.iter().any(|x| !x.is_finite()) {
+                return Err(PlannerError::Weights(format!("{}: {name} holds a non-finite value", path.display())));
+            }
+            Ok((name, t))
+        })
+        .collect()
 }
 
 /// A safetensors file's metadata (empty for PyTorch files and files without any).

@@ -11,10 +11,19 @@ use crate::{Nomad, PlannerError};
 
 #[derive(Clone, Debug, Serialize)]
 pub struct Verification {
-    /// The largest of the per-output errors.
+    /// The largest of the per-output errors; NaN (null in JSON) when any is.
     pub max_rel_error: f64,
-    /// Per output: max |ours − reference| / max |reference|.
+    /// Per output: max |ours − reference| / max |reference|, NaN where either holds a
+    /// non-finite value (nothing was compared there).
     pub outputs: BTreeMap<String, f64>,
+}
+
+impl Verification {
+    /// The output farthest from its reference, one with a NaN error before any other.
+    pub fn worst(&self) -> Option<(&str, f64)> {
+        let rank = |e: f64| if e.is_nan() { f64::INFINITY } else { e };
+        self.outputs.iter().map(|(name, &e)| (name.as_str(), e)).max_by(|a, b| rank(a.1).total_cmp(&rank(b.1)))
+    }
 }
 
 fn relative_error(ours: &Tensor, reference: &Tensor) -> Result<f64, PlannerError> {
@@ -25,9 +34,19 @@ fn relative_error(ours: &Tensor, reference: &Tensor) -> Result<f64, PlannerError
             reference.dims()
         )));
     }
-    let diff = (ours - reference)?.abs()?.max_all()?.to_scalar::<f32>()?;
-    let scale = reference.abs()?.max_all()?.to_scalar::<f32>()?.max(1e-12);
-    Ok(f64::from(diff / scale))
+    // Elementwise, so that a non-finite value on either side makes the error NaN whatever
+    // candle's max reduction does with one (f32::max, for one, passes over a NaN).
+    let ours = ours.flatten_all()?.to_vec1::<f32>()?;
+    let reference = reference.flatten_all()?.to_vec1::<f32>()?;
+    let (mut diff, mut scale) = (0f32, 0f32);
+    for (a, b) in ours.iter().zip(&reference) {
+        if !a.is_finite() || !b.is_finite() {
+            return Ok(f64::NAN);
+        }
+        diff = diff.max((a - b).abs());
+        scale = scale.max(b.abs());
+    }
+    Ok(f64::from(diff / scale.max(1e-12)))
 }
 
 /// Runs every output the reference file holds and compares.
@@ -73,6 +92,8 @@ pub fn verify(model: &Nomad, reference: &Path) -> Result<Verification, PlannerEr
     }
     check("denoise_final", &deltas)?;
     check("actions", &model.waypoints(&deltas)?)?;
-    let max_rel_error = outputs.values().cloned().fold(0.0, f64::max);
+    // f64::max would pass over a NaN error and report the others' maximum.
+    let max_rel_error =
+        outputs.values().fold(0.0, |m: f64, &e| if m.is_nan() || e.is_nan() { f64::NAN } else { m.max(e) });
     Ok(Verification { max_rel_error, outputs })
 }

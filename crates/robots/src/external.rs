@@ -24,12 +24,14 @@ const XML_BUFFER: usize = 1 << 22;
 
 /// Loads a robot from an MJCF or URDF file.
 pub fn load(path: &Path) -> Result<Robot, RobotError> {
-    std::fs::metadata(path).map_err(|e| {
-        RobotError::Physics(quadnav_physics::PhysicsError::Io {
-            path: path.display().to_string(),
-            reason: e.to_string(),
-        })
-    })?;
+    let io = |reason: String| {
+        RobotError::Physics(quadnav_physics::PhysicsError::Io { path: path.display().to_string(), reason })
+    };
+    // MuJoCo reads a folder as a file (and reports it as one over 2 GB).
+    if std::fs::metadata(path).map_err(|e| io(e.to_string()))?.is_dir() {
+        return Err(io("it is a directory, not an MJCF or URDF file".into()));
+    }
+    quadnav_physics::quiet_mujoco();
     let spec = MjSpec::from_xml(path).map_err(load_error)?;
     let name = path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "robot".into());
     from_spec(spec, &name, Origin::File(path.display().to_string()))
@@ -37,6 +39,7 @@ pub fn load(path: &Path) -> Result<Robot, RobotError> {
 
 /// Loads a robot from MJCF or URDF text, for models embedded in the binary.
 pub fn load_text(name: &str, text: &str) -> Result<Robot, RobotError> {
+    quadnav_physics::quiet_mujoco();
     let spec = MjSpec::from_xml_string(text).map_err(load_error)?;
     from_spec(spec, name, Origin::File(format!("{name} (embedded)")))
 }

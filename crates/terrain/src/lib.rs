@@ -27,18 +27,22 @@ pub const STAIRS_EVAL_DIFFICULTY: f64 = (0.26 - 0.05) / 0.18;
 /// Difficulty of the evaluation boxes: 0.30 m obstacles (the top training level has 0.25 m).
 pub const BOXES_EVAL_DIFFICULTY: f64 = (0.30 - 0.05) / 0.2;
 
+/// A terrain name that does not parse: the message says whether the name or its difficulty is
+/// wrong.
 #[derive(Debug, thiserror::Error)]
-#[error(
-    "unknown terrain '{0}': expected flat, slope_up, slope_down, rough, stairs_up, stairs_down, boxes \
-     (optionally :DIFFICULTY in [0, 1]), stairs_eval or boxes_eval"
-)]
+#[error("{0}")]
 pub struct UnknownTerrain(pub String);
 
 impl std::str::FromStr for TerrainSpec {
     type Err = UnknownTerrain;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let unknown = || UnknownTerrain(s.to_string());
+        let unknown = || {
+            UnknownTerrain(format!(
+                "unknown terrain '{s}': expected flat, slope_up, slope_down, rough, stairs_up, stairs_down, boxes \
+                 (optionally :DIFFICULTY in [0, 1]), stairs_eval or boxes_eval"
+            ))
+        };
         match s {
             "stairs_eval" => {
                 return Ok(Self { kind: TerrainKind::StairsUp, difficulty: STAIRS_EVAL_DIFFICULTY });
@@ -51,12 +55,14 @@ impl std::str::FromStr for TerrainSpec {
             }
             _ => {}
         }
-        let (name, difficulty) = match s.split_once(':') {
-            Some((name, d)) => (name, d.parse::<f64>().ok().filter(|d| (0.0..=1.0).contains(d)).ok_or_else(unknown)?),
-            None => (s, 1.0),
-        };
+        let (name, difficulty) = s.split_once(':').unwrap_or((s, "1"));
         let kind = TerrainKind::ALL.into_iter().find(|k| k.name() == name).ok_or_else(unknown)?;
-        Ok(Self { kind, difficulty })
+        match difficulty.parse::<f64>() {
+            Ok(difficulty) if (0.0..=1.0).contains(&difficulty) => Ok(Self { kind, difficulty }),
+            _ => Err(UnknownTerrain(format!(
+                "terrain '{s}': the difficulty after ':' must be a number in [0, 1], not '{difficulty}'"
+            ))),
+        }
     }
 }
 
