@@ -9,7 +9,7 @@ episodes="${1:-1000}"
 policy=assets/policies/loco.safetensors
 out=docs/results
 mkdir -p "$out"
-quadnav=target/release/quadnav
+quadnav=${QUADNAV:-target/release/quadnav}
 for robot in go2 a1 assets/robots/menagerie/unitree_go2.xml assets/robots/menagerie/unitree_a1.xml; do
   name=$(basename "$robot" .xml)
   "$quadnav" loco eval --policy "$policy" --robot "$robot" --terrain all --episodes "$episodes" --seed 12345 \

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# The planner run on record (docs/results/planner.md, eighth session). Planner data from
+# The stages that made the shipped planner weights (assets/planner/README.md). Planner data from
 # buildings 0-7 (the evaluations use 1000 and up): wandering walks for the goal encoder's warm
 # start on the temporal distance, recovery walks (--drift) for the goal-pose warm start and for
 # NoMaD's objective with the auxiliary goal-pose loss. Goals behind the current frame are shown
 # to the distance head as negatives (--behind-probability), as localization on a topological
-# graph asks it about them; the goal-pose losses leave them out (the seventh session's binary,
-# commit ef2fbb1, which ran stages 2 and 3, still had them in, and its probes never learned the
-# goal's position, so stage 4 redoes the goal-pose warm start without them). Each command
+# graph asks it about them; the goal-pose losses leave them out (stages 2 and 3 ran with them in,
+# at commit ef2fbb1, and their probes never learned the goal's position, so stage 4 redoes the
+# goal-pose warm start without them). Each command
 # resumes where it stopped; about 15 minutes of collection, 25 of distance pretraining, 16 of
 # goal-pose pretraining and 200 of training on 2 cores.
 set -euo pipefail
@@ -15,7 +15,7 @@ cargo build --release -p quadnav-cli
 q=./target/release/quadnav
 $q planner collect --buildings 8 --seed 0 --trajectories 15 --heading-noise 0.5 --out runs/data/sim-wander
 $q planner collect --buildings 8 --seed 0 --trajectories 20 --heading-noise 0.3 --drift 0.5 --out runs/data/sim-drift
-# Excursions (tenth session): walks that stop facing a wall, in buildings 8-15, and walks that
+# Excursions: walks that stop facing a wall, in buildings 8-15, and walks that
 # also turn back the wrong way, in buildings 16-23.
 $q planner collect --buildings 8 --seed 8 --trajectories 20 --heading-noise 0.3 --drift 0 \
     --wall-approach-every 3 --out runs/data/sim-wall
@@ -31,7 +31,7 @@ $q planner train --data runs/data/sim-drift --init runs/planner-goal-pose/nomad.
     --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 --behind-probability 0.2 \
     --checkpoint-every 200 --out runs/planner-behind --resume
 # The same run extended (the cosine schedule stretched to 3 epochs from step 1,328), stopped where
-# training/planner/nomad.safetensors was exported.
+# stage 3's weights were exported.
 $q planner train --data runs/data/sim-drift --init runs/planner-goal-pose/nomad.safetensors --epochs 3 --lr 5e-4 \
     --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 --behind-probability 0.2 \
     --checkpoint-every 200 --until-step 2400 --out runs/planner-behind --resume
@@ -57,8 +57,8 @@ $q planner train --data runs/data/sim-drift --init runs/planner-c8-fresh/nomad.s
     --crossing-probability 0.5 --checkpoint-every 200 --out runs/planner-c9x --resume
 $q planner eval --weights runs/planner-c9x/nomad.safetensors --buildings 5 --episodes-per-building 2 \
     --offline-batches 32 --localization-frames 512 --json runs/planner-c9x/eval.json
-# Wall approaches (tenth session), from stage 7's f16 export (training/planner/nomad.safetensors
-# at commit aacedf3), one epoch over the drifting and the wall-approach walks.
+# Wall approaches, from stage 7's f16 export (`git show aacedf3:training/planner/nomad.safetensors`),
+# one epoch over the drifting and the wall-approach walks.
 $q planner convert runs/planner-c9x/nomad.safetensors runs/planner-c9x-f16.safetensors --f16
 $q planner train --data runs/data/sim-drift --data runs/data/sim-wall --init runs/planner-c9x-f16.safetensors \
     --epochs 1 --lr 3e-4 --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 \

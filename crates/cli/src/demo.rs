@@ -29,7 +29,7 @@ const NOMAD_WEIGHTS: &str = "crates/planner/tests/fixtures/nomad_weights_f16.saf
 const NOMAD_REFERENCE: &str = "crates/planner/tests/fixtures/nomad_io.safetensors";
 
 const STILL_MISSING: &str = "\
-- the full locomotion evaluation of paper Table 3 meeting its targets on stairs and boxes (issue 5)
+- the locomotion evaluation of paper Table 3 meeting its targets on stairs and boxes (docs/results/locomotion.md)
 ";
 
 pub fn run(out: &Path) -> Result<()> {

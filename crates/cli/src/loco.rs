@@ -13,16 +13,19 @@ pub enum LocoCommand {
     Train {
         /// cpu (a 2-core machine, about an hour), cpu-tune (its second stage, with --init-from) or
         /// paper (4096 environments, 10,000 iterations)
-        #[arg(long, default_value = "cpu")]
+        #[arg(long, default_value = "cpu", conflicts_with = "resume")]
         preset: String,
         /// An environment config (TOML, see configs/env.toml) layered over the preset's: it names only what it changes
-        #[arg(long)]
+        #[arg(long, conflicts_with = "resume")]
         env_config: Option<PathBuf>,
-        #[arg(long)]
+        /// Environments simulated side by side (the preset's number unless given)
+        #[arg(long, conflicts_with = "resume")]
         envs: Option<usize>,
+        /// Iterations to train to (with --resume: the new total)
         #[arg(long)]
         iterations: Option<usize>,
-        #[arg(long)]
+        /// Seed of the environments and the networks (the preset's unless given)
+        #[arg(long, conflicts_with = "resume")]
         seed: Option<u64>,
         #[arg(long, default_value = "runs/loco")]
         out: PathBuf,
@@ -138,10 +141,11 @@ pub fn run(command: LocoCommand) -> Result<()> {
                 None => {
                     for r in &results {
                         println!(
-                            "{} on {}: success {:.1} % over {} episodes, VTE vx {:.3} vy {:.3} m/s, wz {:.3} rad/s ({:.1} s)",
+                            "{} on {}: success (traversed) {:.1} %, no fall {:.1} % over {} episodes, VTE vx {:.3} vy {:.3} m/s, wz {:.3} rad/s ({:.1} s)",
                             r.robot,
                             r.terrain,
                             100.0 * r.success_rate,
+                            100.0 * r.no_fall_rate,
                             r.episodes,
                             r.vte.vx,
                             r.vte.vy,

@@ -82,18 +82,24 @@ pub fn write_json(dest: &str, value: &serde_json::Value) -> anyhow::Result<()> {
 /// candle looks its thread count up on every matrix product and, unless RAYON_NUM_THREADS is
 /// set, reads it from /proc each time: about a third of a NoMaD encoder pass on 2 cores
 /// (docs/planner.md). Setting the variable from inside needs `unsafe` (other threads may read
-/// the environment), so a process without it runs itself again with it set.
-fn rerun_with_thread_count() -> Option<ExitCode> {
+/// the environment), so a process without it replaces itself (exec, the same PID: signals sent
+/// to the process a user sees reach the work) with the same command and the variable set.
+/// Returns only if that fails, with the reason.
+fn exec_with_thread_count() -> Option<std::io::Error> {
+    use std::os::unix::process::CommandExt;
     if std::env::var_os("RAYON_NUM_THREADS").is_some() {
         return None;
     }
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    let exe = std::env::current_exe().ok()?;
+    let exe = match std::env::current_exe() {
+        Ok(exe) => exe,
+        Err(e) => return Some(e),
+    };
     let mut args = std::env::args_os();
     let mut command = std::process::Command::new(exe);
     // The name it was called by, so that recorded command lines read as typed.
     if let Some(name) = args.next() {
-        std::os::unix::process::CommandExt::arg0(&mut command, name);
+        command.arg0(name);
     }
     let args: Vec<std::ffi::OsString> = args.collect();
     // candle's own worker pool spins waiting for its threads while rayon's run the planner's
@@ -104,13 +110,33 @@ fn rerun_with_thread_count() -> Option<ExitCode> {
     if training && std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         command.env("CANDLE_NUM_THREADS", "1");
     }
-    let status = command.args(args).env("RAYON_NUM_THREADS", threads.to_string()).status().ok()?;
-    Some(ExitCode::from(status.code().map_or(1, |c| c.clamp(0, 255) as u8)))
+    Some(command.args(args).env("RAYON_NUM_THREADS", threads.to_string()).exec())
+}
+
+/// Rust ignores SIGPIPE, so `println!` into a pipe whose reader has gone (`quadnav … | head -1`)
+/// panics. Resetting the signal would take `unsafe`; instead that one panic ends the process
+/// quietly with the status a shell gives a process killed by SIGPIPE, and every other panic
+/// is reported as usual.
+fn exit_quietly_on_a_closed_pipe() {
+    let report = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let message = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if message.starts_with("failed printing to stdout") && message.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        report(info);
+    }));
 }
 
 fn main() -> ExitCode {
-    if let Some(code) = rerun_with_thread_count() {
-        return code;
+    exit_quietly_on_a_closed_pipe();
+    if let Some(e) = exec_with_thread_count() {
+        eprintln!("warning: running without a fixed thread count (cannot re-execute: {e})");
     }
     let cli = match args::parse::<Cli>() {
         Ok(cli) => cli,

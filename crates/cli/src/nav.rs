@@ -22,21 +22,18 @@ pub enum NavCommand {
         #[arg(long, default_value = "assets/planner/nomad-sim.safetensors")]
         weights: PathBuf,
         /// How NoMaD localizes on its graph: `filtered` (its distance head in a Bayes filter
-        /// with the odometry: 57 % against 44 % over the paper's 100 episodes,
-        /// docs/results/navigation.md), `distance` (NoMaD's argmin of the head), `similarity`
-        /// (image similarity) or `position` (the true position: an upper bound)
+        /// with the odometry), `distance` (NoMaD's argmin of the head), `similarity` (image
+        /// similarity) or `position` (the true position: an upper bound); docs/navigation.md
         #[arg(long, default_value = "filtered")]
         localization: String,
         /// Which of NoMaD's samples the robot follows: `first` (NoMaD's), `toward-goal` (the
         /// one passing nearest the goal position the weights' probe predicts), `clear` (the
-        /// first keeping the body clear of what the depth scan sees: half the collisions at the
-        /// same success) or `along-route` (of the clear ones, the one heading the way the
-        /// recorded traversal goes on; not NoMaD's: 86 % of held-out goals against `clear`'s 57 %;
-        /// docs/results/navigation.md)
+        /// first keeping the body clear of what the depth scan sees) or `along-route` (of the
+        /// clear ones, the one heading the way the recorded traversal goes on); docs/navigation.md
         #[arg(long, default_value = "along-route")]
         sample_choice: String,
         /// The odometry reports each displacement times this (1: exactly): how much filtered
-        /// localization leans on it (0.9 and 1.1: docs/results/navigation.md)
+        /// localization leans on it
         #[arg(long, default_value_t = 1.0, value_parser = crate::args::positive(10.0))]
         odometry_scale: f64,
         /// The clearance a clear sample keeps beyond the body's half-width (m)

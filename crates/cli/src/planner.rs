@@ -164,10 +164,9 @@ pub enum PlannerCommand {
         #[arg(long, default_value = "runs/planner-eval-data")]
         cache: PathBuf,
         /// How the point robot localizes on its graph: `filtered` (the distance head in a Bayes
-        /// filter with odometry: 18 of 20 held-out goals at the defaults; with NoMaD's first
-        /// sample and no look-around 6 of 20, NoMaD's argmin 0–1 of 10;
-        /// docs/results/planner.md), `distance` (NoMaD's argmin of its distance head),
-        /// `similarity` (image similarity) or `position` (the true position: an upper bound)
+        /// filter with odometry), `distance` (NoMaD's argmin of its distance head), `similarity`
+        /// (image similarity) or `position` (the true position: an upper bound);
+        /// docs/results/planner.md
         #[arg(long, default_value = "filtered")]
         localization: String,
         /// Which sample the point robot follows: `along-route` (of those keeping its body clear

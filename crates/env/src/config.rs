@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-pub use quadnav_terrain::CurriculumConfig;
+pub use quadnav_terrain::{CurriculumConfig, Progress};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -74,7 +74,7 @@ pub struct CommandConfig {
     pub vy_max: f64,
     pub wz_max: f64,
     /// |vx| is drawn from [vx_min_fraction, 1] × vx_max: standing still must not pay as well as
-    /// walking (DESIGN §4's trap).
+    /// walking (docs/design.md §4's trap).
     pub vx_min_fraction: f64,
     /// Share of commands that are exactly zero (stand still).
     pub zero_probability: f64,
@@ -94,7 +94,7 @@ impl Default for CommandConfig {
     }
 }
 
-/// Weights of the reward terms (paper Table 2 as DESIGN §4 reads it, plus two that are off by
+/// Weights of the reward terms (paper Table 2 as docs/design.md §4 reads it, plus two that are off by
 /// default). Each term is multiplied by its weight and by the policy step (0.02 s).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -122,6 +122,12 @@ pub struct RewardConfig {
     pub gait_frequency: f64,
     /// Air time that `feet_air_time` rewards above, seconds.
     pub air_time_threshold: f64,
+    /// Weight of the swing-foot clearance penalty (see `rewards::feet_clearance`).
+    pub feet_clearance: f64,
+    /// The clearance it asks for, as a share of the leg's length (thigh + calf).
+    pub swing_height_fraction: f64,
+    /// Weight of the stumble penalty, per foot pushing against a riser.
+    pub stumble: f64,
     /// Negative totals (all terms but the fall) are clipped to zero before the fall penalty is
     /// added (legged_gym's `only_positive_rewards`). Without it, per-step penalties larger than
     /// the tracking reward make an early fall the best policy (seen: episodes of 0.27 s after
@@ -152,12 +158,15 @@ impl Default for RewardConfig {
             tracking_sigma: 0.25,
             gait_frequency: 2.0,
             air_time_threshold: 0.25,
+            feet_clearance: 0.0,
+            swing_height_fraction: 0.25,
+            stumble: 0.0,
             only_positive: false,
         }
     }
 }
 
-/// Per-episode domain randomization (DESIGN §4: legged_gym's ranges).
+/// Per-episode domain randomization (docs/design.md §4: legged_gym's ranges).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DomainConfig {
@@ -221,9 +230,101 @@ pub enum ConfigError {
     Parse(String, String),
 }
 
+/// `Err` with the field's name unless `ok`.
+fn check(ok: bool, field: &str, why: &str) -> Result<(), String> {
+    if ok { Ok(()) } else { Err(format!("{field} {why}")) }
+}
+
+/// Every float in the table, by its dotted name, must be finite.
+fn check_finite(table: &toml::Table, prefix: &str) -> Result<(), String> {
+    for (key, value) in table {
+        let name = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+        match value {
+            toml::Value::Float(x) if !x.is_finite() => return Err(format!("{name} must be a finite number, got {x}")),
+            toml::Value::Array(items) if items.iter().any(|v| v.as_float().is_some_and(|x| !x.is_finite())) => {
+                return Err(format!("{name} must hold finite numbers"));
+            }
+            toml::Value::Table(inner) => check_finite(inner, &name)?,
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
 impl EnvConfig {
     pub fn from_toml(text: &str, source: &str) -> Result<Self, ConfigError> {
-        toml::from_str(text).map_err(|e| ConfigError::Parse(source.to_string(), e.message().to_string()))
+        let config: Self =
+            toml::from_str(text).map_err(|e| ConfigError::Parse(source.to_string(), e.message().to_string()))?;
+        config.validate().map_err(|e| ConfigError::Parse(source.to_string(), e))?;
+        Ok(config)
+    }
+
+    /// Refuses values no run can use (non-finite numbers, empty ranges, zero counts, durations
+    /// that would never end), naming the field.
+    pub fn validate(&self) -> Result<(), String> {
+        // TOML integers are signed 64-bit: a larger seed could not be written into run.toml.
+        check(self.seed <= i64::MAX as u64, "seed", "must be at most 9223372036854775807")?;
+        check_finite(&toml::Table::try_from(self).expect("the config serializes"), "")?;
+        check((1..=65_536).contains(&self.num_envs), "num_envs", "must be between 1 and 65536")?;
+        check(self.history <= 100, "history", "must be at most 100 frames")?;
+        check(self.episode_seconds > 0.0 && self.episode_seconds <= 3600.0, "episode_seconds", "must be in (0, 3600]")?;
+        check((1..=100).contains(&self.decimation), "decimation", "must be between 1 and 100")?;
+        check(self.action_scale > 0.0 && self.action_scale <= 10.0, "action_scale", "must be in (0, 10]")?;
+        check(self.action_clip > 0.0, "action_clip", "must be positive")?;
+        check((1..=1_000_000).contains(&self.body_pool), "body_pool", "must be between 1 and 1000000")?;
+        let c = &self.commands;
+        check(c.resample_seconds > 0.0, "commands.resample_seconds", "must be positive")?;
+        check(c.reference_leg_m > 0.0, "commands.reference_leg_m", "must be positive")?;
+        for (name, v) in [("vx_max", c.vx_max), ("vy_max", c.vy_max), ("wz_max", c.wz_max)] {
+            check(v >= 0.0, &format!("commands.{name}"), "must not be negative")?;
+        }
+        for (name, p) in [("vx_min_fraction", c.vx_min_fraction), ("zero_probability", c.zero_probability)] {
+            check((0.0..=1.0).contains(&p), &format!("commands.{name}"), "must be in [0, 1]")?;
+        }
+        let r = &self.rewards;
+        check(r.tracking_sigma > 0.0, "rewards.tracking_sigma", "must be positive")?;
+        check(r.gait_frequency >= 0.0, "rewards.gait_frequency", "must not be negative")?;
+        check(r.air_time_threshold >= 0.0, "rewards.air_time_threshold", "must not be negative")?;
+        check(r.swing_height_fraction >= 0.0, "rewards.swing_height_fraction", "must not be negative")?;
+        let d = &self.domain;
+        for (name, [lo, hi]) in [
+            ("friction", d.friction),
+            ("payload", d.payload),
+            ("gain_factor", d.gain_factor),
+            ("push_interval", d.push_interval),
+            ("joint_damping", d.joint_damping),
+            ("joint_friction", d.joint_friction),
+        ] {
+            check(lo <= hi, &format!("domain.{name}"), "must be a range [low, high] with low <= high")?;
+        }
+        check(d.friction[0] >= 0.0, "domain.friction", "must not be negative")?;
+        check(d.gain_factor[0] > 0.0, "domain.gain_factor", "must be positive")?;
+        check(d.push_interval[0] > 0.0, "domain.push_interval", "must be positive")?;
+        check(d.joint_damping[0] >= 0.0, "domain.joint_damping", "must not be negative")?;
+        check(d.joint_friction[0] >= 0.0, "domain.joint_friction", "must not be negative")?;
+        check(d.push_velocity >= 0.0, "domain.push_velocity", "must not be negative")?;
+        check(d.action_noise >= 0.0, "domain.action_noise", "must not be negative")?;
+        let o = &self.observation;
+        for (name, v) in [
+            ("level", o.level),
+            ("lin_vel", o.lin_vel),
+            ("ang_vel", o.ang_vel),
+            ("gravity", o.gravity),
+            ("joint_pos", o.joint_pos),
+            ("joint_vel", o.joint_vel),
+        ] {
+            check(v >= 0.0, &format!("observation.{name}"), "must not be negative")?;
+        }
+        let k = &self.curriculum;
+        check((1..=100).contains(&k.levels), "curriculum.levels", "must be between 1 and 100")?;
+        check((1..=1000).contains(&k.columns), "curriculum.columns", "must be between 1 and 1000")?;
+        let shares = [("stairs", k.stairs), ("boxes", k.boxes), ("rough", k.rough), ("slopes", k.slopes)];
+        for (name, v) in shares {
+            check(v >= 0.0, &format!("curriculum.{name}"), "must not be negative")?;
+        }
+        check(shares.iter().map(|s| s.1).sum::<f64>() > 0.0, "curriculum", "needs a positive share of some terrain")?;
+        check(k.max_initial_level < k.levels, "curriculum.max_initial_level", "must be below curriculum.levels")?;
+        Ok(())
     }
 
     pub fn load(path: &std::path::Path) -> Result<Self, ConfigError> {
@@ -237,7 +338,9 @@ impl EnvConfig {
         let overlay: toml::Table = toml::from_str(text).map_err(parse)?;
         let mut merged = toml::Table::try_from(base).expect("the config serializes");
         merge(&mut merged, overlay);
-        merged.try_into().map_err(parse)
+        let config: Self = merged.try_into().map_err(parse)?;
+        config.validate().map_err(|e| ConfigError::Parse(source.to_string(), e))?;
+        Ok(config)
     }
 
     pub fn load_over(path: &std::path::Path, base: &Self) -> Result<Self, ConfigError> {
@@ -292,5 +395,25 @@ mod tests {
         assert_eq!(layered, expected);
         let err = EnvConfig::from_toml_over("[domain]\nfriction_range = 1\n", "typo.toml", &base).unwrap_err();
         assert!(err.to_string().contains("typo.toml") && err.to_string().contains("friction_range"), "{err}");
+    }
+
+    #[test]
+    fn values_no_run_can_use_are_refused_with_the_field_named() {
+        let base = EnvConfig::default();
+        for (text, field) in [
+            ("episode_seconds = nan", "episode_seconds"),
+            ("decimation = 0", "decimation"),
+            ("action_scale = inf", "action_scale"),
+            ("[rewards]\nfall = nan", "rewards.fall"),
+            ("[domain]\nfriction = [1.0, 0.5]", "domain.friction"),
+            ("[domain]\npayload = [0.0, nan]", "domain.payload"),
+            ("[curriculum]\nlevels = 0", "curriculum.levels"),
+            ("[commands]\nzero_probability = 2.0", "commands.zero_probability"),
+            ("num_envs = 0", "num_envs"),
+        ] {
+            let err = EnvConfig::from_toml_over(text, "bad.toml", &base).unwrap_err().to_string();
+            assert!(err.contains("bad.toml") && err.contains(field), "{text}: {err}");
+        }
+        assert!(EnvConfig::default().validate().is_ok());
     }
 }

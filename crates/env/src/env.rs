@@ -8,7 +8,7 @@ use quadnav_physics::{MjtGeom, MjtObjBase, Model};
 use quadnav_robots::external::generated_in;
 use quadnav_robots::{Morphology, Origin, RANGES, Robot, RobotError, RobotSim};
 use quadnav_terrain::mjcf::{TERRAIN, elevations};
-use quadnav_terrain::{Curriculum, TerrainKind, TerrainSpec, Tile};
+use quadnav_terrain::{Curriculum, TerrainKind, TerrainSpec, Tile, Walk};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -19,6 +19,10 @@ use crate::rewards::{self, NUM_TERMS, RewardState};
 
 /// Tilt beyond which the robot has fallen (paper Table 2).
 pub const FALL_TILT: f64 = 60.0 * PI / 180.0;
+
+/// Policy steps in one window of an episode's path (1 s at 50 Hz): long enough that a trot's
+/// sway cancels out, short enough that a walk with turns is measured along its way.
+const PATH_WINDOW_STEPS: usize = 50;
 
 /// Where the bodies come from.
 pub enum RobotSource {
@@ -92,6 +96,9 @@ pub enum Ending {
     TimedOut,
     /// The simulation became unstable and was restarted.
     Diverged,
+    /// The policy's actions were not finite numbers; the episode ends at once (in an
+    /// evaluation a failure, counted apart).
+    BadAction,
 }
 
 /// What an environment reports when one of its episodes ends.
@@ -105,7 +112,12 @@ pub struct EpisodeInfo {
     pub terms: [f64; NUM_TERMS],
     /// Mean |command - actual| of vx, vy (base frame, m/s) and wz (rad/s).
     pub tracking_error: [f64; 3],
+    /// Straight-line distance from the start to the end, m.
     pub walked_m: f64,
+    /// The base's path over the ground, m: the sum of its displacements over windows of one
+    /// second, so that a trunk swaying or a robot shuffling in place adds (almost) nothing.
+    pub path_m: f64,
+    /// ∫ |v_cmd,xy| dt, m.
     pub commanded_m: f64,
     pub level: usize,
     pub next_level: usize,
@@ -147,6 +159,14 @@ struct Episode {
     next_push: usize,
     next_command: usize,
     start_xy: [f64; 2],
+    /// Where the current one-second window of `path_m` started, and the path before it.
+    #[serde(default)]
+    window_xy: [f64; 2],
+    #[serde(default)]
+    path_m: f64,
+    /// The farthest the base got from `start_xy`.
+    #[serde(default)]
+    farthest_m: f64,
     commanded_m: f64,
     air_time: [f64; 4],
     terms: [f64; NUM_TERMS],
@@ -448,6 +468,9 @@ impl LocoEnv {
         let ground = self.tile.height_at(xy[0], xy[1]);
         self.sim.reset_standing(xy, yaw, ground + 0.02);
         self.ep.start_xy = xy;
+        self.ep.window_xy = xy;
+        self.ep.path_m = 0.0;
+        self.ep.farthest_m = 0.0;
 
         self.set_gait_scales(c);
         self.ep.phase = self.rng.random_range(0.0..1.0);
@@ -497,12 +520,16 @@ impl LocoEnv {
         critic_obs: &mut [f32],
     ) -> Result<(f64, Option<EpisodeInfo>), EnvError> {
         let c = &shared.config;
+        if action[..12].iter().any(|v| !v.is_finite()) {
+            let info = self.finish(shared, Ending::BadAction);
+            self.reset(shared)?;
+            self.write_observations(c, actor_obs, critic_obs);
+            return Ok((0.0, Some(info)));
+        }
         let noise = Normal::new(0.0, c.domain.action_noise.max(0.0)).expect("a valid standard deviation");
         let mut a = [0.0; 12];
         for i in 0..12 {
-            let v = f64::from(action[i]);
-            let v = if v.is_finite() { v.clamp(-c.action_clip, c.action_clip) } else { 0.0 };
-            a[i] = v + noise.sample(&mut self.rng);
+            a[i] = f64::from(action[i]).clamp(-c.action_clip, c.action_clip) + noise.sample(&mut self.rng);
         }
         self.ep.actions = [a, self.ep.actions[0], self.ep.actions[1]];
         let default = self.robot.default_pose;
@@ -548,6 +575,14 @@ impl LocoEnv {
             self.ep.commanded_m += self.ep.command[0].hypot(self.ep.command[1]) * dt;
             self.ep.last = state;
             self.ep.step += 1;
+            let p = self.sim.base_pos();
+            let out = (p[0] - self.ep.start_xy[0]).hypot(p[1] - self.ep.start_xy[1]);
+            self.ep.farthest_m = self.ep.farthest_m.max(out);
+            if (self.ep.step - self.ep.start_step).is_multiple_of(PATH_WINDOW_STEPS) {
+                self.ep.path_m += self.window_displacement();
+                let p = self.sim.base_pos();
+                self.ep.window_xy = [p[0], p[1]];
+            }
             if self.ep.step == self.ep.next_push {
                 let v = c.domain.push_velocity;
                 let dv = [self.rng.random_range(-v..=v), self.rng.random_range(-v..=v), 0.0];
@@ -591,13 +626,26 @@ impl LocoEnv {
         self.write_observations(&shared.config, actor_obs, critic_obs);
     }
 
+    /// How far the base moved since the current path window started.
+    fn window_displacement(&self) -> f64 {
+        let p = self.sim.base_pos();
+        (p[0] - self.ep.window_xy[0]).hypot(p[1] - self.ep.window_xy[1])
+    }
+
     fn finish(&mut self, shared: &Shared, ending: Ending) -> EpisodeInfo {
         let p = self.sim.base_pos();
         let walked = (p[0] - self.ep.start_xy[0]).hypot(p[1] - self.ep.start_xy[1]);
+        let path_m = self.ep.path_m + self.window_displacement();
         let steps = (self.ep.step - self.ep.start_step).max(1);
         let next_level = match &shared.terrain {
-            TerrainSource::Curriculum(cur) if ending != Ending::Diverged => {
-                cur.next_level(self.level, walked, self.ep.commanded_m, &mut self.rng)
+            TerrainSource::Curriculum(cur) if !matches!(ending, Ending::Diverged | Ending::BadAction) => {
+                let walk = Walk {
+                    end: walked,
+                    farthest: self.ep.farthest_m.max(walked),
+                    path: path_m,
+                    commanded: self.ep.commanded_m,
+                };
+                cur.next_level(self.level, walk, &mut self.rng)
             }
             _ => self.level,
         };
@@ -609,6 +657,7 @@ impl LocoEnv {
             terms: self.ep.terms,
             tracking_error: self.ep.tracking_error.map(|e| e / steps as f64),
             walked_m: walked,
+            path_m,
             commanded_m: self.ep.commanded_m,
             level: self.level,
             next_level,
@@ -630,6 +679,7 @@ impl LocoEnv {
         let g = &self.geoms;
         let sim = self.sim.sim();
         let mut foot_force = [0.0; 4];
+        let mut foot_force_xyz = [[0.0; 3]; 4];
         let mut collision = false;
         for (a, b, f) in sim.contact_forces() {
             let (world, robot) = if g.world[a] { (a, b) } else { (b, a) };
@@ -637,11 +687,21 @@ impl LocoEnv {
                 continue;
             }
             match g.feet.iter().position(|&foot| foot == robot) {
-                Some(i) => foot_force[i] += norm(f),
+                Some(i) => {
+                    foot_force[i] += norm(f);
+                    for k in 0..3 {
+                        foot_force_xyz[i][k] += f[k];
+                    }
+                }
                 None => collision |= !g.base[robot],
             }
         }
         let foot_contact = foot_force.map(|f| f > 1e-3);
+        let foot_stumble = foot_force_xyz.map(|f| f[0].hypot(f[1]) > 2.0 * f[2].abs());
+        let foot_clearance: [f64; 4] = std::array::from_fn(|i| {
+            let p = sim.geom_pos(g.feet[i]);
+            p[2] - self.robot.feet[i].radius - self.tile.height_at(p[0], p[1])
+        });
         let foot_speed_xy = g.feet.map(|foot| {
             let v = sim.geom_lin_vel(foot);
             v[0].hypot(v[1])
@@ -674,6 +734,9 @@ impl LocoEnv {
             foot_contact,
             desired_contact: if standing { [1.0; 4] } else { rewards::trot_contact(self.ep.phase) },
             air_time_at_touchdown,
+            foot_clearance,
+            swing_height: c.rewards.swing_height_fraction * (self.robot.thigh_length + self.robot.calf_length),
+            foot_stumble,
             collision,
             fell: false,
         }

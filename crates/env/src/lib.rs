@@ -1,4 +1,4 @@
-//! The vectorized locomotion environment (paper §4.2, DESIGN §3–4).
+//! The vectorized locomotion environment (paper §4.2, docs/design.md §3–4).
 //!
 //! A [`VecEnv`] is N independent [`LocoEnv`]s, each a robot with its own body and its own
 //! MuJoCo model and data on one terrain tile, stepped in parallel on all cores. Each has its
@@ -48,9 +48,7 @@ impl VecEnv {
     }
 
     fn build(config: EnvConfig, world: Option<(String, [f64; 2], f64)>) -> Result<Self, EnvError> {
-        if config.num_envs == 0 {
-            return Err(EnvError::Invalid("num_envs must be at least 1".into()));
-        }
+        config.validate().map_err(|e| EnvError::Invalid(format!("environment config: {e}")))?;
         let robots = match config.robots.as_str() {
             "sampled" => RobotSource::Sampled { pool: BodyPool::new(config.seed, config.body_pool), resample: true },
             "sampled_fixed" => {

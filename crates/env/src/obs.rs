@@ -1,6 +1,6 @@
 //! The actor's and the critic's observations, with their exact layout and scales.
 //!
-//! One actor frame (DESIGN §3, paper Eq. 2 plus command, last action and the gait clock):
+//! One actor frame (docs/design.md §3, paper Eq. 2 plus command, last action and the gait clock):
 //!
 //! | slice | what | scale |
 //! |---|---|---|

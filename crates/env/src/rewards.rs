@@ -1,4 +1,4 @@
-//! The reward terms, one documented function each (paper Table 2 as DESIGN §4 reads its
+//! The reward terms, one documented function each (paper Table 2 as docs/design.md §4 reads its
 //! misprinted formulas), evaluated on a [`RewardState`] so each can be tested on hand-made
 //! states. The environment multiplies each by its weight ([`RewardConfig`]) and by the policy
 //! step.
@@ -6,7 +6,7 @@
 use crate::config::RewardConfig;
 
 /// Names of the terms, in the order of [`terms`]'s output and of per-term episode sums.
-pub const TERM_NAMES: [&str; 17] = [
+pub const TERM_NAMES: [&str; 19] = [
     "tracking_lin_vel",
     "tracking_ang_vel",
     "collision",
@@ -24,6 +24,8 @@ pub const TERM_NAMES: [&str; 17] = [
     "orientation",
     "feet_air_time",
     "alive",
+    "feet_clearance",
+    "stumble",
 ];
 
 pub const NUM_TERMS: usize = TERM_NAMES.len();
@@ -54,6 +56,15 @@ pub struct RewardState {
     pub desired_contact: [f64; 4],
     /// Seconds each foot had been in the air when it touched down this step (0 otherwise).
     pub air_time_at_touchdown: [f64; 4],
+    /// Height of each foot's bottom above the terrain under it, m.
+    #[serde(default)]
+    pub foot_clearance: [f64; 4],
+    /// The clearance `feet_clearance` asks of a swinging foot, m (a share of the leg's length).
+    #[serde(default)]
+    pub swing_height: f64,
+    /// A foot pushed more sideways than down against the terrain (a riser, a box's side).
+    #[serde(default)]
+    pub foot_stumble: [bool; 4],
     /// A thigh, calf or hip touched the ground.
     pub collision: bool,
     /// The episode ended with the base tilted past 60° or the trunk on the ground.
@@ -156,6 +167,27 @@ pub fn alive(s: &RewardState) -> f64 {
     f64::from(u8::from(!s.fell))
 }
 
+/// Σ over feet in the air of ((h* - h)⁺ / h*)² tanh(2 |v_xy|): a foot that moves forward lower
+/// than the swing height h* above the terrain under it, the toe that catches a step's edge.
+/// One-sided, so a higher step costs nothing; zero for a foot at rest.
+pub fn feet_clearance(s: &RewardState) -> f64 {
+    if s.swing_height <= 0.0 {
+        return 0.0;
+    }
+    (0..4)
+        .filter(|&i| !s.foot_contact[i])
+        .map(|i| {
+            ((s.swing_height - s.foot_clearance[i]).max(0.0) / s.swing_height).powi(2)
+                * (2.0 * s.foot_speed_xy[i]).tanh()
+        })
+        .sum()
+}
+
+/// Feet pushing more sideways than down (legged_gym's stumble: |f_xy| > 2 |f_z|).
+pub fn stumble(s: &RewardState) -> f64 {
+    s.foot_stumble.iter().filter(|&&b| b).count() as f64
+}
+
 /// Every term, unweighted, in [`TERM_NAMES`] order.
 pub fn terms(s: &RewardState, c: &RewardConfig) -> [f64; NUM_TERMS] {
     [
@@ -176,6 +208,8 @@ pub fn terms(s: &RewardState, c: &RewardConfig) -> [f64; NUM_TERMS] {
         orientation(s),
         feet_air_time(s, c.air_time_threshold),
         alive(s),
+        feet_clearance(s),
+        stumble(s),
     ]
 }
 
@@ -199,6 +233,8 @@ pub fn weights(c: &RewardConfig) -> [f64; NUM_TERMS] {
         c.orientation,
         c.feet_air_time,
         c.alive,
+        c.feet_clearance,
+        c.stumble,
     ]
 }
 
@@ -238,7 +274,7 @@ mod tests {
         assert!((tracking_lin_vel(&s, 0.25) - 1.0).abs() < 1e-12);
         assert!((tracking_ang_vel(&s, 0.25) - 1.0).abs() < 1e-12);
         s.lin_vel = [0.0, 0.0, 0.0];
-        // DESIGN §4: standing still under a 0.5 m/s command still earns exp(-1) = 0.37.
+        // docs/design.md §4: standing still under a 0.5 m/s command still earns exp(-1) = 0.37.
         assert!((tracking_lin_vel(&s, 0.25) - (-1.0f64).exp()).abs() < 1e-12);
     }
 
@@ -275,8 +311,25 @@ mod tests {
         s.foot_contact = [true, true, false, true];
         assert!((feet_slide(&s) - 1.0).abs() < 1e-12);
         s.command = [0.5, 0.0, 0.0];
-        s.air_time_at_touchdown = [0.4, 0.0, 0.0, 0.1];
-        assert!((feet_air_time(&s, 0.25) - (0.15 - 0.15)).abs() < 1e-12);
+        s.air_time_at_touchdown = [0.5, 0.0, 0.0, 0.1];
+        assert!((feet_air_time(&s, 0.25) - (0.25 - 0.15)).abs() < 1e-12);
+        s.command = [0.05, 0.0, 0.0];
+        assert_eq!(feet_air_time(&s, 0.25), 0.0, "no air time is asked of a robot told to stand");
+    }
+
+    #[test]
+    fn low_swinging_feet_and_feet_against_a_riser_are_penalized() {
+        let mut s = standing();
+        s.swing_height = 0.1;
+        s.foot_contact = [true, false, false, false];
+        s.foot_clearance = [0.0, 0.05, 0.2, 0.0];
+        s.foot_speed_xy = [1.0, 1.0, 1.0, 0.0];
+        // FL stands (not counted), FR swings at half the height, RL above it, RR in the air at rest.
+        assert!((feet_clearance(&s) - 0.25 * 2.0f64.tanh()).abs() < 1e-12, "{}", feet_clearance(&s));
+        s.swing_height = 0.0;
+        assert_eq!(feet_clearance(&s), 0.0);
+        s.foot_stumble = [false, true, true, false];
+        assert_eq!(stumble(&s), 2.0);
     }
 
     #[test]

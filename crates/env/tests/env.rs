@@ -1,6 +1,7 @@
 //! The environment as a whole: determinism across thread counts, divergence handling,
 //! terminations, episode reports, and the rewards a robot standing still collects.
 
+use quadnav_env::config::Progress;
 use quadnav_env::rewards::TERM_NAMES;
 use quadnav_env::{Ending, EnvConfig, VecEnv};
 use rand::{Rng, SeedableRng};
@@ -51,12 +52,26 @@ fn the_same_seed_gives_bit_identical_results_with_one_or_two_threads() {
 #[test]
 fn absurd_actions_never_crash_the_batch() {
     let mut env = VecEnv::new(small(4)).unwrap();
-    let absurd = [f32::NAN, f32::INFINITY, -1e30, 1e30, 0.0, f32::NEG_INFINITY];
+    let absurd = [-1e30f32, 1e30, 0.0, 1e6];
     for step in 0..100 {
         let actions: Vec<f32> = (0..48).map(|i| absurd[(i + step) % absurd.len()]).collect();
         env.step(&actions).unwrap();
         assert!(env.actor_obs.iter().all(|v| v.is_finite()), "step {step}");
         assert!(env.rewards.iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn a_non_finite_action_ends_the_episode_as_a_bad_action() {
+    let mut env = VecEnv::new(small(3)).unwrap();
+    for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+        let mut actions = vec![0.0f32; 36];
+        actions[12 + 5] = bad;
+        env.step(&actions).unwrap();
+        let ended: Vec<_> = env.finished.iter().map(|e| (e.env, e.ending)).collect();
+        assert_eq!(ended, vec![(1, Ending::BadAction)], "{bad}");
+        assert!(env.truncated[1] && !env.terminated[1] && env.rewards[1] == 0.0);
+        assert!(env.actor_obs.iter().all(|v| v.is_finite()));
     }
 }
 
@@ -132,7 +147,7 @@ fn standing_under_a_walking_command_earns_a_third_of_the_tracking_reward_and_pay
     }
     let info = info.unwrap();
     let term = |name: &str| info.terms[TERM_NAMES.iter().position(|n| *n == name).unwrap()] / info.steps as f64;
-    // The DESIGN §4 trap, measured: exp(-0.5² / 0.25) = 0.37 of the tracking reward without moving…
+    // The docs/design.md §4 trap, measured: exp(-0.5² / 0.25) = 0.37 of the tracking reward without moving…
     let expected = 3.0 * (-1.0f64).exp() * 0.02;
     assert!((term("tracking_lin_vel") - expected).abs() < 0.003, "{} vs {expected}", term("tracking_lin_vel"));
     // …but the gait clock wants two feet in the air, and standing on them costs more than that.
@@ -160,27 +175,87 @@ fn a_robot_knocked_over_is_terminated_with_the_fall_penalty() {
     assert!((fall - (-300.0 * 0.02)).abs() < 1e-9, "{fall}");
 }
 
-#[test]
-fn the_curriculum_demotes_a_robot_that_does_not_walk() {
+fn curriculum_on_rough(progress: quadnav_env::config::Progress) -> EnvConfig {
     let mut c = small(2);
     c.robots = "go2".into();
     c.randomize_start = false;
     c.episode_seconds = 2.0;
     c.curriculum.max_initial_level = 5;
+    c.curriculum.progress = progress;
+    (c.curriculum.stairs, c.curriculum.boxes, c.curriculum.slopes) = (0.0, 0.0, 0.0);
     c.commands.zero_probability = 0.0;
-    let mut env = VecEnv::new(c).unwrap();
-    let before: Vec<usize> = env.envs().iter().map(|e| e.level()).collect();
-    let mut ended = Vec::new();
-    for _ in 0..110 {
-        env.step(&[0.0; 24]).unwrap();
-        ended.extend(env.finished.iter().cloned());
+    c
+}
+
+#[test]
+fn the_curriculum_demotes_a_robot_that_does_not_walk() {
+    for progress in [Progress::End, Progress::Farthest] {
+        let mut env = VecEnv::new(curriculum_on_rough(progress)).unwrap();
+        let before: Vec<usize> = env.envs().iter().map(|e| e.level()).collect();
+        assert!(before.iter().all(|&l| l > 0), "{before:?}");
+        let mut ended = Vec::new();
+        for _ in 0..101 {
+            env.step(&[0.0; 24]).unwrap();
+            ended.extend(env.finished.iter().cloned());
+        }
+        // 2 s episodes: each environment ended exactly one, standing where it started.
+        assert_eq!(ended.len(), 2, "{ended:?}");
+        for info in &ended {
+            assert_eq!(info.ending, Ending::TimedOut);
+            assert!(info.path_m < 0.5 * info.commanded_m, "{info:?}");
+            assert_eq!(info.level, before[info.env]);
+            assert_eq!(info.next_level, info.level - 1, "{info:?}");
+            assert_eq!(env.envs()[info.env].level(), info.level - 1, "the next episode runs a level lower");
+        }
     }
-    assert!(!ended.is_empty());
-    for info in ended.iter().filter(|i| i.ending == Ending::TimedOut) {
-        assert!(info.walked_m < 0.5 * info.commanded_m, "{info:?}");
-        assert_eq!(info.next_level, info.level.saturating_sub(1), "{info:?}");
-        assert_eq!(info.level, before[info.env]);
+}
+
+#[test]
+fn the_curriculum_promotes_a_robot_that_reached_the_tiles_edge() {
+    for progress in [Progress::End, Progress::Farthest] {
+        let mut env = VecEnv::new(curriculum_on_rough(progress)).unwrap();
+        let before: Vec<usize> = env.envs().iter().map(|e| e.level()).collect();
+        let mut ended = Vec::new();
+        for step in 0..101 {
+            if step == 60 {
+                // Carried 4.5 m out along x (past the tile's edge) with a second of the episode left.
+                env.envs_mut()[0].robot_sim_mut().sim_mut().qpos_mut()[0] += 4.5;
+            }
+            env.step(&[0.0; 24]).unwrap();
+            ended.extend(env.finished.iter().cloned());
+        }
+        let carried = ended.iter().find(|e| e.env == 0).unwrap();
+        assert!(carried.walked_m > 4.0, "{carried:?}");
+        assert_eq!(carried.next_level, before[0] + 1, "{progress:?}: {carried:?}");
+        assert_eq!(env.envs()[0].level(), before[0] + 1);
+        let stood = ended.iter().find(|e| e.env == 1).unwrap();
+        assert_eq!(stood.next_level, before[1] - 1);
     }
+}
+
+#[test]
+fn the_farthest_rule_promotes_a_walk_out_and_back_that_the_end_rule_demotes() {
+    let run = |progress| {
+        let mut env = VecEnv::new(curriculum_on_rough(progress)).unwrap();
+        let before = env.envs()[0].level();
+        let mut ended = Vec::new();
+        for step in 0..101 {
+            // Out 4.5 m and back again before the episode ends: it got to the edge, and its
+            // path (1 s windows) is 9 m.
+            if step == 30 || step == 80 {
+                let dx = if step == 30 { 4.5 } else { -4.5 };
+                env.envs_mut()[0].robot_sim_mut().sim_mut().qpos_mut()[0] += dx;
+            }
+            env.step(&[0.0; 24]).unwrap();
+            ended.extend(env.finished.iter().filter(|e| e.env == 0).cloned());
+        }
+        (before, ended.remove(0))
+    };
+    let (before, end) = run(Progress::End);
+    assert!(end.walked_m < 1.0 && end.path_m > 8.0, "{end:?}");
+    assert_eq!(end.next_level, before - 1, "back where it started: demoted");
+    let (before, farthest) = run(Progress::Farthest);
+    assert_eq!(farthest.next_level, before + 1, "it reached the edge: promoted");
 }
 
 #[test]

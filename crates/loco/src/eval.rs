@@ -1,10 +1,11 @@
-//! Evaluating a policy: episodes in parallel on a named robot and terrain, success rate (no
-//! fall for the whole episode) and velocity tracking error per axis (paper Table 3's metrics).
+//! Evaluating a policy: episodes in parallel on a named robot and terrain, success rate (the
+//! terrain traversed without falling), no-fall rate and velocity tracking error per axis (paper
+//! Table 3's metrics).
 
 use std::path::Path;
 use std::time::Instant;
 
-use quadnav_env::{Ending, EnvConfig, VecEnv};
+use quadnav_env::{Ending, EnvConfig, EpisodeInfo, VecEnv};
 use quadnav_rl::{Checkpoint, Policy};
 use serde::Serialize;
 
@@ -23,11 +24,17 @@ pub struct EvalResult {
     pub robot: String,
     pub terrain: String,
     pub episodes: usize,
+    /// Episodes that traversed the terrain: no fall, and a path of at least half what the
+    /// commands asked for, capped at [`TRAVERSE_CAP_M`] (see [`traversed`]).
     pub success_rate: f64,
+    /// Episodes without a fall (the paper's "success" read literally: standing still passes).
+    pub no_fall_rate: f64,
     /// Mean |command - actual| over all evaluated time, m/s and rad/s.
     pub vte: Vte,
     /// Episodes restarted because MuJoCo diverged (not counted in either direction).
     pub diverged: usize,
+    /// Episodes the policy ended with non-finite actions: counted, as failures.
+    pub bad_actions: usize,
     pub seconds: f64,
 }
 
@@ -92,7 +99,7 @@ pub const PAPER: [(&str, &str, f64, f64, f64, f64); 6] = [
 /// Our results beside the paper's, as a markdown table.
 pub fn markdown(results: &[EvalResult]) -> String {
     let mut md = String::from(
-        "| robot | terrain | episodes | SR | VTE vx | VTE vy | VTE ωz | paper SR | paper VTE vx / vy / ωz |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| robot | terrain | episodes | SR (traversed) | no fall | VTE vx | VTE vy | VTE ωz | paper SR | paper VTE vx / vy / ωz |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in results {
         let robot = r.robot.to_ascii_lowercase();
@@ -102,11 +109,12 @@ pub fn markdown(results: &[EvalResult]) -> String {
             None => ("–".into(), "–".into()),
         };
         md += &format!(
-            "| {} | {} | {} | {:.1} % | {:.3} | {:.3} | {:.3} | {sr} | {vte} |\n",
+            "| {} | {} | {} | {:.1} % | {:.1} % | {:.3} | {:.3} | {:.3} | {sr} | {vte} |\n",
             r.robot,
             r.terrain,
             r.episodes,
             100.0 * r.success_rate,
+            100.0 * r.no_fall_rate,
             r.vte.vx,
             r.vte.vy,
             r.vte.wz
@@ -132,6 +140,40 @@ pub fn evaluate_all(
         })
         .collect()
 }
+
+/// The most an episode must walk to count as traversed, m: on the evaluation stairs about six
+/// steps up, so a robot that climbs a flight succeeds.
+pub const TRAVERSE_CAP_M: f64 = 2.0;
+
+/// Whether an episode traversed its terrain: it did not fall and its base's path over the ground
+/// is at least half the path its commands asked for (∫ |v_cmd,xy| dt, the curriculum's demotion
+/// rule), capped at [`TRAVERSE_CAP_M`]. A robot that stands in front of the stairs fails.
+pub fn traversed(e: &EpisodeInfo) -> bool {
+    e.ending == Ending::TimedOut && e.path_m >= (0.5 * e.commanded_m).min(TRAVERSE_CAP_M)
+}
+
+/// The counts and means of the episodes an evaluation kept (divergences are left out before).
+pub fn summarize(robot: &str, terrain: &str, done: &[EpisodeInfo], diverged: usize, seconds: f64) -> EvalResult {
+    let n = done.len().max(1) as f64;
+    let rate = |keep: &dyn Fn(&EpisodeInfo) -> bool| done.iter().filter(|e| keep(e)).count() as f64 / n;
+    // Per-step means: an episode contributes as many steps as it lasted.
+    let steps: f64 = done.iter().map(|e| e.steps as f64).sum::<f64>().max(1.0);
+    let mean = |k: usize| done.iter().map(|e| e.tracking_error[k] * e.steps as f64).sum::<f64>() / steps;
+    EvalResult {
+        robot: robot.to_string(),
+        terrain: terrain.to_string(),
+        episodes: done.len(),
+        success_rate: rate(&traversed),
+        no_fall_rate: rate(&|e| e.ending == Ending::TimedOut),
+        vte: Vte { vx: mean(0), vy: mean(1), wz: mean(2) },
+        diverged,
+        bad_actions: done.iter().filter(|e| e.ending == Ending::BadAction).count(),
+        seconds,
+    }
+}
+
+/// The most episodes one evaluation runs (a day on 2 cores).
+pub const MAX_EPISODES: usize = 100_000;
 
 /// How many episodes each environment still contributes. Each runs a fixed share: taking the
 /// first episodes to finish instead over-counts falls, which end sooner than successes (on the
@@ -160,6 +202,9 @@ pub fn evaluate(
     episodes: usize,
     seed: u64,
 ) -> Result<EvalResult, LocoError> {
+    if !(1..=MAX_EPISODES).contains(&episodes) {
+        return Err(LocoError::Invalid(format!("--episodes must be between 1 and {MAX_EPISODES}, got {episodes}")));
+    }
     let started = Instant::now();
     let base = policy_env_config(policy_path)?;
     let envs = episodes.clamp(1, 64);
@@ -179,23 +224,64 @@ pub fn evaluate(
             }
         }
     }
-    let successes = done.iter().filter(|e| e.ending != Ending::Fell).count();
-    let steps: f64 = done.iter().map(|e| e.steps as f64).sum::<f64>().max(1.0);
-    let mean = |k: usize| done.iter().map(|e| e.tracking_error[k] * e.steps as f64).sum::<f64>() / steps;
-    Ok(EvalResult {
-        robot: robot.to_string(),
-        terrain: terrain.to_string(),
-        episodes: done.len(),
-        success_rate: successes as f64 / done.len().max(1) as f64,
-        vte: Vte { vx: mean(0), vy: mean(1), wz: mean(2) },
-        diverged,
-        seconds: started.elapsed().as_secs_f64(),
-    })
+    Ok(summarize(robot, terrain, &done, diverged, started.elapsed().as_secs_f64()))
 }
 
 #[cfg(test)]
 mod tests {
-    use super::Quota;
+    use super::{Quota, summarize, traversed};
+    use quadnav_env::{Ending, EpisodeInfo};
+
+    fn episode(ending: Ending, steps: usize, path_m: f64, commanded_m: f64, vx_error: f64) -> EpisodeInfo {
+        EpisodeInfo {
+            env: 0,
+            ending,
+            steps,
+            return_: 0.0,
+            terms: Default::default(),
+            tracking_error: [vx_error, 0.0, 0.0],
+            walked_m: path_m,
+            path_m,
+            commanded_m,
+            level: 0,
+            next_level: 0,
+            terrain: "flat",
+            robot: "test".into(),
+        }
+    }
+
+    #[test]
+    fn a_traverse_needs_half_the_commanded_path_up_to_two_metres() {
+        // 10 m asked for: 2 m (the cap) is enough, 1.9 m is not.
+        assert!(traversed(&episode(Ending::TimedOut, 1000, 2.0, 10.0, 0.0)));
+        assert!(!traversed(&episode(Ending::TimedOut, 1000, 1.9, 10.0, 0.0)));
+        // 3 m asked for: half of it, 1.5 m.
+        assert!(traversed(&episode(Ending::TimedOut, 1000, 1.5, 3.0, 0.0)));
+        assert!(!traversed(&episode(Ending::TimedOut, 1000, 1.4, 3.0, 0.0)));
+        // Told to stand: standing is the traverse.
+        assert!(traversed(&episode(Ending::TimedOut, 1000, 0.0, 0.0, 0.0)));
+        // A fall or non-finite actions never are, however far.
+        assert!(!traversed(&episode(Ending::Fell, 300, 5.0, 3.0, 0.0)));
+        assert!(!traversed(&episode(Ending::BadAction, 1, 5.0, 0.0, 0.0)));
+    }
+
+    #[test]
+    fn the_evaluation_counts_by_hand() {
+        let done = [
+            episode(Ending::TimedOut, 1000, 3.0, 10.0, 0.1), // traversed
+            episode(Ending::TimedOut, 1000, 0.2, 10.0, 0.5), // stood: no fall, no traverse
+            episode(Ending::Fell, 250, 1.0, 2.5, 0.9),       // fell
+            episode(Ending::BadAction, 1, 0.0, 0.0, 0.0),    // non-finite actions
+        ];
+        let r = summarize("go2", "stairs", &done, 3, 1.0);
+        assert_eq!(r.episodes, 4);
+        assert_eq!(r.success_rate, 0.25);
+        assert_eq!(r.no_fall_rate, 0.5);
+        assert_eq!(r.bad_actions, 1);
+        assert_eq!(r.diverged, 3);
+        // Step-weighted: (0.1·1000 + 0.5·1000 + 0.9·250 + 0) / 2251.
+        assert!((r.vte.vx - 825.0 / 2251.0).abs() < 1e-12, "{}", r.vte.vx);
+    }
 
     #[test]
     fn an_environment_that_finishes_early_contributes_only_its_share() {

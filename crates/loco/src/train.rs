@@ -32,7 +32,7 @@ pub fn preset(name: &str) -> Result<Preset, LocoError> {
         }
         "cpu" => {
             let mut env = EnvConfig { num_envs: 192, ..EnvConfig::default() };
-            // DESIGN §4's trap: standing must not pay, and an early fall must not pay either.
+            // docs/design.md §4's trap: standing must not pay, and an early fall must not pay either.
             // With the paper's weights a random policy pays 45 per second in penalties against
             // at most 4.5 for tracking, so falling at once is its best return; clipping negative
             // totals to zero (legged_gym) removes that, but then every total clips and only
@@ -142,68 +142,125 @@ fn csv_row(log: &IterationLog, total_samples: usize) -> String {
     fields.join(",")
 }
 
+pub const RUN_TOML: &str = "run.toml";
+
+/// The configs a new run starts from: the preset, the `--env-config` file over it, the flags
+/// over both; validated, so nothing is written for a run that cannot start.
+fn new_run_configs(opts: &TrainOptions) -> Result<(EnvConfig, TrainConfig), LocoError> {
+    let preset = preset(&opts.preset)?;
+    let mut env = match &opts.env_config {
+        Some(path) => EnvConfig::load_over(path, &preset.env)?,
+        None => preset.env,
+    };
+    let mut train = preset.train;
+    if let Some(n) = opts.envs {
+        env.num_envs = n;
+    }
+    if let Some(n) = opts.iterations {
+        train.iterations = n;
+    }
+    if let Some(seed) = opts.seed {
+        env.seed = seed;
+        train.seed = seed;
+    }
+    if let Some(std) = opts.action_std {
+        if !(std > 0.0 && std.is_finite()) {
+            return Err(LocoError::Invalid(format!("--action-std must be positive, got {std}")));
+        }
+        train.network.init_std = std;
+    }
+    env.validate().map_err(|e| LocoError::Invalid(format!("environment config: {e}")))?;
+    train.validate().map_err(|e| LocoError::Invalid(format!("training config: {e}")))?;
+    Ok((env, train))
+}
+
+/// One document with [env], [env.rewards], …, [train], [train.ppo], … (and the checkpoint a
+/// fine-tune starts from): what a run that stops before its first checkpoint resumes from.
+fn run_toml(env: &EnvConfig, train: &TrainConfig, init_from: Option<&Path>) -> String {
+    let mut run = toml::Table::new();
+    if let Some(path) = init_from {
+        run.insert("init_from".into(), path.display().to_string().into());
+    }
+    run.insert("env".into(), toml::Value::try_from(env).expect("the env config serializes"));
+    run.insert("train".into(), toml::Value::try_from(train).expect("the train config serializes"));
+    format!("# quadnav loco train\n{}", toml::to_string_pretty(&run).expect("tables serialize"))
+}
+
+fn read_run_toml(path: &Path) -> Result<(EnvConfig, TrainConfig, Option<PathBuf>), LocoError> {
+    let shown = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| LocoError::Io(shown.clone(), e.to_string()))?;
+    let bad = |e: String| LocoError::Invalid(format!("{shown}: {e}"));
+    let run: toml::Table = toml::from_str(&text).map_err(|e| bad(e.message().to_string()))?;
+    let section = |name: &str| run.get(name).ok_or_else(|| bad(format!("no [{name}] section")));
+    let env = EnvConfig::from_toml(&toml::to_string(section("env")?).map_err(|e| bad(e.to_string()))?, &shown)?;
+    let train: TrainConfig = section("train")?.clone().try_into().map_err(|e: toml::de::Error| bad(e.to_string()))?;
+    train.validate().map_err(bad)?;
+    let init_from = run.get("init_from").and_then(|v| v.as_str()).map(PathBuf::from);
+    Ok((env, train, init_from))
+}
+
+/// A runner for a run starting at iteration 0 (a new run, or one resumed before its first checkpoint).
+fn fresh_runner(env: EnvConfig, train: TrainConfig, init_from: Option<&Path>) -> Result<Runner<LocoTask>, LocoError> {
+    let task = LocoTask::new(env.clone())?;
+    task.env.warm_body_pool()?;
+    let mut runner = match init_from {
+        Some(path) => {
+            let mut runner = Runner::init_from(task, train, &Checkpoint::load(path)?)?;
+            runner.metadata.insert("init_from".into(), path.display().to_string());
+            runner
+        }
+        None => Runner::new(task, train)?,
+    };
+    runner.metadata.insert("env_config".into(), env.to_toml());
+    Ok(runner)
+}
+
 /// Runs (or resumes) training until the configured number of iterations, checkpointing every
 /// `checkpoint_every` iterations and at the end. Returns the last iteration's log.
 pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
-    std::fs::create_dir_all(&opts.out).map_err(|e| LocoError::Io(opts.out.display().to_string(), e.to_string()))?;
     let checkpoint_path = opts.out.join(CHECKPOINT);
+    let run_path = opts.out.join(RUN_TOML);
     let mut runner = if opts.resume {
-        let checkpoint = Checkpoint::load(&checkpoint_path)?;
-        let env_config = EnvConfig::from_toml(checkpoint.meta("env_config")?, "the checkpoint's env_config")?;
-        let mut runner = Runner::resume(LocoTask::new(env_config.clone())?, &checkpoint)?;
-        runner.metadata.insert("env_config".into(), env_config.to_toml());
+        if opts.iterations == Some(0) {
+            return Err(LocoError::Invalid("--iterations must be at least 1".into()));
+        }
+        let mut runner = if checkpoint_path.exists() {
+            let checkpoint = Checkpoint::load(&checkpoint_path)?;
+            let env_config = EnvConfig::from_toml(checkpoint.meta("env_config")?, "the checkpoint's env_config")?;
+            let mut runner = Runner::resume(LocoTask::new(env_config.clone())?, &checkpoint)?;
+            runner.metadata.insert("env_config".into(), env_config.to_toml());
+            runner
+        } else if run_path.exists() {
+            // Stopped before its first checkpoint: the run starts again from its recorded
+            // configs, which is exact, since every draw comes from the seed.
+            let (env, train, init_from) = read_run_toml(&run_path)?;
+            fresh_runner(env, train, init_from.as_deref())?
+        } else {
+            return Err(LocoError::Invalid(format!(
+                "{} holds no run to resume (no {CHECKPOINT} nor {RUN_TOML})",
+                opts.out.display()
+            )));
+        };
         if let Some(iterations) = opts.iterations {
             runner.config.iterations = iterations;
         }
         runner
     } else {
-        if checkpoint_path.exists() {
+        if checkpoint_path.exists() || run_path.exists() {
             return Err(LocoError::Invalid(format!(
                 "{} already holds a run; pass --resume to continue it or choose another --out",
                 opts.out.display()
             )));
         }
-        let preset = preset(&opts.preset)?;
-        let mut env = match &opts.env_config {
-            Some(path) => EnvConfig::load_over(path, &preset.env)?,
-            None => preset.env,
+        let (env, train) = new_run_configs(opts)?;
+        let init_from = match &opts.init_from {
+            Some(path) => Some(Checkpoint::load(path).map(|_| path.as_path())?),
+            None => None,
         };
-        let mut train = preset.train;
-        if let Some(n) = opts.envs {
-            env.num_envs = n;
-        }
-        if let Some(n) = opts.iterations {
-            train.iterations = n;
-        }
-        if let Some(seed) = opts.seed {
-            env.seed = seed;
-            train.seed = seed;
-        }
-        if let Some(std) = opts.action_std {
-            if !(std > 0.0 && std.is_finite()) {
-                return Err(LocoError::Invalid(format!("--action-std must be positive, got {std}")));
-            }
-            train.network.init_std = std;
-        }
-        // One document with [env], [env.rewards], …, [train], [train.ppo], …: the sections
-        // nest, so the file reads back (runs before this wrote the sections at the top level).
-        let mut run = toml::Table::new();
-        run.insert("env".into(), toml::Value::try_from(&env).expect("the env config serializes"));
-        run.insert("train".into(), toml::Value::try_from(&train).expect("the train config serializes"));
-        let run_toml = format!("# quadnav loco train\n{}", toml::to_string_pretty(&run).expect("tables serialize"));
-        std::fs::write(opts.out.join("run.toml"), run_toml)
-            .map_err(|e| LocoError::Io("run.toml".into(), e.to_string()))?;
-        let task = LocoTask::new(env.clone())?;
-        task.env.warm_body_pool()?;
-        let mut runner = match &opts.init_from {
-            Some(path) => {
-                let mut runner = Runner::init_from(task, train, &Checkpoint::load(path)?)?;
-                runner.metadata.insert("init_from".into(), path.display().to_string());
-                runner
-            }
-            None => Runner::new(task, train)?,
-        };
-        runner.metadata.insert("env_config".into(), env.to_toml());
+        let runner = fresh_runner(env.clone(), train.clone(), init_from)?;
+        std::fs::create_dir_all(&opts.out).map_err(|e| LocoError::Io(opts.out.display().to_string(), e.to_string()))?;
+        std::fs::write(&run_path, run_toml(&env, &train, init_from))
+            .map_err(|e| LocoError::Io(run_path.display().to_string(), e.to_string()))?;
         runner
     };
     runner.metadata.insert("command".into(), opts.command.clone());

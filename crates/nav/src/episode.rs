@@ -128,6 +128,15 @@ const LOOKAHEAD_M: f64 = 1.0;
 /// NoMaD's look-around.
 const STUCK_PROGRESS_M: f64 = 0.5;
 const STUCK_WINDOW_S: f64 = 20.0;
+/// The look-around's turn on the spot holds the stuck window open for at most this long (s): a
+/// body that has not turned a full circle by then barely turns, and is judged as any other.
+const LOOK_AROUND_GRACE_S: f64 = 60.0;
+
+/// Whether the stuck window starts afresh at this plan: while the robot still looks around,
+/// within its grace.
+fn holds_stuck_window(looking_around: bool, seconds: f64) -> bool {
+    looking_around && seconds < LOOK_AROUND_GRACE_S
+}
 
 /// When an episode ends as stuck.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -193,6 +202,46 @@ pub struct EpisodeResult {
 }
 
 impl EpisodeResult {
+    fn starting(distance_m: f64) -> Self {
+        Self {
+            reached_5m: false,
+            reached_1m: false,
+            within_5m_s: None,
+            final_distance_m: distance_m,
+            seconds: 0.0,
+            collisions: 0,
+            collision_s: Vec::new(),
+            collisions_to_5m: 0,
+            fell: false,
+            stuck: false,
+            no_progress_s: None,
+            planner_at_goal: false,
+            path: Vec::new(),
+            localized: Vec::new(),
+        }
+    }
+
+    /// The robot `d` metres from the goal at `self.seconds`: the first time within 5 m is the
+    /// paper's success, and the collisions so far are those before it.
+    fn observe_distance(&mut self, d: f64) {
+        self.final_distance_m = d;
+        if d <= 5.0 && !self.reached_5m {
+            self.reached_5m = true;
+            self.within_5m_s = Some(self.seconds);
+            self.collisions_to_5m = self.collision_s.len();
+        }
+        self.reached_1m |= d <= 1.0;
+    }
+
+    /// The episode over with `collisions` counted: one that never came within 5 m had all of
+    /// them before the paper's success.
+    fn close(&mut self, collisions: usize) {
+        self.collisions = collisions;
+        if !self.reached_5m {
+            self.collisions_to_5m = collisions;
+        }
+    }
+
     /// The robot's path (green) and where it collided (orange markers) over `map`.
     pub fn draw(&self, map: &mut quadnav_world::map::Map) {
         map.draw_path(&self.path, 1);
@@ -261,22 +310,7 @@ pub fn episode(
     };
     let distance = |p: [f64; 3]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
     let field = grid.distances_from(goal[0], goal[1]);
-    let mut result = EpisodeResult {
-        reached_5m: false,
-        reached_1m: false,
-        within_5m_s: None,
-        final_distance_m: distance(walker.pose().0),
-        seconds: 0.0,
-        collisions: 0,
-        collision_s: Vec::new(),
-        collisions_to_5m: 0,
-        fell: false,
-        stuck: false,
-        no_progress_s: None,
-        planner_at_goal: false,
-        path: Vec::new(),
-        localized: Vec::new(),
-    };
+    let mut result = EpisodeResult::starting(distance(walker.pose().0));
     let mut waypoint = None;
     // Per plan since the look-around: the metres still to walk and where the base was.
     let mut progress: Vec<(f64, [f64; 2])> = Vec::new();
@@ -284,13 +318,7 @@ pub fn episode(
     for step in 0..steps {
         let (p, yaw) = walker.pose();
         let d = distance(p);
-        result.final_distance_m = d;
-        if d <= 5.0 && !result.reached_5m {
-            result.reached_5m = true;
-            result.within_5m_s = Some(result.seconds);
-            result.collisions_to_5m = result.collision_s.len();
-        }
-        result.reached_1m |= d <= 1.0;
+        result.observe_distance(d);
         if d <= end.within_m {
             break;
         }
@@ -298,7 +326,7 @@ pub fn episode(
             result.path.push([p[0], p[1]]);
             // The window starts once the robot navigates: turning on the spot to look around
             // (12 s and more for a slow-turning body) is not being stuck.
-            if guide.looking_around() {
+            if holds_stuck_window(guide.looking_around(), result.seconds) {
                 progress.clear();
             }
             let here = [p[0], p[1]];
@@ -343,10 +371,7 @@ pub fn episode(
             break;
         }
     }
-    result.collisions = collisions.count;
-    if !result.reached_5m {
-        result.collisions_to_5m = result.collisions;
-    }
+    result.close(collisions.count);
     if let Guide::Nomad(nomad) = guide {
         result.localized = std::mem::take(&mut nomad.navigator.trace);
     }
@@ -413,6 +438,50 @@ mod tests {
         // Walking toward the goal.
         assert_eq!(window_verdict(&walk(20.0, 0.1, -0.1)), (false, false));
         assert_eq!(window_verdict(&[]), (false, false));
+    }
+
+    /// A scripted walk: 6.005 m from the goal at 0.5 m/s straight toward it, a wall bumped at
+    /// 1.2 s and a chair at 10.04 s, stopping 1.5 m short; then one that never gets there.
+    #[test]
+    fn a_scripted_episode_counts_what_the_protocol_reports() {
+        let mut result = EpisodeResult::starting(6.005);
+        let mut counted = 0;
+        for step in 0..520 {
+            result.observe_distance((6.005 - 0.5 * result.seconds).max(1.5));
+            result.seconds = (step + 1) as f64 * POLICY_DT;
+            if step == 59 || step == 501 {
+                result.collision_s.push(result.seconds);
+                counted += 1;
+            }
+        }
+        result.close(counted);
+        assert!(result.reached_5m && !result.reached_1m);
+        // 1.005 m takes 2.01 s: the first observation after that, at 2.02 s, is within 5 m.
+        let t = result.within_5m_s.unwrap();
+        assert!((t - 2.02).abs() < 1e-9, "{t}");
+        assert!((result.collision_s[0] - 1.2).abs() < 1e-9 && (result.collision_s[1] - 10.04).abs() < 1e-9);
+        assert_eq!((result.collisions, result.collisions_to_5m), (2, 1), "the wall before 5 m, the chair after");
+        assert!((result.final_distance_m - 1.5).abs() < 1e-12);
+
+        let mut lost = EpisodeResult::starting(6.0);
+        for step in 0..100 {
+            lost.observe_distance(6.0 + 0.01 * f64::from(step));
+            lost.seconds = f64::from(step + 1) * POLICY_DT;
+        }
+        lost.collision_s = vec![0.5, 1.0, 1.5];
+        lost.close(3);
+        assert!(!lost.reached_5m && lost.within_5m_s.is_none());
+        assert_eq!(lost.collisions_to_5m, 3, "never within 5 m: every collision counts");
+    }
+
+    #[test]
+    fn looking_around_holds_the_stuck_window_only_within_its_grace() {
+        assert!(holds_stuck_window(true, 0.0));
+        assert!(holds_stuck_window(true, LOOK_AROUND_GRACE_S - 0.1));
+        // Still turning a minute on: the window runs, so 300 s of looking around end as stuck.
+        assert!(!holds_stuck_window(true, LOOK_AROUND_GRACE_S));
+        assert!(!holds_stuck_window(true, 300.0));
+        assert!(!holds_stuck_window(false, 0.0));
     }
 
     #[test]

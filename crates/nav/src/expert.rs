@@ -204,8 +204,8 @@ pub struct Excursions {
 /// nearest, and walks on. The frame where it stopped faces the way it came, as a robot faces the
 /// wall it walked into or the way it went wrong. The drifting walk does neither: it turns before
 /// walls and never faces away from its goal, and a planner that learnt from it slides along the
-/// wall beside a door, or walks on down a corridor the wrong way (docs/results/planner.md, tenth
-/// session). The excursion's frames are `off_course`; the stop and the way back are labels.
+/// wall beside a door, or walks on down a corridor the wrong way (docs/planner.md). The
+/// excursion's frames are `off_course`; the stop and the way back are labels.
 pub fn excursion_walk(
     planning: &OccupancyGrid,
     obstacles: &OccupancyGrid,

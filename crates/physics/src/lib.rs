@@ -16,13 +16,13 @@ pub mod math;
 #[cfg(feature = "render")]
 pub mod render;
 
-/// Simulation time step used throughout quadnav (DESIGN §1: physics at 200 Hz): every generated
+/// Simulation time step used throughout quadnav (docs/design.md §1: physics at 200 Hz): every generated
 /// body's, and a loaded file's unless its model needs a smaller one (`quadnav_robots::external`);
 /// a robot's simulation always advances this much per step it is asked for.
 pub const TIMESTEP: f64 = 0.005;
 
 /// A joint speed (rad/s or m/s) beyond which a state is treated as diverged. MuJoCo's own check
-/// only fires at 1e10; exploding robots reach 1e5 rad/s long before (DESIGN §2).
+/// only fires at 1e10; exploding robots reach 1e5 rad/s long before (docs/design.md §2).
 pub const MAX_SPEED: f64 = 1.0e3;
 
 #[derive(Debug, thiserror::Error)]
@@ -91,7 +91,7 @@ impl Model {
     }
 
     /// Turns off every actuator the file declares: quadnav drives joints with its own PD
-    /// through applied generalized forces (DESIGN §3), whatever actuators a loaded file has.
+    /// through applied generalized forces (docs/design.md §3), whatever actuators a loaded file has.
     pub fn without_actuation(self) -> Self {
         let mut raw = Arc::unwrap_or_clone(self.raw);
         raw.opt_mut().disableflags |= MjtDisableBit::mjDSBL_ACTUATION as i32;
@@ -121,7 +121,7 @@ impl Model {
 }
 
 /// One model with its own state. Each environment owns one, so a diverged robot is reset alone
-/// (DESIGN §2), and its copy of the model can be edited in place (terrain heights, friction,
+/// (docs/design.md §2), and its copy of the model can be edited in place (terrain heights, friction,
 /// payload) without recompiling.
 pub struct Sim {
     data: MjData<Box<MjModel>>,
@@ -277,11 +277,13 @@ impl Sim {
         self.data.contact().iter().map(|c| (c.geom[0] as usize, c.geom[1] as usize))
     }
 
-    /// Geom pairs in contact with the force between them (contact frame: normal first).
+    /// Geom pairs in contact with the force between them in the world frame (MuJoCo gives it in
+    /// the contact's frame, whose rows are the normal and two tangents).
     pub fn contact_forces(&self) -> impl Iterator<Item = (usize, usize, [f64; 3])> + '_ {
         self.data.contact().iter().enumerate().map(|(i, c)| {
             let f = self.data.contact_force(i);
-            (c.geom[0] as usize, c.geom[1] as usize, [f[0], f[1], f[2]])
+            let world = std::array::from_fn(|k| (0..3).map(|j| f[j] * c.frame[3 * j + k]).sum());
+            (c.geom[0] as usize, c.geom[1] as usize, world)
         })
     }
 
@@ -357,10 +359,22 @@ mod tests {
 
     #[test]
     fn actuation_can_be_switched_off() {
-        let xml = "<mujoco><worldbody><body><joint name='j' type='hinge'/><geom size='0.1' pos='0.2 0 0'/>\
-            </body></worldbody><actuator><motor joint='j'/></actuator></mujoco>";
-        let model = Model::from_mjcf(xml).unwrap().without_actuation();
+        // A file's position servo pulls its joint (about z, so gravity does not) toward ctrl = 0.
+        let xml = "<mujoco><worldbody><body><joint name='j' type='hinge' damping='5'/><geom size='0.1' pos='0.2 0 0'/>\
+            </body></worldbody><actuator><position joint='j' kp='50'/></actuator></mujoco>";
+        let angle_after = |model: &Model| {
+            let mut sim = Sim::new(model);
+            sim.qpos_mut()[0] = 1.0;
+            for _ in 0..1000 {
+                sim.step().unwrap();
+            }
+            sim.qpos()[0]
+        };
+        let actuated = Model::from_mjcf(xml).unwrap();
+        assert!(angle_after(&actuated) < 0.5, "the servo moves the joint: {}", angle_after(&actuated));
+        let model = actuated.without_actuation();
         let flags = model.raw().opt().disableflags;
         assert_ne!(flags & MjtDisableBit::mjDSBL_ACTUATION as i32, 0);
+        assert_eq!(angle_after(&model), 1.0, "switched off, the servo does nothing");
     }
 }

@@ -17,7 +17,7 @@ pub fn rotate_inverse(q: Quat, v: Vec3) -> Vec3 {
     rotate([q[0], -q[1], -q[2], -q[3]], v)
 }
 
-/// Gravity's direction seen from the body (DESIGN §3's projected gravity): (0, 0, -1) when level.
+/// Gravity's direction seen from the body (docs/design.md §3's projected gravity): (0, 0, -1) when level.
 pub fn projected_gravity(q: Quat) -> Vec3 {
     rotate_inverse(q, [0.0, 0.0, -1.0])
 }

@@ -25,7 +25,7 @@ pub struct SampleConfig {
     /// How often the goal is a frame up to `max_distance` behind the current one, labelled
     /// `max_distance` with no actions, as a negative is. Deployment asks the distance head
     /// about the nodes behind the robot too, and NoMaD's sampling (0, the default) never shows
-    /// it one, so they can look nearest (docs/results/planner.md, seventh session).
+    /// it one, so they can look nearest (docs/planner.md).
     #[serde(default)]
     pub behind_probability: f64,
     /// How often the goal is a frame of another trajectory in the same building, taken where

@@ -247,7 +247,7 @@ impl EfficientNet {
     /// The head convolution's output pooled before its GroupNorm. From scratch, GroupNorm right
     /// before the global average pool leaves features that barely differ between samples: on
     /// our distance task a plain 4-layer CNN learned with GroupNorm or with pooling, but with
-    /// both stayed at the labels' variance (docs/results/planner.md), so the goal-distance
+    /// both stayed at the labels' variance (docs/planner.md), so the goal-distance
     /// pretraining reads the features here.
     pub fn forward_before_head_norm(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         self.trunk(x, train)?.mean((2, 3))

@@ -268,6 +268,19 @@ mod tests {
     use crate::nomad::NomadConfig;
 
     #[test]
+    fn waypoint_errors_average_each_figure_over_its_samples() {
+        let mut e = WaypointErrors::default();
+        e.add([1.0, 2.0, 3.0, 4.0, 5.0]);
+        e.add([3.0, 6.0, 1.0, 0.0, 0.5]);
+        let a = e.averaged();
+        assert_eq!(a.samples, 2);
+        let figures = [a.best_of_k_m, a.mean_of_k_m, a.goal_masked_best_of_k_m, a.still_context_best_of_k_m];
+        assert_eq!(figures, [2.0, 4.0, 2.0, 2.0]);
+        assert_eq!(a.straight_ahead_m, 2.75);
+        assert!(WaypointErrors::default().averaged().best_of_k_m.is_nan(), "no samples: no figure");
+    }
+
+    #[test]
     fn walking_straight_ahead_matches_straight_trajectories() {
         let dir = std::env::temp_dir().join(format!("quadnav-offline-{}", std::process::id()));
         crate::data::tests::dataset(&dir);

@@ -32,7 +32,7 @@ pub struct TrainConfig {
     /// β: under NoMaD's objective, the weight of an auxiliary loss on where the goal was taken
     /// (the batches' `goal_position`), predicted from the context encoding by a training-only
     /// probe (`encoding_pose_probe.*`): the goal's direction where the diffusion policy reads
-    /// it (docs/results/planner.md, fifth session). 0, the default, is NoMaD's objective.
+    /// it (docs/planner.md). 0, the default, is NoMaD's objective.
     #[serde(default)]
     pub goal_pose_weight: f64,
     /// diffusers' `EMAModel` power: decay = 1 − (1 + step)^−power, at most `ema_max_decay`.
@@ -45,7 +45,7 @@ pub struct TrainConfig {
     /// Name prefixes of parameters left at their initialization when loading `--init` weights:
     /// `noise_pred_net` retrains the diffusion policy over a loaded encoder, as one trained
     /// while the encoding did not carry the goal kept ignoring it once it did
-    /// (docs/results/planner.md, eighth session).
+    /// (docs/planner.md).
     #[serde(default)]
     pub fresh: Vec<String>,
 }
@@ -60,11 +60,11 @@ pub enum Objective {
     /// The temporal distance from the goal encoder's features alone (before its last GroupNorm),
     /// through a probe 128 wide that the model leaves out: a warm start for the goal encoder,
     /// which under NoMaD's objective from scratch learns the distance too slowly for 2 cores
-    /// (docs/results/planner.md).
+    /// (docs/planner.md).
     GoalDistance,
     /// The same probe also predicting where the goal was taken, in the robot's frame: the
     /// goal's direction, which NoMaD's waypoints need and the distance alone does not teach
-    /// (docs/results/planner.md).
+    /// (docs/planner.md).
     GoalPose,
 }
 
@@ -391,7 +391,7 @@ fn masked_mean(values: &Tensor, mask: &Tensor) -> Result<Tensor, PlannerError> {
 /// goals ahead on the same trajectory and, with `visible_only`, whose goal the model saw.
 /// Negatives have no position; goals behind have one but are left out, as the waypoints only
 /// ever head for goals ahead: with them in, the goal-pose stage never learned the position
-/// (test loss 44, against 15 without them; docs/results/planner.md, eighth session).
+/// (test loss 44, against 15 without them; docs/planner.md).
 fn goal_position_loss(predicted: &Tensor, batch: &Batch, visible_only: bool) -> Result<Tensor, PlannerError> {
     let known: Vec<f32> = (0..batch.negative.len())
         .map(|i| f32::from(u8::from(!(batch.negative[i] || batch.behind[i] || visible_only && batch.goal_masked[i]))))
@@ -609,11 +609,18 @@ mod tests {
         assert!(g1 < 0.5 * g0, "distance loss {g0} → {g1}");
         // A checkpoint restores parameters, EMA and moments: evaluated without dropout and with
         // the same draws, the losses agree.
+        let mut trainer = trainer;
         let checkpoint = trainer.checkpoint().unwrap();
-        let resumed = Trainer::resume(&checkpoint).unwrap();
+        let mut resumed = Trainer::resume(&checkpoint).unwrap();
         assert_eq!(resumed.step, trainer.step);
         let eval = |t: &Trainer| t.losses(&data, false, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().1.loss;
         assert!((eval(&trainer) - eval(&resumed)).abs() < 1e-5, "{} vs {}", eval(&trainer), eval(&resumed));
+        // And it goes on as the uninterrupted run does, step for step.
+        for _ in 0..3 {
+            let (a, b) = (trainer.step(&data).unwrap(), resumed.step(&data).unwrap());
+            assert_eq!(a.loss.to_bits(), b.loss.to_bits(), "{} vs {}", a.loss, b.loss);
+        }
+        assert_eq!(eval(&trainer).to_bits(), eval(&resumed).to_bits());
         let export = trainer.export(BTreeMap::new()).unwrap();
         assert_eq!(export.meta(CONFIG_KEY).unwrap(), serde_json::to_string(&trainer.model_config).unwrap());
     }

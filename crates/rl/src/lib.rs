@@ -81,6 +81,11 @@ pub fn check_layout(checkpoint: &Checkpoint, layout: &serde_json::Value) -> Resu
 fn load_policy_params(policy: &ActorCritic, checkpoint: &Checkpoint) -> Result<(), CheckpointError> {
     for (name, var) in policy.named_vars() {
         let data = checkpoint.f32(&format!("policy.{name}"))?;
+        if let Some(bad) = data.iter().find(|x| !x.is_finite()) {
+            return Err(CheckpointError::Mismatch(format!(
+                "policy.{name} holds a non-finite value ({bad}); refusing it"
+            )));
+        }
         if data.len() != var.elem_count() {
             return Err(CheckpointError::Mismatch(format!(
                 "policy.{name} has {} values, the network {}",
@@ -91,6 +96,23 @@ fn load_policy_params(policy: &ActorCritic, checkpoint: &Checkpoint) -> Result<(
         let tensor = Tensor::from_slice(data, var.shape(), &Device::Cpu)
             .map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
         var.set(&tensor).map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
+    }
+    Ok(())
+}
+
+/// Refuses a normalizer of the wrong size, with a non-finite mean or a variance that is negative
+/// or not finite.
+fn check_normalizer(name: &str, norm: &Normalizer, size: usize) -> Result<(), CheckpointError> {
+    if norm.mean.len() != size || norm.var.len() != size {
+        return Err(CheckpointError::Mismatch(format!(
+            "{name} has {} values, the network {size} inputs",
+            norm.var.len()
+        )));
+    }
+    if norm.mean.iter().any(|m| !m.is_finite()) || norm.var.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+        return Err(CheckpointError::Mismatch(format!(
+            "{name} holds a non-finite mean or a negative or non-finite variance; refusing it"
+        )));
     }
     Ok(())
 }
@@ -136,6 +158,7 @@ impl Policy {
         let mut actor_norm = Normalizer::new(network.actor_input);
         actor_norm.mean = checkpoint.f64("actor_norm.mean")?.to_vec();
         actor_norm.var = checkpoint.f64("actor_norm.var")?.to_vec();
+        check_normalizer("actor_norm", &actor_norm, network.actor_input)?;
         Ok(Self { network, actor_norm, layout, metadata: checkpoint.metadata })
     }
 

@@ -39,6 +39,54 @@ impl Default for TrainConfig {
     }
 }
 
+impl TrainConfig {
+    /// Refuses settings no run can use, naming the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.seed > i64::MAX as u64 {
+            return Err(format!("seed must be at most {}, got {}", i64::MAX, self.seed));
+        }
+        let p = &self.ppo;
+        let positive = [
+            ("ppo.clip", p.clip),
+            ("ppo.learning_rate", p.learning_rate),
+            ("ppo.desired_kl", p.desired_kl),
+            ("ppo.max_grad_norm", p.max_grad_norm),
+            ("network.init_std", self.network.init_std),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} must be a positive number, got {v}"));
+            }
+        }
+        for (name, v) in [("ppo.entropy_coef", p.entropy_coef), ("ppo.value_coef", p.value_coef)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} must be a non-negative number, got {v}"));
+            }
+        }
+        for (name, v) in [("ppo.gamma", p.gamma), ("ppo.lambda", p.lambda)] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("{name} must be in [0, 1], got {v}"));
+            }
+        }
+        let counts = [
+            ("iterations", self.iterations, 100_000_000),
+            ("checkpoint_every", self.checkpoint_every, 100_000_000),
+            ("ppo.epochs", p.epochs, 1000),
+            ("ppo.minibatches", p.minibatches, 100_000),
+            ("ppo.steps_per_env", p.steps_per_env, 100_000),
+        ];
+        for (name, v, max) in counts {
+            if !(1..=max).contains(&v) {
+                return Err(format!("{name} must be between 1 and {max}, got {v}"));
+            }
+        }
+        if !matches!(p.schedule.as_str(), "adaptive" | "fixed") {
+            return Err(format!("ppo.schedule must be adaptive or fixed, got '{}'", p.schedule));
+        }
+        Ok(())
+    }
+}
+
 /// One iteration's numbers, for the progress bar and the metrics CSV.
 #[derive(Clone, Debug, Serialize)]
 pub struct IterationLog {
@@ -231,11 +279,15 @@ impl<E: Environment> Runner<E> {
     }
 
     fn load_normalizers(&mut self, checkpoint: &Checkpoint) -> Result<(), CheckpointError> {
-        for (prefix, norm) in [("actor_norm", &mut self.actor_norm), ("critic_norm", &mut self.critic_norm)] {
+        let sizes = [self.env.actor_size(), self.env.critic_size()];
+        for ((prefix, norm), size) in
+            [("actor_norm", &mut self.actor_norm), ("critic_norm", &mut self.critic_norm)].into_iter().zip(sizes)
+        {
             norm.mean = checkpoint.f64(&format!("{prefix}.mean"))?.to_vec();
             norm.var = checkpoint.f64(&format!("{prefix}.var"))?.to_vec();
             let count = checkpoint.meta(&format!("{prefix}.count"))?;
             norm.count = count.parse().map_err(|e| CheckpointError::Mismatch(format!("bad {prefix}.count: {e}")))?;
+            crate::check_normalizer(prefix, norm, size)?;
         }
         Ok(())
     }

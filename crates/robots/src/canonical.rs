@@ -1,4 +1,4 @@
-//! How a file's joints are read into the canonical convention (DESIGN §3): abduction about +x,
+//! How a file's joints are read into the canonical convention (docs/design.md §3): abduction about +x,
 //! thigh and knee about +y of the base frame, knee flexion negative, knees pointing back.
 //!
 //! A file may turn any joint the other way (an axis of `0 -1 0` with its range and keyframe

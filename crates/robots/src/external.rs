@@ -75,7 +75,7 @@ fn from_spec(mut spec: MjSpec, name: &str, origin: Origin) -> Result<Robot, Robo
             }
         }
     }
-    // Simulation options are the stack's, as for generated bodies (DESIGN: 200 Hz, implicitfast):
+    // Simulation options are the stack's, as for generated bodies (docs/design.md §3: 200 Hz, implicitfast):
     // a file's timestep (MuJoCo's 2 ms default where it names none) made each of the policy's
     // actions, 4 physics steps, last 8 ms instead of 20, and the friction cone applies to the
     // world's contacts too (the Menagerie files' elliptic cones with impratio 100 cost 2-3× the

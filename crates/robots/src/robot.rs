@@ -17,7 +17,7 @@ use crate::canonical::{
     level_thigh_axis, signed_angle, wrap_angle,
 };
 
-/// Leg order of the canonical joint layout (DESIGN §3).
+/// Leg order of the canonical joint layout (docs/design.md §3).
 pub const LEGS: [&str; 4] = ["FL", "FR", "RL", "RR"];
 
 /// Joint roles within a leg, in canonical order.

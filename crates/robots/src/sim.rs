@@ -1,10 +1,10 @@
-//! A robot in a world, driven by quadnav's own joint PD (DESIGN §3):
+//! A robot in a world, driven by quadnav's own joint PD (docs/design.md §3):
 //! `tau = Kp (q_target - q) - Kd qdot`, clipped to the motor's limit, applied as generalized
 //! forces whatever actuators the file declared.
 //!
 //! This is the boundary between the canonical joint convention and the file's: every joint
 //! angle, velocity and torque that crosses it goes through the robot's [`JointMap`], so callers
-//! only ever see canonical values (DESIGN §3). It is also where a model with a physics step
+//! only ever see canonical values (docs/design.md §3). It is also where a model with a physics step
 //! smaller than the stack's is stepped several times per [`RobotSim::step`].
 
 use mujoco_rs::prelude::MjtJoint;

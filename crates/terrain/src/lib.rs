@@ -1,5 +1,5 @@
 //! Terrains for quadnav: tiles ([`tile`]), the MJCF that holds one ([`mjcf`]) and the
-//! game-inspired curriculum over 10 difficulty levels × 20 columns (paper §4.2.2, DESIGN §4).
+//! game-inspired curriculum over 10 difficulty levels × 20 columns (paper §4.2.2, docs/design.md §4).
 
 pub mod mjcf;
 pub mod tile;
@@ -80,12 +80,52 @@ pub struct CurriculumConfig {
     pub slopes: f64,
     /// New robots start on a level drawn from 0..=max_initial_level.
     pub max_initial_level: usize,
+    /// Which distances promote and demote (see [`Progress`]).
+    #[serde(default)]
+    pub progress: Progress,
 }
 
 impl Default for CurriculumConfig {
     fn default() -> Self {
-        Self { levels: 10, columns: 20, stairs: 1.0, boxes: 1.0, rough: 1.0, slopes: 1.0, max_initial_level: 0 }
+        Self {
+            levels: 10,
+            columns: 20,
+            stairs: 1.0,
+            boxes: 1.0,
+            rough: 1.0,
+            slopes: 1.0,
+            max_initial_level: 0,
+            progress: Progress::End,
+        }
     }
+}
+
+/// How an episode's walk is judged for promotion (more than [`PROMOTION_DISTANCE`]) and
+/// demotion (less than half the commanded path).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Progress {
+    /// The distance from the start at the episode's end, for both (legged_gym's rule). Commands
+    /// change direction every 10 s, so a robot that walked well out and back is demoted.
+    #[default]
+    End,
+    /// Promotion on the farthest the robot got from its start (it reached the tile's edge),
+    /// demotion on its path over the ground (a robot trotting in place at a riser is demoted,
+    /// one that followed a command out and back is not).
+    Farthest,
+}
+
+/// The distances of one episode that the curriculum reads, m.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Walk {
+    /// From the start to where the episode ended.
+    pub end: f64,
+    /// The farthest from the start the base got.
+    pub farthest: f64,
+    /// The base's path over the ground.
+    pub path: f64,
+    /// ∫ |v_cmd,xy| dt.
+    pub commanded: f64,
 }
 
 /// The grid of tiles: level `l` (difficulty l / (levels - 1)) by column (terrain type).
@@ -123,11 +163,17 @@ impl Curriculum {
 
     /// The level after an episode: up one when the robot walked more than
     /// [`PROMOTION_DISTANCE`] (past the top: a random level, so robots keep visiting all of
-    /// them), down one when it walked less than half of what its commands asked for.
-    pub fn next_level(&self, level: usize, walked: f64, commanded: f64, rng: &mut impl Rng) -> usize {
-        if walked > PROMOTION_DISTANCE {
+    /// them), down one when it walked less than half of what its commands asked for, both as
+    /// the config's [`Progress`] measures them.
+    pub fn next_level(&self, level: usize, walk: Walk, rng: &mut impl Rng) -> usize {
+        let (out, along) = match self.config.progress {
+            Progress::End => (walk.end, walk.end),
+            Progress::Farthest => (walk.farthest, walk.path),
+        };
+        let commanded = walk.commanded;
+        if out > PROMOTION_DISTANCE {
             if level + 1 >= self.config.levels { rng.random_range(0..self.config.levels) } else { level + 1 }
-        } else if walked < 0.5 * commanded {
+        } else if along < 0.5 * commanded {
             level.saturating_sub(1)
         } else {
             level
@@ -189,11 +235,25 @@ mod tests {
     fn promotion_and_demotion() {
         let c = Curriculum::new(CurriculumConfig::default(), 1);
         let mut rng = ChaCha8Rng::seed_from_u64(0);
-        assert_eq!(c.next_level(3, 4.5, 10.0, &mut rng), 4, "walked past the tile edge");
-        assert_eq!(c.next_level(3, 3.0, 10.0, &mut rng), 2, "less than half of the commanded 10 m");
-        assert_eq!(c.next_level(0, 1.0, 10.0, &mut rng), 0, "level 0 is the floor");
-        assert_eq!(c.next_level(3, 3.9, 6.0, &mut rng), 3, "between half the command and the promotion distance");
-        let past_top: Vec<usize> = (0..50).map(|_| c.next_level(9, 5.0, 10.0, &mut rng)).collect();
+        let at_end = |end: f64, commanded: f64| Walk { end, farthest: end, path: end, commanded };
+        assert_eq!(c.next_level(3, at_end(4.5, 10.0), &mut rng), 4, "walked past the tile edge");
+        assert_eq!(c.next_level(3, at_end(3.0, 10.0), &mut rng), 2, "less than half of the commanded 10 m");
+        assert_eq!(c.next_level(0, at_end(1.0, 10.0), &mut rng), 0, "level 0 is the floor");
+        assert_eq!(
+            c.next_level(3, at_end(3.9, 6.0), &mut rng),
+            3,
+            "between half the command and the promotion distance"
+        );
+        // Out to the tile's edge and back along a 9 m path: the end rule demotes, the farthest rule promotes.
+        let out_and_back = Walk { end: 0.5, farthest: 4.5, path: 9.0, commanded: 10.0 };
+        assert_eq!(c.next_level(3, out_and_back, &mut rng), 2);
+        let farthest = Curriculum::new(CurriculumConfig { progress: Progress::Farthest, ..c.config.clone() }, 1);
+        assert_eq!(farthest.next_level(3, out_and_back, &mut rng), 4);
+        // Trotting in place at a riser: 1 m of path where 10 m were asked for.
+        let in_place = Walk { end: 0.3, farthest: 0.6, path: 1.0, commanded: 10.0 };
+        assert_eq!(farthest.next_level(3, in_place, &mut rng), 2);
+        assert_eq!(farthest.next_level(3, Walk { path: 6.0, ..in_place }, &mut rng), 3);
+        let past_top: Vec<usize> = (0..50).map(|_| c.next_level(9, at_end(5.0, 10.0), &mut rng)).collect();
         assert!(past_top.iter().all(|&l| l < 10) && past_top.iter().any(|&l| l < 9));
     }
 
