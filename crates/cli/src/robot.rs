@@ -81,7 +81,7 @@ pub fn info_json(robot: &Robot) -> serde_json::Value {
 fn knee_summary(robot: &Robot) -> String {
     let stood = quadnav_robots::canonical::knee_configuration(&[KneeBend::Back; 4]);
     match &robot.file_knees {
-        Some(knees) if knees.iter().any(|&k| k == KneeBend::Forward) => {
+        Some(knees) if knees.contains(&KneeBend::Forward) => {
             format!("{stood} (the file's keyframe: {})", quadnav_robots::canonical::knee_configuration(knees))
         }
         _ => stood,
@@ -137,7 +137,7 @@ pub fn run(command: RobotCommand) -> Result<()> {
             if json {
                 println!("{}", serde_json::to_string_pretty(&info_json(&robot))?);
             } else {
-                println!("{} ({:?})", robot.name, robot.origin);
+                println!("{} ({})", robot.name, robot.origin);
                 println!(
                     "  mass {:.2} kg, thigh {:.3} m, calf {:.3} m, stands {:.3} m tall",
                     robot.total_mass, robot.thigh_length, robot.calf_length, robot.standing_height

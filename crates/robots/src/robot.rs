@@ -105,6 +105,18 @@ pub enum Origin {
     File(String),
 }
 
+/// How a user named the robot, as `robot info` says it.
+impl std::fmt::Display for Origin {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Origin::Preset(name) => write!(f, "preset {name}"),
+            Origin::Sampled { seed } => write!(f, "sampled from the paper's ranges, seed {seed}"),
+            Origin::Morphology => write!(f, "built from a morphology"),
+            Origin::File(path) => write!(f, "file {path}"),
+        }
+    }
+}
+
 /// A foot: a geom given by its body and its index among that body's geoms, which stays valid
 /// when the robot is placed in a scene (scenes only add world geoms).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
