@@ -111,13 +111,7 @@ pub fn run(out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// A file of the repository, looked up from the working directory and from the binary's place
-/// in `target/<profile>/`.
-fn repo_file(relative: &str) -> Option<std::path::PathBuf> {
-    let from_exe =
-        std::env::current_exe().ok().and_then(|exe| exe.parent()?.parent()?.parent().map(|root| root.join(relative)));
-    [Some(std::path::PathBuf::from(relative)), from_exe].into_iter().flatten().find(|p| p.exists())
-}
+use crate::repo_file;
 
 fn policy_path() -> Option<std::path::PathBuf> {
     repo_file(POLICY)

@@ -68,6 +68,23 @@ enum Command {
     },
 }
 
+/// A file of the repository, looked up from the working directory and from the binary's place
+/// in `target/<profile>/`, so that shipped assets are found wherever the binary is run from.
+pub fn repo_file(relative: &str) -> Option<PathBuf> {
+    let from_exe =
+        std::env::current_exe().ok().and_then(|exe| exe.parent()?.parent()?.parent().map(|root| root.join(relative)));
+    [Some(PathBuf::from(relative)), from_exe].into_iter().flatten().find(|p| p.exists())
+}
+
+/// `path` as given if it exists or is absolute, else the repository's file of that name where
+/// there is one (a default such as `assets/policies/loco.safetensors`, run outside the checkout).
+pub fn shipped(path: PathBuf) -> PathBuf {
+    if path.exists() || path.is_absolute() {
+        return path;
+    }
+    path.to_str().and_then(repo_file).unwrap_or(path)
+}
+
 /// Writes pretty JSON to a file, or to standard output for `-`.
 pub fn write_json(dest: &str, value: &serde_json::Value) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(value)?;

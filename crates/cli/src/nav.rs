@@ -100,6 +100,7 @@ pub fn run(command: NavCommand) -> Result<()> {
             markdown: md,
             maps,
         } => {
+            let (policy, weights) = (crate::shipped(policy), crate::shipped(weights));
             if let Some(dest) = &json {
                 crate::args::check_dest(dest)?;
             }
@@ -127,7 +128,9 @@ pub fn run(command: NavCommand) -> Result<()> {
             };
             let episodes = first_episode..first_episode + episodes;
             let result = evaluate(&policy, &robot, planner, episodes, buildings, seed, end)?;
-            println!(
+            // With `--json -` standard output carries the JSON alone; the summary goes to stderr.
+            let to_stdout = json.as_deref() != Some("-");
+            let summary = format!(
                 "{} planner, {}: success {:.1} % (1 m: {:.1} %), {:.2} collisions per episode ({:.2} before 5 m), {} falls, {} stuck, {} episodes in {:.0} s",
                 result.planner,
                 result.robot,
@@ -140,6 +143,11 @@ pub fn run(command: NavCommand) -> Result<()> {
                 result.episodes,
                 result.wall_seconds
             );
+            if to_stdout {
+                println!("{summary}");
+            } else {
+                eprintln!("{summary}");
+            }
             if let Some(dest) = json {
                 crate::write_json(&dest, &serde_json::to_value(&result)?)?;
             }
