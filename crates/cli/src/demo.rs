@@ -33,7 +33,7 @@ const STILL_MISSING: &str = "\
 ";
 
 pub fn run(out: &Path) -> Result<()> {
-    let dir = out.join("demo");
+    let dir = out.to_path_buf();
     let robots_dir = dir.join("robots");
     std::fs::create_dir_all(&robots_dir).with_context(|| format!("cannot create {}", robots_dir.display()))?;
     let started = Instant::now();

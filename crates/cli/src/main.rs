@@ -31,9 +31,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run the main end-to-end job on embedded defaults and write a report to OUT/demo/.
+    /// Run the main end-to-end job on embedded defaults and write a report into OUT.
     Demo {
-        #[arg(long, default_value = "out")]
+        /// The folder the report (report.md) and its pictures go into
+        #[arg(long, default_value = "out/demo")]
         out: PathBuf,
     },
     /// Build, inspect and check quadrupeds.
