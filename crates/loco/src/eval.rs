@@ -213,6 +213,13 @@ pub fn evaluate(
     let mut quota = Quota::new(episodes, envs);
     let mut done = Vec::new();
     let mut diverged = 0;
+    // Drawn on a terminal only (indicatif hides it elsewhere), so pipes and tests see nothing.
+    let bar = indicatif::ProgressBar::new(episodes as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} episodes | {elapsed} elapsed, {eta} left")
+            .expect("a valid template"),
+    );
+    bar.set_message(format!("{robot} on {terrain}"));
     while done.len() < episodes {
         let actions = policy.act(&env.actor_obs)?;
         env.step(&actions)?;
@@ -221,9 +228,11 @@ pub fn evaluate(
                 diverged += 1;
             } else if quota.take(info.env) {
                 done.push(info.clone());
+                bar.inc(1);
             }
         }
     }
+    bar.finish_and_clear();
     Ok(summarize(robot, terrain, &done, diverged, started.elapsed().as_secs_f64()))
 }
 

@@ -177,6 +177,12 @@ pub fn evaluate(
             (building, grid)
         })
         .collect();
+    // Drawn on a terminal only (indicatif hides it elsewhere), so pipes and tests see nothing.
+    let bar = indicatif::ProgressBar::new(episodes.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes | {elapsed} elapsed, {eta} left")
+            .expect("a valid template"),
+    );
     let records = episodes
         .into_par_iter()
         .map(|e| {
@@ -200,9 +206,11 @@ pub fn evaluate(
                 }
             };
             let goal = goal.name.clone();
+            bar.inc(1);
             Ok(EpisodeRecord { episode: e, building_seed: building.seed, robot: name, goal, start, route, result })
         })
         .collect::<Result<Vec<_>, NavError>>()?;
+    bar.finish_and_clear();
     let n = records.len().max(1) as f64;
     let count = |f: &dyn Fn(&EpisodeResult) -> bool| records.iter().filter(|r| f(&r.result)).count();
     Ok(NavEvaluation {
