@@ -7,6 +7,12 @@ pub mod plot;
 pub mod task;
 pub mod train;
 
+/// The files of a run folder: the resumable checkpoint, one metrics row per iteration, and the
+/// configs the run started from.
+pub const CHECKPOINT: &str = "checkpoint.safetensors";
+pub const METRICS: &str = "metrics.csv";
+pub const RUN_TOML: &str = "run.toml";
+
 #[derive(Debug, thiserror::Error)]
 pub enum LocoError {
     #[error(transparent)]

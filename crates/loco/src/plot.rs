@@ -83,7 +83,7 @@ pub fn plot_columns(csv: &Path, x_column: &str, panels: &[(&str, &[&str])], out:
 pub fn learning_curve(run: &Path) -> Result<std::path::PathBuf, LocoError> {
     let out = run.join("learning_curve.png");
     plot_columns(
-        &run.join(crate::train::METRICS),
+        &run.join(crate::METRICS),
         "samples",
         &[
             ("episode return", &["episode_return"]),

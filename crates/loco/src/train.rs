@@ -89,8 +89,7 @@ pub struct TrainOptions {
     pub command: String,
 }
 
-pub const CHECKPOINT: &str = "checkpoint.safetensors";
-pub const METRICS: &str = "metrics.csv";
+pub use crate::{CHECKPOINT, METRICS, RUN_TOML};
 
 fn episode_columns() -> Vec<String> {
     let mut c: Vec<String> =
@@ -141,8 +140,6 @@ fn csv_row(log: &IterationLog, total_samples: usize) -> String {
     }
     fields.join(",")
 }
-
-pub const RUN_TOML: &str = "run.toml";
 
 /// The configs a new run starts from: the preset, the `--env-config` file over it, the flags
 /// over both; validated, so nothing is written for a run that cannot start.
