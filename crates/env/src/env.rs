@@ -258,6 +258,11 @@ fn policy_steps(seconds: f64, c: &EnvConfig) -> usize {
     (seconds / (c.decimation as f64 * quadnav_physics::TIMESTEP)).round().max(1.0) as usize
 }
 
+/// The horizontal distance from `xy` to the point `p`.
+fn planar_distance(p: [f64; 3], xy: [f64; 2]) -> f64 {
+    (p[0] - xy[0]).hypot(p[1] - xy[1])
+}
+
 fn uniform(rng: &mut ChaCha8Rng, range: [f64; 2]) -> f64 {
     if range[1] > range[0] { rng.random_range(range[0]..range[1]) } else { range[0] }
 }
@@ -576,11 +581,9 @@ impl LocoEnv {
             self.ep.last = state;
             self.ep.step += 1;
             let p = self.sim.base_pos();
-            let out = (p[0] - self.ep.start_xy[0]).hypot(p[1] - self.ep.start_xy[1]);
-            self.ep.farthest_m = self.ep.farthest_m.max(out);
+            self.ep.farthest_m = self.ep.farthest_m.max(planar_distance(p, self.ep.start_xy));
             if (self.ep.step - self.ep.start_step).is_multiple_of(PATH_WINDOW_STEPS) {
-                self.ep.path_m += self.window_displacement();
-                let p = self.sim.base_pos();
+                self.ep.path_m += planar_distance(p, self.ep.window_xy);
                 self.ep.window_xy = [p[0], p[1]];
             }
             if self.ep.step == self.ep.next_push {
@@ -626,16 +629,10 @@ impl LocoEnv {
         self.write_observations(&shared.config, actor_obs, critic_obs);
     }
 
-    /// How far the base moved since the current path window started.
-    fn window_displacement(&self) -> f64 {
-        let p = self.sim.base_pos();
-        (p[0] - self.ep.window_xy[0]).hypot(p[1] - self.ep.window_xy[1])
-    }
-
     fn finish(&mut self, shared: &Shared, ending: Ending) -> EpisodeInfo {
         let p = self.sim.base_pos();
-        let walked = (p[0] - self.ep.start_xy[0]).hypot(p[1] - self.ep.start_xy[1]);
-        let path_m = self.ep.path_m + self.window_displacement();
+        let walked = planar_distance(p, self.ep.start_xy);
+        let path_m = self.ep.path_m + planar_distance(p, self.ep.window_xy);
         let steps = (self.ep.step - self.ep.start_step).max(1);
         let next_level = match &shared.terrain {
             TerrainSource::Curriculum(cur) if !matches!(ending, Ending::Diverged | Ending::BadAction) => {

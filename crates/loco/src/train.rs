@@ -142,7 +142,7 @@ fn csv_row(log: &IterationLog, total_samples: usize) -> String {
 }
 
 /// The configs a new run starts from: the preset, the `--env-config` file over it, the flags
-/// over both; validated, so nothing is written for a run that cannot start.
+/// over both. Building the runner validates them, before anything is written.
 fn new_run_configs(opts: &TrainOptions) -> Result<(EnvConfig, TrainConfig), LocoError> {
     let preset = preset(&opts.preset)?;
     let mut env = match &opts.env_config {
@@ -166,8 +166,6 @@ fn new_run_configs(opts: &TrainOptions) -> Result<(EnvConfig, TrainConfig), Loco
         }
         train.network.init_std = std;
     }
-    env.validate().map_err(|e| LocoError::Invalid(format!("environment config: {e}")))?;
-    train.validate().map_err(|e| LocoError::Invalid(format!("training config: {e}")))?;
     Ok((env, train))
 }
 
@@ -191,18 +189,19 @@ fn read_run_toml(path: &Path) -> Result<(EnvConfig, TrainConfig, Option<PathBuf>
     let section = |name: &str| run.get(name).ok_or_else(|| bad(format!("no [{name}] section")));
     let env = EnvConfig::from_toml(&toml::to_string(section("env")?).map_err(|e| bad(e.to_string()))?, &shown)?;
     let train: TrainConfig = section("train")?.clone().try_into().map_err(|e: toml::de::Error| bad(e.to_string()))?;
-    train.validate().map_err(bad)?;
     let init_from = run.get("init_from").and_then(|v| v.as_str()).map(PathBuf::from);
     Ok((env, train, init_from))
 }
 
 /// A runner for a run starting at iteration 0 (a new run, or one resumed before its first checkpoint).
 fn fresh_runner(env: EnvConfig, train: TrainConfig, init_from: Option<&Path>) -> Result<Runner<LocoTask>, LocoError> {
+    // The checkpoint first: a bad one is refused before the body pool is built.
+    let init = init_from.map(|path| Checkpoint::load(path).map(|c| (path, c))).transpose()?;
     let task = LocoTask::new(env.clone())?;
     task.env.warm_body_pool()?;
-    let mut runner = match init_from {
-        Some(path) => {
-            let mut runner = Runner::init_from(task, train, &Checkpoint::load(path)?)?;
+    let mut runner = match init {
+        Some((path, checkpoint)) => {
+            let mut runner = Runner::init_from(task, train, &checkpoint)?;
             runner.metadata.insert("init_from".into(), path.display().to_string());
             runner
         }
@@ -250,10 +249,7 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
             )));
         }
         let (env, train) = new_run_configs(opts)?;
-        let init_from = match &opts.init_from {
-            Some(path) => Some(Checkpoint::load(path).map(|_| path.as_path())?),
-            None => None,
-        };
+        let init_from = opts.init_from.as_deref();
         let runner = fresh_runner(env.clone(), train.clone(), init_from)?;
         std::fs::create_dir_all(&opts.out).map_err(|e| LocoError::Io(opts.out.display().to_string(), e.to_string()))?;
         std::fs::write(&run_path, run_toml(&env, &train, init_from))

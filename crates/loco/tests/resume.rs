@@ -3,6 +3,8 @@
 
 use std::path::Path;
 
+mod common;
+
 use quadnav_loco::train::{CHECKPOINT, METRICS, TrainOptions, train};
 use quadnav_rl::checkpoint::{Array, Checkpoint};
 
@@ -10,17 +12,10 @@ const ITERATIONS: usize = 25;
 
 fn options(out: &Path, env_config: &Path, iterations: usize, resume: bool) -> TrainOptions {
     TrainOptions {
-        preset: "cpu".into(),
         env_config: Some(env_config.to_path_buf()),
         envs: Some(8),
-        iterations: Some(iterations),
         seed: Some(11),
-        out: out.to_path_buf(),
-        resume,
-        init_from: None,
-        action_std: None,
-        progress: false,
-        command: "test".into(),
+        ..common::options(out, iterations, resume)
     }
 }
 

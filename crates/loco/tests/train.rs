@@ -7,21 +7,8 @@ use quadnav_loco::task::layout;
 use quadnav_loco::train::{CHECKPOINT, METRICS, TrainOptions, export_policy, train};
 use quadnav_rl::Policy;
 
-fn options(out: &std::path::Path, iterations: usize, resume: bool) -> TrainOptions {
-    TrainOptions {
-        preset: "cpu".into(),
-        env_config: None,
-        envs: Some(4),
-        iterations: Some(iterations),
-        seed: Some(3),
-        out: out.to_path_buf(),
-        resume,
-        init_from: None,
-        action_std: None,
-        progress: false,
-        command: "test".into(),
-    }
-}
+mod common;
+use common::options;
 
 #[test]
 fn train_resume_export_and_evaluate() {

@@ -29,6 +29,8 @@ pub enum RlError {
     Checkpoint(#[from] CheckpointError),
     #[error("environment: {0}")]
     Env(String),
+    #[error("training config: {0}")]
+    Config(String),
 }
 
 /// What the runner needs from a batch of environments.

@@ -120,7 +120,10 @@ fn iteration_rng(seed: u64, i: usize) -> ChaCha8Rng {
 }
 
 impl<E: Environment> Runner<E> {
+    /// A new run; refuses a config no run can use (every way in, a new run, a fine-tune or a
+    /// resume, comes through here).
     pub fn new(env: E, config: TrainConfig) -> Result<Self, RlError> {
+        config.validate().map_err(RlError::Config)?;
         let (a, c, k) = (env.actor_size(), env.critic_size(), env.action_size());
         let policy = ActorCritic::new(&config.network, a, c, k, config.seed)?;
         let rollout = Rollout::new(config.ppo.steps_per_env, env.num_envs(), a, c, k);
