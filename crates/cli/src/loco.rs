@@ -62,6 +62,34 @@ pub enum LocoCommand {
         #[arg(long)]
         markdown: Option<PathBuf>,
     },
+    /// Success against step height on stairs going up: a PNG with a panel per robot and the CSV
+    /// beside it (the same name, .csv).
+    Steps {
+        #[arg(long)]
+        policy: PathBuf,
+        /// Robots, comma-separated: go2, a1, random or MJCF/URDF files
+        #[arg(long, default_value = "go2,a1", value_delimiter = ',')]
+        robots: Vec<String>,
+        /// Step heights in metres, comma-separated
+        #[arg(
+            long,
+            default_value = "0.05,0.10,0.15,0.20,0.25,0.30",
+            value_delimiter = ',',
+            value_parser = crate::args::within(*quadnav_terrain::HEIGHT_RANGE_M.start(), *quadnav_terrain::HEIGHT_RANGE_M.end())
+        )]
+        heights: Vec<f64>,
+        /// Episodes per robot and height
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        #[arg(long, default_value_t = 12345)]
+        seed: u64,
+        /// The PNG to write (must end in .png)
+        #[arg(long, default_value = "steps.png")]
+        out: PathBuf,
+        /// Write the results as JSON to a file, or `-` for standard output
+        #[arg(long)]
+        json: Option<String>,
+    },
     /// Render a chase-camera GIF of one robot following a command, with a velocity plot beside it.
     Play {
         #[arg(long)]
@@ -158,6 +186,35 @@ pub fn run(command: LocoCommand) -> Result<()> {
             if let Some(path) = markdown {
                 std::fs::write(&path, quadnav_loco::eval::markdown(&results))
                     .with_context(|| format!("cannot write {}", path.display()))?;
+            }
+        }
+        LocoCommand::Steps { policy, robots, heights, episodes, seed, out, json } => {
+            if !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+                anyhow::bail!("--out names the PNG and must end in .png, not {}", out.display());
+            }
+            for path in [out.clone(), out.with_extension("csv")] {
+                crate::args::check_file(&path)?;
+            }
+            if let Some(dest) = &json {
+                crate::args::check_dest(dest)?;
+            }
+            let results = quadnav_loco::eval::step_sweep(&policy, &robots, &heights, episodes, seed)?;
+            quadnav_loco::plot::step_sweep(&results, &out.with_extension("csv"), &out)?;
+            match json.as_deref() {
+                Some(dest) => crate::write_json(dest, &serde_json::to_value(&results)?)?,
+                None => {
+                    for r in &results {
+                        println!(
+                            "{} on {}: success (traversed) {:.1} %, no fall {:.1} % over {} episodes",
+                            r.robot,
+                            r.terrain,
+                            100.0 * r.success_rate,
+                            100.0 * r.no_fall_rate,
+                            r.episodes
+                        );
+                    }
+                    println!("wrote {} and {}", out.display(), out.with_extension("csv").display());
+                }
             }
         }
         LocoCommand::Play { policy, robot, terrain, command, seconds, seed, out } => {

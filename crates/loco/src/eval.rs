@@ -141,6 +141,22 @@ pub fn evaluate_all(
         .collect()
 }
 
+/// Success against step height: [`evaluate`] on stairs going up with steps of each height (m),
+/// for each robot in turn.
+pub fn step_sweep(
+    policy: &Path,
+    robots: &[String],
+    heights: &[f64],
+    episodes: usize,
+    seed: u64,
+) -> Result<Vec<EvalResult>, LocoError> {
+    robots
+        .iter()
+        .flat_map(|robot| heights.iter().map(move |h| (robot, h)))
+        .map(|(robot, height)| evaluate(policy, robot, &format!("stairs_up:{height}m"), episodes, seed))
+        .collect()
+}
+
 /// The most an episode must walk to count as traversed, m: on the evaluation stairs about six
 /// steps up, so a robot that climbs a flight succeeds.
 pub const TRAVERSE_CAP_M: f64 = 2.0;

@@ -98,6 +98,58 @@ pub fn learning_curve(run: &Path) -> Result<std::path::PathBuf, LocoError> {
     Ok(out)
 }
 
+/// A step sweep ([`crate::eval::step_sweep`]) as a CSV of one row per height (each robot's
+/// success and no-fall rates) and a PNG beside it with a panel per robot.
+pub fn step_sweep(results: &[crate::eval::EvalResult], csv: &Path, png: &Path) -> Result<(), LocoError> {
+    let points = results
+        .iter()
+        .map(|r| {
+            let spec: quadnav_terrain::TerrainSpec =
+                r.terrain.parse().map_err(|e: quadnav_terrain::UnknownTerrain| {
+                    LocoError::Invalid(format!("a step sweep's terrain: {e}"))
+                })?;
+            // Rounded to the millimetre, so one height read back from each robot's row is one key.
+            Ok(((1000.0 * quadnav_terrain::tile::step_height(spec.difficulty)).round() as i64, r))
+        })
+        .collect::<Result<Vec<_>, LocoError>>()?;
+    let mut robots: Vec<&str> = Vec::new();
+    for (_, r) in &points {
+        if !robots.contains(&r.robot.as_str()) {
+            robots.push(&r.robot);
+        }
+    }
+    let mut heights: Vec<i64> = points.iter().map(|(h, _)| *h).collect();
+    heights.sort_unstable();
+    heights.dedup();
+    // A file's robot is named by its file name: a path's separators would read as columns.
+    let label = |robot: &str| Path::new(robot).file_stem().map_or(robot.to_string(), |s| s.to_string_lossy().into());
+    let mut text = String::from("step_height_m");
+    for robot in &robots {
+        text += &format!(",{0} success,{0} no fall", label(robot));
+    }
+    for &h in &heights {
+        text += &format!("\n{:.3}", h as f64 / 1000.0);
+        for robot in &robots {
+            match points.iter().find(|(ph, r)| *ph == h && r.robot == *robot) {
+                Some((_, r)) => text += &format!(",{:.4},{:.4}", r.success_rate, r.no_fall_rate),
+                None => text += ",,",
+            }
+        }
+    }
+    text.push('\n');
+    std::fs::write(csv, text).map_err(|e| LocoError::Io(csv.display().to_string(), e.to_string()))?;
+    let titles: Vec<(String, [String; 2])> = robots
+        .iter()
+        .map(|r| {
+            let l = label(r);
+            (format!("{l}: success (blue), no fall (red)"), [format!("{l} success"), format!("{l} no fall")])
+        })
+        .collect();
+    let columns: Vec<[&str; 2]> = titles.iter().map(|(_, [a, b])| [a.as_str(), b.as_str()]).collect();
+    let panels: Vec<(&str, &[&str])> = titles.iter().zip(&columns).map(|((t, _), c)| (t.as_str(), &c[..])).collect();
+    plot_columns(csv, "step_height_m", &panels, png)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -119,5 +171,38 @@ mod tests {
         let extent = blue_rows.last().unwrap() - blue_rows.first().unwrap();
         assert!(extent > image.height() / 2, "the line spans {extent} of {} pixel rows", image.height());
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_step_sweep_is_a_row_per_height_and_a_panel_per_robot() {
+        let dir = std::env::temp_dir().join(format!("quadnav-sweep-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let result = |robot: &str, height: f64, success: f64| crate::eval::EvalResult {
+            robot: robot.into(),
+            terrain: format!("stairs_up:{height}m"),
+            episodes: 10,
+            success_rate: success,
+            no_fall_rate: 1.0,
+            vte: crate::eval::Vte { vx: 0.0, vy: 0.0, wz: 0.0 },
+            diverged: 0,
+            bad_actions: 0,
+            seconds: 0.0,
+        };
+        let results = [
+            result("go2", 0.1, 0.9),
+            result("go2", 0.2, 0.5),
+            result("robots/my_dog.xml", 0.2, 0.25),
+            result("robots/my_dog.xml", 0.1, 0.75),
+        ];
+        let (csv, png) = (dir.join("steps.csv"), dir.join("steps.png"));
+        step_sweep(&results, &csv, &png).unwrap();
+        let text = std::fs::read_to_string(&csv).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], "step_height_m,go2 success,go2 no fall,my_dog success,my_dog no fall");
+        assert_eq!(lines[1], "0.100,0.9000,1.0000,0.7500,1.0000");
+        assert_eq!(lines[2], "0.200,0.5000,1.0000,0.2500,1.0000");
+        assert_eq!(lines.len(), 3);
+        let image = image::open(&png).unwrap().to_rgb8();
+        assert!(image.pixels().any(|p| p.0 == [0, 0, 255]) && image.pixels().any(|p| p.0 == [255, 0, 0]));
     }
 }

@@ -14,8 +14,9 @@ pub use tile::{TerrainKind, Tile};
 pub const PROMOTION_DISTANCE: f64 = 4.0;
 
 /// Which terrain a robot stands on: a kind at a difficulty. Parsed from names such as `flat`,
-/// `stairs_up`, `boxes:0.5`, or the evaluation variants `stairs_eval` and `boxes_eval`, harder
-/// than the curriculum's top level (the paper evaluates on higher steps and boxes).
+/// `stairs_up`, `boxes:0.5`, a height in metres for stairs and boxes (`stairs_up:0.20m`, within
+/// [`HEIGHT_RANGE_M`]), or the evaluation variants `stairs_eval` and `boxes_eval`, harder than
+/// the curriculum's top level (the paper evaluates on higher steps and boxes).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TerrainSpec {
     pub kind: TerrainKind,
@@ -26,6 +27,10 @@ pub struct TerrainSpec {
 pub const STAIRS_EVAL_DIFFICULTY: f64 = (0.26 - 0.05) / 0.18;
 /// Difficulty of the evaluation boxes: 0.30 m obstacles (the top training level has 0.25 m).
 pub const BOXES_EVAL_DIFFICULTY: f64 = (0.30 - 0.05) / 0.2;
+
+/// The step and obstacle heights a terrain name may give in metres: the lowest level's up to
+/// well beyond the evaluation's (0.26 m steps, 0.30 m boxes).
+pub const HEIGHT_RANGE_M: std::ops::RangeInclusive<f64> = 0.05..=0.35;
 
 /// A terrain name that does not parse: the message says whether the name or its difficulty is
 /// wrong.
@@ -40,7 +45,7 @@ impl std::str::FromStr for TerrainSpec {
         let unknown = || {
             UnknownTerrain(format!(
                 "unknown terrain '{s}': expected flat, slope_up, slope_down, rough, stairs_up, stairs_down, boxes \
-                 (optionally :DIFFICULTY in [0, 1]), stairs_eval or boxes_eval"
+                 (optionally :DIFFICULTY in [0, 1], or :HEIGHTm for stairs and boxes), stairs_eval or boxes_eval"
             ))
         };
         match s {
@@ -57,6 +62,16 @@ impl std::str::FromStr for TerrainSpec {
         }
         let (name, difficulty) = s.split_once(':').unwrap_or((s, "1"));
         let kind = TerrainKind::ALL.into_iter().find(|k| k.name() == name).ok_or_else(unknown)?;
+        if let Some(metres) = difficulty.strip_suffix('m') {
+            let (low, high) = (HEIGHT_RANGE_M.start(), HEIGHT_RANGE_M.end());
+            let height = metres.parse::<f64>().ok().filter(|h| HEIGHT_RANGE_M.contains(h)).ok_or_else(|| {
+                UnknownTerrain(format!("terrain '{s}': the height after ':' must be between {low} and {high} m"))
+            })?;
+            let difficulty = tile::difficulty_for_height(kind, height).ok_or_else(|| {
+                UnknownTerrain(format!("terrain '{s}': only stairs and boxes take a height in metres"))
+            })?;
+            return Ok(Self { kind, difficulty });
+        }
         match difficulty.parse::<f64>() {
             Ok(difficulty) if (0.0..=1.0).contains(&difficulty) => Ok(Self { kind, difficulty }),
             _ => Err(UnknownTerrain(format!(
@@ -266,5 +281,25 @@ mod tests {
         assert_eq!("rough:0.5".parse::<TerrainSpec>().unwrap().difficulty, 0.5);
         assert!("lava".parse::<TerrainSpec>().is_err());
         assert!("rough:7".parse::<TerrainSpec>().is_err());
+    }
+
+    #[test]
+    fn stairs_and_boxes_take_their_height_in_metres() {
+        let height = |name: &str| {
+            let spec: TerrainSpec = name.parse().unwrap();
+            match spec.kind {
+                TerrainKind::Boxes => tile::obstacle_height(spec.difficulty),
+                _ => tile::step_height(spec.difficulty),
+            }
+        };
+        for (name, metres) in [("stairs_up:0.26m", 0.26), ("stairs_down:0.05m", 0.05), ("boxes:0.3m", 0.3)] {
+            assert!((height(name) - metres).abs() < 1e-12, "{name}: {}", height(name));
+        }
+        // The evaluation stairs are the 0.26 m steps.
+        let eval: TerrainSpec = "stairs_eval".parse().unwrap();
+        assert!((eval.difficulty - "stairs_up:0.26m".parse::<TerrainSpec>().unwrap().difficulty).abs() < 1e-12);
+        for bad in ["stairs_up:0.5m", "stairs_up:0.01m", "boxes:m", "rough:0.2m", "slope_up:0.1m"] {
+            assert!(bad.parse::<TerrainSpec>().is_err(), "{bad} parsed");
+        }
     }
 }

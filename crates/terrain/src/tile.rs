@@ -69,6 +69,18 @@ pub fn obstacle_height(d: f64) -> f64 {
     0.05 + 0.2 * d
 }
 
+/// The difficulty whose steps (stairs) or obstacles (boxes) are `metres` high; none for the kinds
+/// whose difficulty is not a height. Above 1 lies beyond the curriculum's top level.
+pub fn difficulty_for_height(kind: TerrainKind, metres: f64) -> Option<f64> {
+    match kind {
+        TerrainKind::StairsUp | TerrainKind::StairsDown => {
+            Some((metres - step_height(0.0)) / (step_height(1.0) - step_height(0.0)))
+        }
+        TerrainKind::Boxes => Some((metres - obstacle_height(0.0)) / (obstacle_height(1.0) - obstacle_height(0.0))),
+        _ => None,
+    }
+}
+
 pub fn rough_amplitude(d: f64) -> f64 {
     0.02 + 0.08 * d
 }
