@@ -11,6 +11,7 @@ mod demo;
 mod loco;
 mod nav;
 mod planner;
+mod recorded;
 mod robot;
 mod world;
 

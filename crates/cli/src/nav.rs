@@ -22,14 +22,12 @@ pub enum NavCommand {
         #[arg(long, default_value = "assets/planner/nomad-sim.safetensors")]
         weights: PathBuf,
         /// How NoMaD localizes on its graph: `filtered` (its distance head in a Bayes filter
-        /// with the odometry), `distance` (NoMaD's argmin of the head), `similarity` (image
-        /// similarity) or `position` (the true position: an upper bound); docs/navigation.md
+        /// with the odometry) or `distance` (NoMaD's argmin of the head); docs/navigation.md
         #[arg(long, default_value = "filtered")]
         localization: String,
-        /// Which of NoMaD's samples the robot follows: `first` (NoMaD's), `toward-goal` (the
-        /// one passing nearest the goal position the weights' probe predicts), `clear` (the
-        /// first keeping the body clear of what the depth scan sees) or `along-route` (of the
-        /// clear ones, the one heading the way the recorded traversal goes on); docs/navigation.md
+        /// Which of NoMaD's samples the robot follows: `first` (NoMaD's), `clear` (the first
+        /// keeping the body clear of what the depth scan sees) or `along-route` (of the clear
+        /// ones, the one heading the way the recorded traversal goes on); docs/navigation.md
         #[arg(long, default_value = "along-route")]
         sample_choice: String,
         /// The odometry reports each displacement times this (1: exactly): how much filtered

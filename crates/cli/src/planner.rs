@@ -78,8 +78,8 @@ pub enum PlannerCommand {
     /// EMA of the weights); writes metrics.csv, curves.png, checkpoint.safetensors and the EMA
     /// weights nomad.safetensors into --out, and resumes from there with --resume.
     Train {
-        /// A dataset in NoMaD's layout (`quadnav planner collect --out`); repeat it to train on
-        /// several together
+        /// A dataset in NoMaD's layout (`quadnav planner collect --out`, or one of the authors':
+        /// numbered frames with `traj_data.pkl`); repeat it to train on several together
         #[arg(long, required = true)]
         data: Vec<PathBuf>,
         /// Start from these weights (ours, or the authors' nomad.pth with --config full)
@@ -164,16 +164,14 @@ pub enum PlannerCommand {
         #[arg(long, default_value = "runs/planner-eval-data")]
         cache: PathBuf,
         /// How the point robot localizes on its graph: `filtered` (the distance head in a Bayes
-        /// filter with odometry), `distance` (NoMaD's argmin of its distance head), `similarity`
-        /// (image similarity) or `position` (the true position: an upper bound);
+        /// filter with odometry) or `distance` (NoMaD's argmin of its distance head);
         /// docs/results/planner.md
         #[arg(long, default_value = "filtered")]
         localization: String,
         /// Which sample the point robot follows: `along-route` (of those keeping its body clear
         /// of what the depth scan sees, the one heading the way the recorded traversal goes on:
         /// the legged robot's default, so that the point robot bounds the full stack), `first`
-        /// (NoMaD's: the planner alone, for comparing weights), `toward-goal` (the one passing
-        /// nearest the goal position the weights' probe predicts) or `clear` (the first clear one)
+        /// (NoMaD's: the planner alone, for comparing weights) or `clear` (the first clear one)
         #[arg(long, default_value = "along-route")]
         sample_choice: String,
         /// Waypoint samples the point robot's planner draws at each plan [default: 8]
@@ -188,6 +186,12 @@ pub enum PlannerCommand {
         #[arg(long)]
         maps: Option<PathBuf>,
     },
+    /// Build a topological graph from a folder of frames a robot recorded along a route (as
+    /// NoMaD's create_topomap does), to navigate on with `planner navigate`.
+    Topomap(crate::recorded::TopomapArgs),
+    /// Replay recorded frames through the navigator on a graph, printing each frame's decision
+    /// (the node localized at, the sub-goal, the waypoints) as a JSON line.
+    Navigate(crate::recorded::NavigateArgs),
     /// Convert a PyTorch state dict (nomad.pth) to safetensors, checking that it loads.
     Convert {
         input: PathBuf,
@@ -408,6 +412,8 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             });
             write_json(&json, &report)
         }
+        PlannerCommand::Topomap(args) => crate::recorded::topomap(args),
+        PlannerCommand::Navigate(args) => crate::recorded::navigate(args),
         PlannerCommand::Convert { input, output, f16 } => {
             crate::args::check_file(&output)?;
             Nomad::load(&input)?;

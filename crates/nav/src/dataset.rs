@@ -157,8 +157,8 @@ fn collect_one(config: &CollectConfig, site: &Site, index: usize, dir: &Path) ->
     std::fs::write(dir.join("traj_data.json"), serde_json::to_string(&data).expect("JSON")).map_err(|e| io(&e))?;
     // Written last and atomically: its presence marks the trajectory complete.
     let tmp = dir.join("traj_data.pkl.tmp");
-    std::fs::write(&tmp, crate::pickle::traj_data(&expert.positions, &expert.yaws)).map_err(|e| io(&e))?;
-    std::fs::rename(&tmp, dir.join("traj_data.pkl")).map_err(|e| io(&e))?;
+    std::fs::write(&tmp, quadnav_planner::traj_data::to_pickle(&expert.positions, &expert.yaws)).map_err(|e| io(&e))?;
+    std::fs::rename(&tmp, dir.join(quadnav_planner::traj_data::FILE)).map_err(|e| io(&e))?;
     Ok(expert.positions.len())
 }
 

@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use crate::NavError;
 use crate::controller::{WaypointController, to_robot_frame};
-use crate::topological::{LookAround, SampleChoice, Surroundings, TopologicalNavigator};
+use crate::topological::{Action, Surroundings, TopologicalNavigator};
 use crate::walker::{POLICY_DT, Walker};
 
 /// Where an episode's waypoints come from.
@@ -29,22 +29,16 @@ pub enum Guide<'a> {
 pub struct NomadGuide<'a> {
     pub navigator: TopologicalNavigator<'a>,
     pub fisheye: Fisheye,
-    /// Metres per frame of the planner's training data (its waypoints' unit).
-    pub spacing: f64,
-    pub samples: usize,
-    pub sample_choice: SampleChoice,
     /// What the odometry reports of each displacement (1: all of it).
     pub odometry_scale: f64,
     /// The clearance around the base a clear sample keeps (m, `SampleChoice::Clear`).
     pub clearance_m: f64,
     pub rng: ChaCha8Rng,
-    /// Where the robot was at the last plan (its odometry, for filtered localization).
+    /// Where the robot was at the last plan that navigated (its odometry).
     pub last_position: Option<[f64; 2]>,
-    /// The turn on the spot that finds the graph's first view before navigating.
-    pub look_around: LookAround,
 }
 
-/// The waypoint of NoMaD's first sample the controller heads for: four frames ahead, 0.5 m at
+/// The waypoint of the chosen sample the controller heads for: four frames ahead, 0.5 m at
 /// the training data's spacing, so that the controller's speed (1 m/s per metre) is the data's
 /// 0.5 m/s and the frames it sees are spaced as in training (NoMaD's own default is the
 /// third waypoint, for its robots' spacing).
@@ -71,28 +65,26 @@ impl Guide<'_> {
             Guide::Nomad(guide) => {
                 let pose = camera.pose(walker.robot_sim());
                 let frame = guide.fisheye.render(walker.robot_sim_mut().sim_mut(), pose)?;
-                if let Some(heading) = guide.look_around.heading(&frame, yaw) {
-                    let turn_toward = [p[0] + TURN_POINT_M * heading.cos(), p[1] + TURN_POINT_M * heading.sin()];
-                    return Ok((Some(turn_toward), false));
-                }
-                guide.navigator.push(&frame)?;
                 guide.navigator.report_position([p[0], p[1]]);
-                match guide.last_position.replace([p[0], p[1]]) {
-                    Some(q) => {
-                        let scale = guide.odometry_scale;
-                        guide.navigator.report_motion([scale * (p[0] - q[0]), scale * (p[1] - q[1])]);
-                    }
-                    // The look-around left the robot facing the graph's first view.
-                    None => guide.navigator.face_start(guide.look_around.chosen_heading().unwrap_or(yaw)),
+                if let Some(q) = guide.last_position {
+                    let scale = guide.odometry_scale;
+                    guide.navigator.report_motion([scale * (p[0] - q[0]), scale * (p[1] - q[1])]);
                 }
-                let decision = guide.navigator.decide(guide.samples, &mut guide.rng)?;
-                let (spacing, clearance_m) = (guide.spacing, guide.clearance_m);
-                let route = guide.navigator.route_ahead(&decision, yaw, spacing);
-                let sample = guide.sample_choice.follow(&decision.plan, route, || {
+                let (spacing, clearance_m) = (guide.navigator.spacing(), guide.clearance_m);
+                let action = guide.navigator.plan(&frame, yaw, &mut guide.rng, || {
                     Surroundings::scan(walker.robot_sim_mut().sim_mut(), pose, [p[0], p[1]], spacing, clearance_m)
-                });
+                })?;
+                let decision = match action {
+                    Action::Turn { heading, .. } => {
+                        let turn_toward = [p[0] + TURN_POINT_M * heading.cos(), p[1] + TURN_POINT_M * heading.sin()];
+                        return Ok((Some(turn_toward), false));
+                    }
+                    Action::Follow(decision) => decision,
+                };
+                guide.last_position = Some([p[0], p[1]]);
+                let sample = decision.waypoints();
                 let w = sample[NOMAD_WAYPOINT.min(sample.len() - 1)];
-                let (x, y) = (f64::from(w[0]) * guide.spacing, f64::from(w[1]) * guide.spacing);
+                let (x, y) = (f64::from(w[0]) * spacing, f64::from(w[1]) * spacing);
                 let world = [p[0] + x * yaw.cos() - y * yaw.sin(), p[1] + x * yaw.sin() + y * yaw.cos()];
                 Ok((Some(world), decision.at_goal))
             }
@@ -103,7 +95,7 @@ impl Guide<'_> {
     fn looking_around(&self) -> bool {
         match self {
             Guide::Expert(_) => false,
-            Guide::Nomad(guide) => !guide.look_around.is_done(),
+            Guide::Nomad(guide) => guide.navigator.looking_around(),
         }
     }
 

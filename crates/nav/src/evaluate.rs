@@ -18,7 +18,8 @@ use crate::NavError;
 use crate::episode::{EpisodeEnd, EpisodeResult, Guide, NomadGuide, StuckTest, episode};
 use crate::expert::route;
 use crate::topological::{
-    CLEAR_MARGIN_M, Localization, LookAround, SampleChoice, TopologicalGraph, TopologicalNavigator, record_traversal,
+    CLEAR_MARGIN_M, Localization, NavigatorSettings, SampleChoice, TopologicalGraph, TopologicalNavigator,
+    record_traversal,
 };
 use crate::walker::Walker;
 
@@ -143,17 +144,20 @@ pub fn nomad_guide<'a>(
     walker: &Walker,
     seed: u64,
 ) -> Result<Guide<'a>, NavError> {
-    Ok(Guide::Nomad(Box::new(NomadGuide {
-        navigator: TopologicalNavigator::new(model, graph, settings.localization),
-        fisheye: Fisheye::paper(walker.robot_sim().sim())?,
-        spacing: NOMAD_SPACING_M,
-        samples: 8,
+    let navigator = NavigatorSettings {
+        localization: settings.localization,
         sample_choice: settings.sample_choice,
+        samples: 8,
+        spacing: NOMAD_SPACING_M,
+        look_around: true,
+    };
+    Ok(Guide::Nomad(Box::new(NomadGuide {
+        navigator: TopologicalNavigator::new(model, graph, navigator),
+        fisheye: Fisheye::paper(walker.robot_sim().sim())?,
         odometry_scale: settings.odometry_scale,
         clearance_m: walker.half_width() + settings.clear_margin_m,
         rng: ChaCha8Rng::seed_from_u64(seed),
         last_position: None,
-        look_around: LookAround::new(graph),
     })))
 }
 
@@ -220,12 +224,9 @@ pub fn evaluate(
                 let localized = match settings.localization {
                     Localization::DistanceHead => "",
                     Localization::Filtered => ", filtered distance-head localization",
-                    Localization::ImageSimilarity => ", image-similarity localization",
-                    Localization::TruePosition => ", true-position localization",
                 };
                 let chosen = match settings.sample_choice {
                     SampleChoice::First => "",
-                    SampleChoice::TowardGoal => ", the sample toward the goal",
                     SampleChoice::Clear => ", the first clear sample",
                     SampleChoice::AlongRoute => ", the clear sample along the route",
                 };

@@ -5,8 +5,8 @@ pub mod dataset;
 pub mod episode;
 pub mod evaluate;
 pub mod expert;
-pub mod pickle;
 pub mod point_robot;
+pub mod recorded;
 pub mod topological;
 pub mod walker;
 

@@ -14,8 +14,8 @@ use serde::Serialize;
 use crate::NavError;
 use crate::expert::{line_is_free, random_route};
 use crate::topological::{
-    CLEAR_MARGIN_M, Localization, LookAround, SampleChoice, Surroundings, TopologicalGraph, TopologicalNavigator,
-    record_traversal,
+    Action, CLEAR_MARGIN_M, Localization, NavigatorSettings, SampleChoice, Surroundings, TopologicalGraph,
+    TopologicalNavigator, record_traversal,
 };
 
 /// The look-around's turn between two views: a legged robot's plans 0.24 s apart at 1 rad/s.
@@ -122,26 +122,24 @@ pub fn episode(
     let shifted = [first[0] + offset[0], first[1] + offset[1]];
     let mut position = if line_is_free(&grid, first, shifted) { shifted } else { first };
     let mut yaw = traversal.yaws[0] + rng.random_range(-config.start_yaw_offset..=config.start_yaw_offset);
-    let mut navigator = TopologicalNavigator::new(model, &graph, config.localization);
+    let settings = NavigatorSettings {
+        localization: config.localization,
+        sample_choice: config.sample_choice,
+        samples: config.samples,
+        spacing: config.spacing,
+        look_around: true,
+    };
     // It starts at the first node, facing about the traversal's way, and looks around as the
     // legged robot does: the heading it chooses fixes the odometry's frame.
-    let mut look = LookAround::new(&graph);
-    while let Some(target) = look.heading(&scene.view(&mut camera, position, yaw)?, yaw) {
-        yaw = if look.chosen_heading().is_some() { target } else { yaw + LOOK_STEP_RAD };
-    }
-    navigator.face_start(look.chosen_heading().unwrap_or(yaw));
+    let mut navigator = TopologicalNavigator::new(model, &graph, settings);
     let budget = (config.time_factor * traversal.positions.len() as f64).ceil() as usize;
     let (mut frames_used, mut collisions, mut localized_at_goal) = (0, 0, false);
     let mut path = vec![position];
     let distance_to_goal = |p: [f64; 2]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
     while frames_used < budget && distance_to_goal(position) > config.success_radius_m {
-        navigator.push(&scene.view(&mut camera, position, yaw)?)?;
+        let view = scene.view(&mut camera, position, yaw)?;
         navigator.report_position(position);
-        let decision = navigator.decide(config.samples, rng)?;
-        localized_at_goal |= decision.at_goal;
-        // Each waypoint is one frame of travel later.
-        let route = navigator.route_ahead(&decision, yaw, config.spacing);
-        let waypoints = config.sample_choice.follow(&decision.plan, route, || {
+        let action = navigator.plan(&view, yaw, rng, || {
             let pose = scene.camera_pose();
             Surroundings::scan(
                 scene.robot.sim_mut(),
@@ -150,7 +148,18 @@ pub fn episode(
                 config.spacing,
                 config.body_radius + CLEAR_MARGIN_M,
             )
-        });
+        })?;
+        let decision = match action {
+            // Turning on the spot costs no frames of the budget.
+            Action::Turn { heading, chosen } => {
+                yaw = if chosen { heading } else { yaw + LOOK_STEP_RAD };
+                continue;
+            }
+            Action::Follow(decision) => decision,
+        };
+        localized_at_goal |= decision.at_goal;
+        // Each waypoint is one frame of travel later.
+        let waypoints = decision.waypoints();
         let (origin, heading) = (position, yaw);
         let (sin, cos) = heading.sin_cos();
         let mut previous = [0.0f64; 2];
@@ -172,7 +181,7 @@ pub fn episode(
             path.push(position);
             frames_used += 1;
             if k + 1 < config.frames_per_plan.min(waypoints.len()) {
-                navigator.push(&scene.view(&mut camera, position, yaw)?)?;
+                navigator.see(&scene.view(&mut camera, position, yaw)?)?;
             }
         }
     }

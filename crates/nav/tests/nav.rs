@@ -2,7 +2,6 @@
 
 use quadnav_nav::dataset::{CollectConfig, collect};
 use quadnav_nav::expert::{Excursions, drifting_walk, excursion_walk, line_is_free, resample, route};
-use quadnav_nav::pickle::traj_data;
 use quadnav_world::{Building, BuildingConfig, OccupancyGrid};
 use rand::SeedableRng;
 
@@ -138,21 +137,6 @@ fn a_walk_that_turns_back_stops_facing_away_from_the_goal_and_comes_back() {
 }
 
 #[test]
-fn traj_data_pickles_as_numpy_arrays() {
-    // Checked once with Python: pickle.load gives {"position": ndarray (1, 2) float64,
-    // "yaw": ndarray (1,) float64} with these values (numpy 2.4).
-    let bytes = traj_data(&[[1.5, -2.0]], &[0.25]);
-    assert_eq!(&bytes[..3], &[0x80, 3, b'}']);
-    assert_eq!(*bytes.last().unwrap(), b'.');
-    let text = String::from_utf8_lossy(&bytes);
-    assert!(
-        text.contains("numpy.core.multiarray\n_reconstruct\n") && text.contains("position") && text.contains("yaw")
-    );
-    let raw: Vec<u8> = [1.5f64, -2.0].iter().flat_map(|v| v.to_le_bytes()).collect();
-    assert!(bytes.windows(raw.len()).any(|w| w == raw.as_slice()), "the positions' raw float64 bytes");
-}
-
-#[test]
 fn collection_writes_nomad_layout_and_resumes() {
     let out = std::env::temp_dir().join(format!("quadnav-collect-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
@@ -172,7 +156,10 @@ fn collection_writes_nomad_layout_and_resumes() {
     let frames = json["position"].as_array().unwrap().len();
     assert!(frames > 5);
     assert!(trajectory.join("0.jpg").exists() && trajectory.join(format!("{}.jpg", frames - 1)).exists());
-    assert!(trajectory.join("traj_data.pkl").exists());
+    // The pickle NoMaD's loaders read holds the same poses.
+    let pickled = quadnav_planner::traj_data::read(&trajectory.join("traj_data.pkl")).unwrap();
+    let positions: Vec<[f64; 2]> = serde_json::from_value(json["position"].clone()).unwrap();
+    assert_eq!((pickled.position, pickled.yaw.len()), (positions, frames));
     let train = std::fs::read_to_string(out.join("data_splits/quadnav_sim/train/traj_names.txt")).unwrap();
     let test = std::fs::read_to_string(out.join("data_splits/quadnav_sim/test/traj_names.txt")).unwrap();
     assert_eq!((train.trim(), test.trim()), ("b00500_t000", "b00500_t001"));
@@ -286,7 +273,7 @@ fn a_nomad_guided_episode_closes_the_loop() {
     assert!(graph.images.len() > 3);
     // Following the first clear sample: the depth scan's obstacles reach the choice.
     let mut guide =
-        nomad_guide(&model, &graph, NomadSettings::new(Localization::ImageSimilarity, SampleChoice::Clear), &walker, 1)
+        nomad_guide(&model, &graph, NomadSettings::new(Localization::DistanceHead, SampleChoice::Clear), &walker, 1)
             .unwrap();
     let result = episode(&mut walker, &mut guide, &grid, goal.pos, until(0.5, 4.0), None).unwrap();
     assert_eq!(result.path.len(), 17, "a plan every 0.24 s for 4 s");

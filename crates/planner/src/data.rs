@@ -1,6 +1,7 @@
 //! NoMaD's training samples from a dataset in its layout (`<root>/data_splits/<dataset>/<split>/
 //! traj_names.txt` naming folders `<root>/<dataset>/<trajectory>/` of numbered JPEG frames with
-//! `traj_data.json`), drawn as the authors' `ViNT_Dataset` draws them: a context of past frames,
+//! the poses in `traj_data.pkl`, as the authors' datasets keep them, or in our `traj_data.json`),
+//! drawn as the authors' `ViNT_Dataset` draws them: a context of past frames,
 //! a goal frame up to `max_distance` frames ahead or from another trajectory (a negative), the
 //! temporal distance as label, and the next `horizon` positions in the robot's frame as actions.
 
@@ -66,6 +67,26 @@ struct TrajData {
     /// Frames whose next steps head off the route on purpose (ours: excursion walks).
     #[serde(default)]
     off_course: Vec<bool>,
+}
+
+impl TrajData {
+    /// A trajectory's poses from `dir`: our `traj_data.json` where there is one (it also keeps
+    /// the building and the off-course marks), else the `traj_data.pkl` of NoMaD's datasets;
+    /// with the file read.
+    fn read(dir: &Path) -> Result<(Self, PathBuf), PlannerError> {
+        let json = dir.join("traj_data.json");
+        if json.exists() {
+            let text = std::fs::read_to_string(&json).map_err(|e| io_error(&json, e))?;
+            return Ok((serde_json::from_str(&text).map_err(|e| io_error(&json, e))?, json));
+        }
+        let pickle = dir.join(crate::traj_data::FILE);
+        if !pickle.exists() {
+            return Err(io_error(dir, "no traj_data.json or traj_data.pkl"));
+        }
+        let poses = crate::traj_data::read(&pickle)?;
+        let data = Self { position: poses.position, yaw: poses.yaw, building_seed: None, off_course: Vec::new() };
+        Ok((data, pickle))
+    }
 }
 
 struct Trajectory {
@@ -199,14 +220,11 @@ impl Dataset {
             let text = std::fs::read_to_string(&names).map_err(|e| io_error(&names, e))?;
             for name in text.lines().map(str::trim).filter(|l| !l.is_empty()) {
                 let dir = dataset.join(name);
-                let json = dir.join("traj_data.json");
-                let data: TrajData =
-                    serde_json::from_str(&std::fs::read_to_string(&json).map_err(|e| io_error(&json, e))?)
-                        .map_err(|e| io_error(&json, e))?;
+                let (data, file) = TrajData::read(&dir)?;
                 if data.position.len() != data.yaw.len()
                     || !(data.off_course.is_empty() || data.off_course.len() == data.yaw.len())
                 {
-                    return Err(io_error(&json, "positions, yaws and off-course marks differ in length"));
+                    return Err(io_error(&file, "positions, yaws and off-course marks differ in length"));
                 }
                 trajectories.push(Trajectory {
                     dir,
@@ -494,6 +512,38 @@ pub(crate) mod tests {
             std::fs::create_dir_all(&d).unwrap();
             std::fs::write(d.join("traj_names.txt"), "t0\nt1\n").unwrap();
         }
+    }
+
+    /// One of the authors' datasets: numbered frames and the `traj_data.pkl` Python wrote
+    /// (three frames, tests/fixtures/traj_data), no `traj_data.json`.
+    #[test]
+    fn a_dataset_in_nomads_own_layout_reads_its_pickled_poses() {
+        let dir = std::env::temp_dir().join(format!("quadnav-nomad-layout-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let traj = dir.join("go_stanford").join("walk_a");
+        std::fs::create_dir_all(&traj).unwrap();
+        let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/traj_data/protocol4.pkl");
+        std::fs::copy(&fixture, traj.join("traj_data.pkl")).unwrap();
+        for i in 0..3u8 {
+            image::RgbImage::from_pixel(16, 16, image::Rgb([i * 60, 10, 200]))
+                .save(traj.join(format!("{i}.jpg")))
+                .unwrap();
+        }
+        let split = dir.join("data_splits/go_stanford/train");
+        std::fs::create_dir_all(&split).unwrap();
+        std::fs::write(split.join("traj_names.txt"), "walk_a\n").unwrap();
+        let model = NomadConfig { image_size: 16, ..NomadConfig::default() };
+        let data = Dataset::open(&[&dir], &["train"], &model, SampleConfig::default()).unwrap();
+        assert_eq!((data.trajectories(), data.len()), (1, 2));
+        // Steps of 0.125 m and 0.177 m: the median is the upper one.
+        assert!((data.spacing - 0.125f64.hypot(0.125)).abs() < 1e-9, "{}", data.spacing);
+        let batch = data.batch(4, &mut rand_chacha::ChaCha8Rng::seed_from_u64(3)).unwrap();
+        assert_eq!(batch.context.dims(), &[4, 3 * (model.context + 1), 16, 16]);
+        // A trajectory with neither file is refused by name.
+        std::fs::remove_file(traj.join("traj_data.pkl")).unwrap();
+        let refused = Dataset::open(&[&dir], &["train"], &model, SampleConfig::default()).err().unwrap().to_string();
+        assert!(refused.ends_with("walk_a: no traj_data.json or traj_data.pkl"), "{refused}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

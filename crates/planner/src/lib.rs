@@ -11,6 +11,7 @@ pub mod norm;
 pub mod plan;
 pub mod scheduler;
 pub mod train;
+pub mod traj_data;
 pub mod transformer;
 pub mod unet;
 pub mod verify;

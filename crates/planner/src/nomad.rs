@@ -120,8 +120,7 @@ pub(crate) const PROBE_WIDTH: usize = 128;
 
 /// Where the goal was taken, in the robot's frame in frames of travel, read off a context
 /// encoding: the probe of the goal-pose auxiliary loss (`encoding_pose_probe.*`). Our weight
-/// files keep it and the authors' lack it; at deployment it picks the sample that heads for the
-/// goal (`quadnav_nav::topological::SampleChoice::TowardGoal`).
+/// files keep it and the authors' lack it; a plan reports its estimate (`Plan::goal_position`).
 pub struct GoalPositionProbe {
     hidden: Linear,
     output: Linear,

@@ -22,17 +22,6 @@ pub struct Plan {
     pub goal_position: Option<[f32; 2]>,
 }
 
-impl Plan {
-    /// The sample whose waypoints pass nearest `goal_position`; `None` without that estimate.
-    pub fn toward_goal(&self) -> Option<&[[f32; 2]]> {
-        let goal = self.goal_position?;
-        let miss = |sample: &Vec<[f32; 2]>| {
-            sample.iter().map(|w| (w[0] - goal[0]).hypot(w[1] - goal[1])).fold(f32::INFINITY, f32::min)
-        };
-        self.waypoints.iter().min_by(|a, b| miss(a).total_cmp(&miss(b))).map(Vec::as_slice)
-    }
-}
-
 pub(crate) fn gaussian(shape: (usize, usize, usize), rng: &mut impl Rng) -> candle_core::Result<Tensor> {
     let data: Vec<f32> = (0..shape.0 * shape.1 * shape.2).map(|_| rng.sample(StandardNormal)).collect();
     Tensor::from_vec(data, shape, &Device::Cpu)
