@@ -158,7 +158,7 @@ pub struct FrameDecision {
 }
 
 /// How a replay navigates: as in simulation where both the graph and the frames have poses.
-pub fn replay_settings(graph: &TopologicalGraph, odometry: bool) -> NavigatorSettings {
+fn replay_settings(graph: &TopologicalGraph, odometry: bool) -> NavigatorSettings {
     let with_poses = odometry && !graph.positions.is_empty();
     NavigatorSettings {
         localization: if with_poses { Localization::Filtered } else { Localization::DistanceHead },

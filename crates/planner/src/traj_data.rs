@@ -131,7 +131,7 @@ fn pop(stack: &mut Vec<Value>) -> Result<Value, String> {
 }
 
 fn pairs(items: Vec<Value>) -> Result<Vec<(Value, Value)>, String> {
-    if items.len() % 2 != 0 {
+    if !items.len().is_multiple_of(2) {
         return Err("odd number of dict items".into());
     }
     let mut out = Vec::with_capacity(items.len() / 2);
@@ -297,7 +297,7 @@ fn float_dtype(dtype: &Value) -> Result<(usize, bool), String> {
 }
 
 fn decode(raw: &[u8], (width, big): (usize, bool)) -> Result<Vec<f64>, String> {
-    if raw.len() % width != 0 {
+    if !raw.len().is_multiple_of(width) {
         return Err("an array's bytes are not whole elements".into());
     }
     Ok(raw

@@ -79,7 +79,7 @@ impl TopologicalGraph {
 }
 
 /// The frames of a traversal of `frames` that become nodes: every `every`th and the last.
-pub fn node_frames(frames: usize, every: usize) -> Vec<usize> {
+pub(crate) fn node_frames(frames: usize, every: usize) -> Vec<usize> {
     let last = frames.saturating_sub(1);
     let mut keep: Vec<usize> = (0..frames).step_by(every.max(1)).collect();
     if frames > 0 && keep.last() != Some(&last) {

@@ -7,6 +7,7 @@ use quadnav_world::sensors::{CameraPose, depth_scan, scan_obstacles};
 
 use crate::NavError;
 
+/// Which of a plan's samples the robot follows.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SampleChoice {
