@@ -300,7 +300,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             };
             let mut provenance = std::collections::BTreeMap::new();
             provenance.insert("command".to_string(), std::env::args().collect::<Vec<_>>().join(" "));
-            provenance.insert("commit".to_string(), quadnav_rl::metrics::git_commit());
+            provenance.insert("commit".to_string(), quadnav_training_tools::git_commit());
             let options = quadnav_planner::train::RunOptions {
                 data,
                 out,

@@ -6,7 +6,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use quadnav_env::{Ending, EnvConfig, EpisodeInfo, VecEnv};
-use quadnav_rl::{Checkpoint, Policy};
+use quadnav_rl::Policy;
+use quadnav_training_tools::Checkpoint;
 use serde::Serialize;
 
 use crate::LocoError;

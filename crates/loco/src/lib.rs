@@ -22,7 +22,7 @@ pub enum LocoError {
     #[error(transparent)]
     Rl(#[from] quadnav_rl::RlError),
     #[error(transparent)]
-    Checkpoint(#[from] quadnav_rl::CheckpointError),
+    Checkpoint(#[from] quadnav_training_tools::CheckpointError),
     #[error("cannot write {0}: {1}")]
     Io(String, String),
     #[error("{0}")]

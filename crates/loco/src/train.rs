@@ -1,12 +1,12 @@
 //! Training runs: presets, the loop with its progress bar, metrics CSV and checkpoints, and
 //! resuming an interrupted run.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use quadnav_env::EnvConfig;
 use quadnav_env::rewards::TERM_NAMES;
-use quadnav_rl::{Checkpoint, IterationLog, Runner, TrainConfig};
+use quadnav_rl::{IterationLog, Runner, TrainConfig};
+use quadnav_training_tools::{Checkpoint, MetricsCsv};
 
 use crate::LocoError;
 use crate::task::LocoTask;
@@ -257,27 +257,15 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
         runner
     };
     runner.metadata.insert("command".into(), opts.command.clone());
-    runner.metadata.insert("git_commit".into(), quadnav_rl::metrics::git_commit());
+    runner.metadata.insert("git_commit".into(), quadnav_training_tools::git_commit());
     runner.metadata.insert("seed".into(), runner.config.seed.to_string());
 
     let metrics_path = opts.out.join(METRICS);
-    if opts.resume {
-        quadnav_rl::metrics::drop_rows_after(&metrics_path, runner.iteration)
-            .map_err(|e| LocoError::Io(metrics_path.display().to_string(), e.to_string()))?;
-    }
-    let new_file = !metrics_path.exists() || !opts.resume;
-    let mut metrics = std::fs::OpenOptions::new()
-        .create(true)
-        .append(!new_file)
-        .write(true)
-        .truncate(new_file)
-        .open(&metrics_path)
-        .map_err(|e| LocoError::Io(metrics_path.display().to_string(), e.to_string()))?;
-    if new_file {
-        let mut header: Vec<String> = UPDATE_COLUMNS.iter().map(|s| s.to_string()).collect();
-        header.extend(episode_columns());
-        writeln!(metrics, "{}", header.join(",")).map_err(|e| LocoError::Io("metrics.csv".into(), e.to_string()))?;
-    }
+    let mut header: Vec<String> = UPDATE_COLUMNS.iter().map(|s| s.to_string()).collect();
+    header.extend(episode_columns());
+    let metrics_error = |e: std::io::Error| LocoError::Io(metrics_path.display().to_string(), e.to_string());
+    let mut metrics = MetricsCsv::open(&metrics_path, &header.join(","), opts.resume.then_some(runner.iteration))
+        .map_err(metrics_error)?;
 
     let total = runner.config.iterations;
     let bar = if opts.progress { indicatif::ProgressBar::new(total as u64) } else { indicatif::ProgressBar::hidden() };
@@ -291,8 +279,7 @@ pub fn train(opts: &TrainOptions) -> Result<Option<IterationLog>, LocoError> {
     while runner.iteration < total {
         let log = runner.iterate()?;
         let total_samples = log.iteration * samples_per_iteration;
-        writeln!(metrics, "{}", csv_row(&log, total_samples))
-            .map_err(|e| LocoError::Io("metrics.csv".into(), e.to_string()))?;
+        metrics.row(&csv_row(&log, total_samples)).map_err(metrics_error)?;
         let metric = |name: &str| log.episodes.iter().find(|(k, _)| k == name).map(|(_, v)| *v).unwrap_or(f64::NAN);
         bar.set_message(format!(
             "{:.0} samples/s | return {:.2} | vx err {:.2} m/s | fell {:.0}% | level {:.2}",

@@ -6,7 +6,7 @@ use std::path::Path;
 mod common;
 
 use quadnav_loco::train::{CHECKPOINT, METRICS, TrainOptions, train};
-use quadnav_rl::checkpoint::{Array, Checkpoint};
+use quadnav_training_tools::{Array, Checkpoint};
 
 const ITERATIONS: usize = 25;
 

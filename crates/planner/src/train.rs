@@ -7,8 +7,7 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{Linear, Module, VarBuilder, VarMap};
-use quadnav_rl::checkpoint::{Array, Checkpoint};
-use quadnav_rl::ppo::Adam;
+use quadnav_training_tools::{Adam, Array, Checkpoint, MetricsCsv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -463,14 +462,8 @@ pub fn run(
     };
     trainer.config.steps = steps;
     std::fs::create_dir_all(&options.out).map_err(|e| io(&options.out, e))?;
-    // Rows logged after the checkpoint by an interrupted run are logged again.
-    quadnav_rl::metrics::drop_rows_after(&metrics_path, trainer.step).map_err(|e| io(&metrics_path, e))?;
-    let mut metrics =
-        std::fs::OpenOptions::new().create(true).append(true).open(&metrics_path).map_err(|e| io(&metrics_path, e))?;
-    if metrics.metadata().map(|m| m.len() == 0).unwrap_or(true) {
-        use std::io::Write;
-        writeln!(metrics, "{COLUMNS}").map_err(|e| io(&metrics_path, e))?;
-    }
+    let resumed_at = options.resume.then_some(trainer.step);
+    let mut metrics = MetricsCsv::open(&metrics_path, COLUMNS, resumed_at).map_err(|e| io(&metrics_path, e))?;
     let steps = trainer.config.steps;
     let bar =
         if options.progress { indicatif::ProgressBar::new(steps as u64) } else { indicatif::ProgressBar::hidden() };
@@ -510,17 +503,13 @@ pub fn run(
             t(|l| l.diffusion),
             t(|l| l.distance)
         );
-        {
-            use std::io::Write;
-            writeln!(metrics, "{row}").map_err(|e| io(&metrics_path, e))?;
-        }
+        metrics.row(&row).map_err(|e| io(&metrics_path, e))?;
         bar.set_message(format!(
             "{rate:.1} samples/s | noise loss {:.4} | distance loss {:.2}",
             losses.diffusion, losses.distance
         ));
         bar.set_position(trainer.step as u64);
         if checkpoint {
-            use std::io::Write;
             metrics.flush().map_err(|e| io(&metrics_path, e))?;
             trainer.checkpoint()?.save_atomic(&checkpoint_path).map_err(|e| io(&checkpoint_path, e))?;
             let mut provenance = options.provenance.clone();

@@ -1,10 +1,9 @@
 //! Reinforcement learning as plain as rsl_rl, on candle:
 //! [`networks`] (actor, critic, Gaussian head), [`storage`] (rollouts, GAE), [`ppo`] (the
-//! algorithm and its Adam), [`runner`] (the training loop, checkpoints, exact resume) and
-//! [`Policy`] (inference from a checkpoint).
+//! algorithm), [`runner`] (the training loop, checkpoints, exact resume) and [`Policy`]
+//! (inference from a checkpoint). Adam and the checkpoint file format come from
+//! `quadnav-training-tools`, which the planner's training shares.
 
-pub mod checkpoint;
-pub mod metrics;
 pub mod networks;
 pub mod normalizer;
 pub mod ppo;
@@ -12,10 +11,10 @@ pub mod runner;
 pub mod storage;
 
 use candle_core::{Device, Tensor};
-pub use checkpoint::{Checkpoint, CheckpointError};
 pub use networks::{ActorCritic, NetworkConfig};
 pub use normalizer::Normalizer;
 pub use ppo::{Ppo, PpoConfig, UpdateStats};
+use quadnav_training_tools::{Checkpoint, CheckpointError};
 pub use runner::{IterationLog, Runner, TrainConfig};
 
 /// Written into every checkpoint; a file without it is not a quadnav policy.

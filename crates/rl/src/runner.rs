@@ -9,12 +9,12 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{Array, Checkpoint, CheckpointError};
 use crate::networks::{ActorCritic, NetworkConfig};
 use crate::normalizer::Normalizer;
-use crate::ppo::{Adam, Ppo, PpoConfig, UpdateStats, matrix};
+use crate::ppo::{Ppo, PpoConfig, UpdateStats, matrix};
 use crate::storage::Rollout;
 use crate::{Environment, RlError};
+use quadnav_training_tools::{Adam, Array, Checkpoint, CheckpointError};
 
 /// Everything that defines a training run; saved in every checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

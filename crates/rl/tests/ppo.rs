@@ -2,7 +2,8 @@
 
 use candle_core::{Device, Tensor};
 use quadnav_rl::networks::{ActorCritic, NetworkConfig};
-use quadnav_rl::{Checkpoint, Environment, Policy, PpoConfig, Runner, TrainConfig};
+use quadnav_rl::{Environment, Policy, PpoConfig, Runner, TrainConfig};
+use quadnav_training_tools::Checkpoint;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};

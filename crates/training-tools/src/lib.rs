@@ -1,0 +1,11 @@
+//! What both learners' training loops share, so that neither depends on the other: the
+//! [`Adam`] step with moments a run saves ([`adam`]), [`Checkpoint`] files ([`checkpoint`]) and
+//! a run folder's metrics CSV and provenance ([`metrics`]).
+
+pub mod adam;
+pub mod checkpoint;
+pub mod metrics;
+
+pub use adam::Adam;
+pub use checkpoint::{Array, Checkpoint, CheckpointError};
+pub use metrics::{MetricsCsv, git_commit};
