@@ -32,6 +32,11 @@ pub struct Morphology {
     pub motor_d_gain: f64,
 }
 
+/// Mass of each hip link (the abduction motor housing) as a fraction of the thigh mass: the
+/// paper gives no hip mass, and a massless link between two hinges is badly conditioned. Part
+/// of how the numbers map onto a body, so it lives with them; the builder places the mass.
+pub const HIP_MASS_FRACTION: f64 = 0.5;
+
 /// A parameter's name, unit and the paper's sampling range.
 #[derive(Clone, Copy, Debug)]
 pub struct Range {
@@ -151,9 +156,9 @@ impl Morphology {
     }
 
     /// Mass of the trunk, the four hip links, thighs and calves (hip link mass per
-    /// [`crate::builder::HIP_MASS_FRACTION`]).
+    /// [`HIP_MASS_FRACTION`]).
     pub fn total_mass(&self) -> f64 {
-        self.base_mass + 4.0 * ((1.0 + crate::builder::HIP_MASS_FRACTION) * self.thigh_mass + self.calf_mass)
+        self.base_mass + 4.0 * ((1.0 + HIP_MASS_FRACTION) * self.thigh_mass + self.calf_mass)
     }
 }
 

@@ -12,7 +12,7 @@
 //! probability zero, never does.
 
 use crate::Morphology;
-use crate::builder::HIP_MASS_FRACTION;
+use crate::morphology::HIP_MASS_FRACTION;
 
 pub const NAMES: [&str; 2] = ["go2", "a1"];
 

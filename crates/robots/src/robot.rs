@@ -278,236 +278,50 @@ impl Robot {
         let model = Model::from_mjcf(&with_world(&mjcf, world))?;
         check_finite(model.raw())?;
         let raw = model.raw();
-        let jnt_type = raw.jnt_type();
-        let jnt_body = raw.jnt_bodyid();
-        let parent = raw.body_parentid();
+        let tree = Tree { joint_body: raw.jnt_bodyid(), parent: raw.body_parentid() };
         let joint_name =
             |j: usize| model.name(MjtObjBase::mjOBJ_JOINT, j).map(str::to_string).unwrap_or(format!("joint {j}"));
-
-        let free: Vec<usize> = (0..jnt_type.len()).filter(|&j| jnt_type[j] == MjtJoint::mjJNT_FREE).collect();
-        let base = match free.as_slice() {
-            [j] => jnt_body[*j] as usize,
-            [] => return Err(not_quadruped("no free joint: the base must be a floating body")),
-            _ => return Err(not_quadruped(format!("{} free joints: expected one robot", free.len()))),
-        };
-        let others: Vec<String> = (0..jnt_type.len())
-            .filter(|&j| !matches!(jnt_type[j], MjtJoint::mjJNT_FREE | MjtJoint::mjJNT_HINGE))
-            .map(joint_name)
-            .collect();
-        if !others.is_empty() {
-            return Err(not_quadruped(format!(
-                "ball or slide joints ({}) where only hinges are expected",
-                others.join(", ")
-            )));
-        }
-        let hinges: Vec<usize> = (0..jnt_type.len()).filter(|&j| jnt_type[j] == MjtJoint::mjJNT_HINGE).collect();
-        if hinges.len() != 12 {
-            return Err(not_quadruped(format!("{} hinge joints; a quadruped has 12, three per leg", hinges.len())));
-        }
-        let is_ancestor = |a: usize, mut b: usize| {
-            while b != 0 {
-                b = parent[b] as usize;
-                if b == a {
-                    return true;
-                }
-            }
-            false
-        };
-        // Each leg is a chain of three hinges: hip (abduction), thigh, knee, root to tip.
-        let depth = |j: usize| {
-            hinges.iter().filter(|&&k| k != j && is_ancestor(jnt_body[k] as usize, jnt_body[j] as usize)).count()
-        };
-        let mut chains: Vec<Vec<usize>> = Vec::new();
-        for &root in hinges.iter().filter(|&&j| depth(j) == 0) {
-            let mut chain: Vec<usize> = hinges
-                .iter()
-                .copied()
-                .filter(|&k| k == root || is_ancestor(jnt_body[root] as usize, jnt_body[k] as usize))
-                .collect();
-            chain.sort_by_key(|&k| depth(k));
-            chains.push(chain);
-        }
-        if chains.len() != 4 || chains.iter().any(|c| c.len() != 3 || (0..3).any(|i| depth(c[i]) != i)) {
-            let sizes: Vec<String> = chains.iter().map(|c| c.len().to_string()).collect();
-            return Err(not_quadruped(format!(
-                "the hinges form {} chains of sizes [{}]; a quadruped has four legs of three joints in series",
-                chains.len(),
-                sizes.join(", ")
-            )));
-        }
+        let (free_joint, base) = floating_base(raw.jnt_type(), &tree, &joint_name)?;
+        let chains = leg_chains(raw.jnt_type(), &tree)?;
 
         let mut sim = Sim::new(&model);
-        let qposadr = raw.jnt_qposadr();
         // Legs and feet are found in the reference configuration. The hips sit in the base body
         // and a foot is the end of its calf, so neither depends on the file's zero pose.
         sim.forward();
         let base_pos = sim.body_pos(base);
         let base_quat = sim.body_quat(base);
         let in_base = |p: [f64; 3]| quadnav_physics::math::rotate_inverse(base_quat, sub(p, base_pos));
-
-        // Legs: by the joints' names where they say, checked against where the hip sits.
-        let mut legs: [Option<Vec<usize>>; 4] = Default::default();
-        for chain in &chains {
-            let hip = in_base(sim.joint_anchor(chain[0]));
-            let by_position = match (hip[0] > 0.0, hip[1] > 0.0) {
-                (true, true) => 0,
-                (true, false) => 1,
-                (false, true) => 2,
-                (false, false) => 3,
-            };
-            let named: Vec<Option<usize>> = chain.iter().map(|&j| leg_from_name(&joint_name(j))).collect();
-            let leg = match named.iter().flatten().next() {
-                Some(&leg) => {
-                    if named.iter().flatten().any(|&l| l != leg) {
-                        return Err(not_quadruped(format!(
-                            "the joint names of one leg disagree: {}",
-                            chain_names(chain, &joint_name)
-                        )));
-                    }
-                    if leg != by_position {
-                        return Err(not_quadruped(format!(
-                            "joint {} is named for the {} leg but its hip sits where the {} leg should be",
-                            joint_name(chain[0]),
-                            LEGS[leg],
-                            LEGS[by_position]
-                        )));
-                    }
-                    leg
-                }
-                None => by_position,
-            };
-            if legs[leg].replace(chain.clone()).is_some() {
-                return Err(not_quadruped(format!("two legs map to {}", LEGS[leg])));
-            }
-        }
-        let legs: Vec<Vec<usize>> = legs.into_iter().map(|l| l.expect("four distinct legs")).collect();
-
-        // Feet: below each knee, the geom reaching farthest from it, spheres first.
-        let geom_body = raw.geom_bodyid();
-        let geom_type = raw.geom_type();
-        let geom_size = raw.geom_size();
-        let rbound = raw.geom_rbound();
-        let mut feet = Vec::new();
-        let mut foot_geoms = [0; 4];
-        let (mut thigh_lengths, mut calf_lengths) = (Vec::new(), Vec::new());
-        for (leg, chain) in legs.iter().enumerate() {
-            let knee_body = jnt_body[chain[2]] as usize;
-            let below_knee = |g: usize| {
-                let b = geom_body[g] as usize;
-                b == knee_body || is_ancestor(knee_body, b)
-            };
-            let candidates: Vec<usize> = (0..geom_body.len()).filter(|&g| below_knee(g)).collect();
-            let spheres: Vec<usize> =
-                candidates.iter().copied().filter(|&g| geom_type[g] == MjtGeomBase::mjGEOM_SPHERE).collect();
-            let pool = if spheres.is_empty() { &candidates } else { &spheres };
-            let knee = sim.joint_anchor(chain[2]);
-            let reach = |g: usize| norm(sub(sim.geom_pos(g), knee)) + rbound[g];
-            let foot =
-                pool.iter().copied().max_by(|&a, &b| reach(a).total_cmp(&reach(b))).ok_or_else(|| {
-                    not_quadruped(format!("no geom below the knee {} to stand on", joint_name(chain[2])))
-                })?;
-            foot_geoms[leg] = foot;
-            let body = geom_body[foot] as usize;
-            let geom_in_body = (0..foot).filter(|&g| geom_body[g] as usize == body).count();
-            let radius = if geom_type[foot] == MjtGeomBase::mjGEOM_SPHERE { geom_size[foot][0] } else { rbound[foot] };
-            feet.push(Foot {
-                body: model.name(MjtObjBase::mjOBJ_BODY, body).unwrap_or_default().to_string(),
-                geom_in_body,
-                radius,
-            });
-            if feet.last().unwrap().body.is_empty() {
-                return Err(not_quadruped(format!(
-                    "the body holding the foot of {} has no name",
-                    LEGS[feet.len() - 1]
-                )));
-            }
-            thigh_lengths.push(norm(sub(sim.joint_anchor(chain[2]), sim.joint_anchor(chain[1]))));
-            calf_lengths.push(norm(sub(sim.geom_pos(foot), sim.joint_anchor(chain[2]))));
-        }
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let hips: Vec<[f64; 3]> = chains.iter().map(|chain| in_base(sim.joint_anchor(chain[0]))).collect();
+        let legs = assign_legs(&chains, &hips, &joint_name)?;
+        let LegGeometry { feet, foot_geoms, thigh_length, calf_length } =
+            leg_geometry(&model, &sim, &tree, &legs, &joint_name)?;
         let hip_x = |leg: usize| in_base(sim.joint_anchor(legs[leg][0]))[0];
         let hip_spacing = 0.5 * (hip_x(0) + hip_x(1) - hip_x(2) - hip_x(3));
-        let (thigh_length, calf_length) = (mean(&thigh_lengths), mean(&calf_lengths));
 
         let canonical: Vec<usize> = legs.iter().flatten().copied().collect();
+        let qposadr = raw.jnt_qposadr();
         let jnt_range = raw.jnt_range();
         let file_range: [[f64; 2]; 12] = std::array::from_fn(|i| jnt_range[canonical[i]]);
         let mut kin = Kinematics {
             sim,
             base,
-            free_adr: qposadr[free[0]] as usize,
+            free_adr: qposadr[free_joint] as usize,
             qpos_adr: std::array::from_fn(|i| qposadr[canonical[i]] as usize),
             joints: std::array::from_fn(|i| canonical[i]),
-            joint_body: std::array::from_fn(|i| jnt_body[canonical[i]] as usize),
+            joint_body: std::array::from_fn(|i| tree.joint_body[canonical[i]] as usize),
             local_axis: std::array::from_fn(|i| raw.jnt_axis()[canonical[i]]),
             foot_geoms,
         };
         let name_of = |i: usize| joint_name(canonical[i]);
-
-        // The default pose: the keyframe where it bends every knee back, else the stand search.
-        let zero: [f64; 12] = std::array::from_fn(|i| raw.qpos0()[kin.qpos_adr[i]]);
-        // A key that is unnamed and holds exactly the reference pose was only sized (`<size
-        // nkey>`), never written; it says nothing about standing.
-        let nq = raw.ffi().nq as usize;
-        let written = |k: usize| {
-            model.name(MjtObjBase::mjOBJ_KEY, k).is_some() || raw.key_qpos()[k * nq..(k + 1) * nq] != *raw.qpos0()
-        };
-        let key = (0..raw.ffi().nkey as usize)
-            .find(|&k| model.name(MjtObjBase::mjOBJ_KEY, k) == Some("home"))
-            .or((0..raw.ffi().nkey as usize).find(|&k| written(k)));
-        let (file_pose, pose_source, file_knees) = match key {
-            Some(k) => {
-                let key_name = model.name(MjtObjBase::mjOBJ_KEY, k).map(str::to_string).unwrap_or(format!("{k}"));
-                let q = &raw.key_qpos()[k * nq..(k + 1) * nq];
-                let pose: [f64; 12] = std::array::from_fn(|i| q[kin.qpos_adr[i]]);
-                for (i, (&q, range)) in pose.iter().zip(file_range).enumerate() {
-                    if range[0] < range[1] && !(range[0] - 1e-6..=range[1] + 1e-6).contains(&q) {
-                        return Err(not_quadruped(format!(
-                            "the default pose puts {} at {q:.3} rad, outside its range [{:.3}, {:.3}]",
-                            name_of(i),
-                            range[0],
-                            range[1]
-                        )));
-                    }
-                }
-                kin.set(&pose);
-                let map = kin.joint_map(&name_of)?;
-                let knees = kin.knees(&map);
-                if knees.iter().all(|&b| b == KneeBend::Back) {
-                    (pose, PoseSource::Keyframe { name: key_name }, Some(knees))
-                } else {
-                    let bent: Vec<&str> = (0..4).filter(|&l| knees[l] == KneeBend::Forward).map(|l| LEGS[l]).collect();
-                    let what = format!(
-                        "keyframe '{key_name}' bends the {} knees forward ({})",
-                        bent.join(", "),
-                        knee_configuration(&knees)
-                    );
-                    let searched = kin.stand_search(pose, &file_range, stand_fraction, &name_of).map_err(|e| {
-                        RobotError::Unsupported(format!(
-                            "{what} and they cannot stand bent back: {e}; the policy walks on knees that point back"
-                        ))
-                    })?;
-                    (searched, PoseSource::StandSearch { height_fraction: stand_fraction, why: what }, Some(knees))
-                }
-            }
-            None => {
-                let searched = kin.stand_search(zero, &file_range, stand_fraction, &name_of).map_err(|e| {
-                    RobotError::Unsupported(format!(
-                        "the file has no keyframe and the stand search found no standing pose with the knees \
-                         back: {e}; the policy walks on knees that point back"
-                    ))
-                })?;
-                let why = "the file has no keyframe".to_string();
-                (searched, PoseSource::StandSearch { height_fraction: stand_fraction, why }, None)
-            }
-        };
+        let (file_pose, pose_source, file_knees) =
+            default_pose(&model, &mut kin, &file_range, stand_fraction, &name_of)?;
         kin.set(&file_pose);
         let joint_map = kin.joint_map(&name_of)?;
         let default_pose = joint_map.to_canonical(file_pose);
         let joint_range: [[f64; 2]; 12] = std::array::from_fn(|i| joint_map.range_to_canonical(i, file_range[i]));
 
         let total_mass: f64 = (1..raw.ffi().nbody as usize)
-            .filter(|&b| b == base || is_ancestor(base, b))
+            .filter(|&b| b == base || tree.is_ancestor(base, b))
             .map(|b| raw.body_mass()[b])
             .sum();
         let rule = motor_rule(total_mass, thigh_length + calf_length, hip_spacing);
@@ -563,6 +377,244 @@ impl Robot {
     pub fn compile(&self, world: &str) -> Result<Model, RobotError> {
         Ok(Model::from_mjcf(&self.scene_mjcf(world))?.without_actuation())
     }
+}
+
+/// The model's kinematic tree: each joint's body and each body's parent (the world is body 0).
+struct Tree<'a> {
+    joint_body: &'a [i32],
+    parent: &'a [i32],
+}
+
+impl Tree<'_> {
+    /// Whether body `a` lies on the path from body `b` to the world.
+    fn is_ancestor(&self, a: usize, mut b: usize) -> bool {
+        while b != 0 {
+            b = self.parent[b] as usize;
+            if b == a {
+                return true;
+            }
+        }
+        false
+    }
+
+    /// Whether joint `k` moves joint `j`'s body.
+    fn moves(&self, k: usize, j: usize) -> bool {
+        self.is_ancestor(self.joint_body[k] as usize, self.joint_body[j] as usize)
+    }
+}
+
+/// The one free joint and the body it floats, refusing joints other than hinges besides it.
+fn floating_base(
+    joint_type: &[MjtJoint],
+    tree: &Tree,
+    joint_name: &impl Fn(usize) -> String,
+) -> Result<(usize, usize), RobotError> {
+    let free: Vec<usize> = (0..joint_type.len()).filter(|&j| joint_type[j] == MjtJoint::mjJNT_FREE).collect();
+    let (free_joint, base) = match free.as_slice() {
+        [j] => (*j, tree.joint_body[*j] as usize),
+        [] => return Err(not_quadruped("no free joint: the base must be a floating body")),
+        _ => return Err(not_quadruped(format!("{} free joints: expected one robot", free.len()))),
+    };
+    let others: Vec<String> = (0..joint_type.len())
+        .filter(|&j| !matches!(joint_type[j], MjtJoint::mjJNT_FREE | MjtJoint::mjJNT_HINGE))
+        .map(joint_name)
+        .collect();
+    if !others.is_empty() {
+        return Err(not_quadruped(format!(
+            "ball or slide joints ({}) where only hinges are expected",
+            others.join(", ")
+        )));
+    }
+    Ok((free_joint, base))
+}
+
+/// The 12 hinges as four chains of three in series (hip abduction, thigh, knee; root to tip),
+/// in the order their roots come in the file.
+fn leg_chains(joint_type: &[MjtJoint], tree: &Tree) -> Result<Vec<Vec<usize>>, RobotError> {
+    let hinges: Vec<usize> = (0..joint_type.len()).filter(|&j| joint_type[j] == MjtJoint::mjJNT_HINGE).collect();
+    if hinges.len() != 12 {
+        return Err(not_quadruped(format!("{} hinge joints; a quadruped has 12, three per leg", hinges.len())));
+    }
+    let depth = |j: usize| hinges.iter().filter(|&&k| k != j && tree.moves(k, j)).count();
+    let mut chains: Vec<Vec<usize>> = Vec::new();
+    for &root in hinges.iter().filter(|&&j| depth(j) == 0) {
+        let mut chain: Vec<usize> = hinges.iter().copied().filter(|&k| k == root || tree.moves(root, k)).collect();
+        chain.sort_by_key(|&k| depth(k));
+        chains.push(chain);
+    }
+    if chains.len() != 4 || chains.iter().any(|c| c.len() != 3 || (0..3).any(|i| depth(c[i]) != i)) {
+        let sizes: Vec<String> = chains.iter().map(|c| c.len().to_string()).collect();
+        return Err(not_quadruped(format!(
+            "the hinges form {} chains of sizes [{}]; a quadruped has four legs of three joints in series",
+            chains.len(),
+            sizes.join(", ")
+        )));
+    }
+    Ok(chains)
+}
+
+/// The chains in canonical leg order (FL, FR, RL, RR): by the joints' names where they say,
+/// checked against where each hip sits (`hips`, in the base frame), else by the hip's place.
+fn assign_legs(
+    chains: &[Vec<usize>],
+    hips: &[[f64; 3]],
+    joint_name: &impl Fn(usize) -> String,
+) -> Result<Vec<Vec<usize>>, RobotError> {
+    let mut legs: [Option<Vec<usize>>; 4] = Default::default();
+    for (chain, hip) in chains.iter().zip(hips) {
+        let by_position = match (hip[0] > 0.0, hip[1] > 0.0) {
+            (true, true) => 0,
+            (true, false) => 1,
+            (false, true) => 2,
+            (false, false) => 3,
+        };
+        let named: Vec<Option<usize>> = chain.iter().map(|&j| leg_from_name(&joint_name(j))).collect();
+        let leg = match named.iter().flatten().next() {
+            Some(&leg) => {
+                if named.iter().flatten().any(|&l| l != leg) {
+                    return Err(not_quadruped(format!(
+                        "the joint names of one leg disagree: {}",
+                        chain_names(chain, joint_name)
+                    )));
+                }
+                if leg != by_position {
+                    return Err(not_quadruped(format!(
+                        "joint {} is named for the {} leg but its hip sits where the {} leg should be",
+                        joint_name(chain[0]),
+                        LEGS[leg],
+                        LEGS[by_position]
+                    )));
+                }
+                leg
+            }
+            None => by_position,
+        };
+        if legs[leg].replace(chain.clone()).is_some() {
+            return Err(not_quadruped(format!("two legs map to {}", LEGS[leg])));
+        }
+    }
+    Ok(legs.into_iter().map(|l| l.expect("four distinct legs")).collect())
+}
+
+/// The feet and the legs' mean segment lengths.
+struct LegGeometry {
+    feet: Vec<Foot>,
+    foot_geoms: [usize; 4],
+    thigh_length: f64,
+    calf_length: f64,
+}
+
+/// Each leg's foot (below the knee, the geom reaching farthest from it, spheres first) and its
+/// thigh and calf lengths, in the reference configuration `sim` holds.
+fn leg_geometry(
+    model: &Model,
+    sim: &Sim,
+    tree: &Tree,
+    legs: &[Vec<usize>],
+    joint_name: &impl Fn(usize) -> String,
+) -> Result<LegGeometry, RobotError> {
+    let raw = model.raw();
+    let geom_body = raw.geom_bodyid();
+    let geom_type = raw.geom_type();
+    let geom_size = raw.geom_size();
+    let rbound = raw.geom_rbound();
+    let mut feet = Vec::new();
+    let mut foot_geoms = [0; 4];
+    let (mut thigh_lengths, mut calf_lengths) = (Vec::new(), Vec::new());
+    for (leg, chain) in legs.iter().enumerate() {
+        let knee_body = tree.joint_body[chain[2]] as usize;
+        let below_knee = |g: usize| {
+            let b = geom_body[g] as usize;
+            b == knee_body || tree.is_ancestor(knee_body, b)
+        };
+        let candidates: Vec<usize> = (0..geom_body.len()).filter(|&g| below_knee(g)).collect();
+        let spheres: Vec<usize> =
+            candidates.iter().copied().filter(|&g| geom_type[g] == MjtGeomBase::mjGEOM_SPHERE).collect();
+        let pool = if spheres.is_empty() { &candidates } else { &spheres };
+        let knee = sim.joint_anchor(chain[2]);
+        let reach = |g: usize| norm(sub(sim.geom_pos(g), knee)) + rbound[g];
+        let foot = pool
+            .iter()
+            .copied()
+            .max_by(|&a, &b| reach(a).total_cmp(&reach(b)))
+            .ok_or_else(|| not_quadruped(format!("no geom below the knee {} to stand on", joint_name(chain[2]))))?;
+        foot_geoms[leg] = foot;
+        let body = geom_body[foot] as usize;
+        let geom_in_body = (0..foot).filter(|&g| geom_body[g] as usize == body).count();
+        let radius = if geom_type[foot] == MjtGeomBase::mjGEOM_SPHERE { geom_size[foot][0] } else { rbound[foot] };
+        let body = model.name(MjtObjBase::mjOBJ_BODY, body).unwrap_or_default().to_string();
+        if body.is_empty() {
+            return Err(not_quadruped(format!("the body holding the foot of {} has no name", LEGS[leg])));
+        }
+        feet.push(Foot { body, geom_in_body, radius });
+        thigh_lengths.push(norm(sub(sim.joint_anchor(chain[2]), sim.joint_anchor(chain[1]))));
+        calf_lengths.push(norm(sub(sim.geom_pos(foot), sim.joint_anchor(chain[2]))));
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    Ok(LegGeometry { feet, foot_geoms, thigh_length: mean(&thigh_lengths), calf_length: mean(&calf_lengths) })
+}
+
+/// The default pose (the file's joint angles, canonical order), where it came from and how the
+/// file's keyframe bends the knees: the keyframe where it bends every knee back, else the
+/// stand search.
+fn default_pose(
+    model: &Model,
+    kin: &mut Kinematics,
+    file_range: &[[f64; 2]; 12],
+    stand_fraction: f64,
+    name_of: &impl Fn(usize) -> String,
+) -> Result<([f64; 12], PoseSource, Option<[KneeBend; 4]>), RobotError> {
+    let raw = model.raw();
+    let zero: [f64; 12] = std::array::from_fn(|i| raw.qpos0()[kin.qpos_adr[i]]);
+    // A key that is unnamed and holds exactly the reference pose was only sized (`<size
+    // nkey>`), never written; it says nothing about standing.
+    let nq = raw.ffi().nq as usize;
+    let written = |k: usize| {
+        model.name(MjtObjBase::mjOBJ_KEY, k).is_some() || raw.key_qpos()[k * nq..(k + 1) * nq] != *raw.qpos0()
+    };
+    let key = (0..raw.ffi().nkey as usize).find(|&k| model.name(MjtObjBase::mjOBJ_KEY, k) == Some("home")).or((0..raw
+        .ffi()
+        .nkey
+        as usize)
+        .find(|&k| written(k)));
+    let Some(k) = key else {
+        let searched = kin.stand_search(zero, file_range, stand_fraction, name_of).map_err(|e| {
+            RobotError::Unsupported(format!(
+                "the file has no keyframe and the stand search found no standing pose with the knees back: {e}; \
+                 the policy walks on knees that point back"
+            ))
+        })?;
+        let why = "the file has no keyframe".to_string();
+        return Ok((searched, PoseSource::StandSearch { height_fraction: stand_fraction, why }, None));
+    };
+    let key_name = model.name(MjtObjBase::mjOBJ_KEY, k).map(str::to_string).unwrap_or(format!("{k}"));
+    let q = &raw.key_qpos()[k * nq..(k + 1) * nq];
+    let pose: [f64; 12] = std::array::from_fn(|i| q[kin.qpos_adr[i]]);
+    for (i, (&q, range)) in pose.iter().zip(file_range).enumerate() {
+        if range[0] < range[1] && !(range[0] - 1e-6..=range[1] + 1e-6).contains(&q) {
+            return Err(not_quadruped(format!(
+                "the default pose puts {} at {q:.3} rad, outside its range [{:.3}, {:.3}]",
+                name_of(i),
+                range[0],
+                range[1]
+            )));
+        }
+    }
+    kin.set(&pose);
+    let map = kin.joint_map(name_of)?;
+    let knees = kin.knees(&map);
+    if knees.iter().all(|&b| b == KneeBend::Back) {
+        return Ok((pose, PoseSource::Keyframe { name: key_name }, Some(knees)));
+    }
+    let bent: Vec<&str> = (0..4).filter(|&l| knees[l] == KneeBend::Forward).map(|l| LEGS[l]).collect();
+    let what =
+        format!("keyframe '{key_name}' bends the {} knees forward ({})", bent.join(", "), knee_configuration(&knees));
+    let searched = kin.stand_search(pose, file_range, stand_fraction, name_of).map_err(|e| {
+        RobotError::Unsupported(format!(
+            "{what} and they cannot stand bent back: {e}; the policy walks on knees that point back"
+        ))
+    })?;
+    Ok((searched, PoseSource::StandSearch { height_fraction: stand_fraction, why: what }, Some(knees)))
 }
 
 /// At most this many rounds of the stand search per leg; a planar leg needs two.
