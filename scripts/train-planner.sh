@@ -15,12 +15,6 @@ cargo build --release -p quadnav-cli
 q=./target/release/quadnav
 $q planner collect --buildings 8 --seed 0 --trajectories 15 --heading-noise 0.5 --out runs/data/sim-wander
 $q planner collect --buildings 8 --seed 0 --trajectories 20 --heading-noise 0.3 --drift 0.5 --out runs/data/sim-drift
-# Excursions: walks that stop facing a wall, in buildings 8-15, and walks that
-# also turn back the wrong way, in buildings 16-23.
-$q planner collect --buildings 8 --seed 8 --trajectories 20 --heading-noise 0.3 --drift 0 \
-    --wall-approach-every 3 --out runs/data/sim-wall
-$q planner collect --buildings 8 --seed 16 --trajectories 20 --heading-noise 0.3 --drift 0 \
-    --wall-approach-every 3 --turn-back-every 4 --out runs/data/sim-turns
 $q planner train --data runs/data/sim-wander --objective goal-distance --lr 1e-3 --warmup-steps 100 \
     --drop-connect 0 --distance-weight 1 --epochs 5 --until-step 3000 --checkpoint-every 200 \
     --out runs/planner-goal-pretrain --resume
@@ -57,14 +51,5 @@ $q planner train --data runs/data/sim-drift --init runs/planner-c8-fresh/nomad.s
     --crossing-probability 0.5 --checkpoint-every 200 --out runs/planner-c9x --resume
 $q planner eval --weights runs/planner-c9x/nomad.safetensors --buildings 5 --episodes-per-building 2 \
     --offline-batches 32 --localization-frames 512 --json runs/planner-c9x/eval.json
-# Wall approaches, from stage 7's f16 export (`git show aacedf3:training/planner/nomad.safetensors`),
-# one epoch over the drifting and the wall-approach walks.
+# The shipped file: stage 7's export in float16.
 $q planner convert runs/planner-c9x/nomad.safetensors runs/planner-c9x-f16.safetensors --f16
-$q planner train --data runs/data/sim-drift --data runs/data/sim-wall --init runs/planner-c9x-f16.safetensors \
-    --epochs 1 --lr 3e-4 --warmup-steps 100 --distance-weight 0.01 --goal-pose-weight 0.05 \
-    --behind-probability 0.2 --crossing-probability 0.5 --checkpoint-every 200 --out runs/planner-c10w --resume
-# Turns back too (stage 9), from stage 8's export, half an epoch over all three collections.
-$q planner train --data runs/data/sim-drift --data runs/data/sim-wall --data runs/data/sim-turns \
-    --init runs/planner-c10w/nomad.safetensors --epochs 0.5 --lr 3e-4 --warmup-steps 100 \
-    --distance-weight 0.01 --goal-pose-weight 0.05 --behind-probability 0.2 --crossing-probability 0.5 \
-    --checkpoint-every 200 --out runs/planner-c11 --resume

@@ -62,15 +62,6 @@ pub enum PlannerCommand {
         /// leaves the route and comes back, so the data shows recoveries
         #[arg(long, default_value_t = 0.5, value_parser = crate::args::within(0.0, std::f64::consts::PI))]
         drift: f64,
-        /// Instead of a drift: turn off the route to a wall every this many metres on average,
-        /// stop facing it and walk back, so the data shows how to turn away from a wall (set
-        /// --drift 0 with it)
-        #[arg(long, default_value_t = 0.0, value_parser = crate::args::within(0.0, f64::INFINITY))]
-        wall_approach_every: f64,
-        /// Instead of a drift: turn back every this many metres on average, walk 0.5–1.5 m the
-        /// wrong way, stop and walk back, so the data shows how to turn round (set --drift 0)
-        #[arg(long, default_value_t = 0.0, value_parser = crate::args::within(0.0, f64::INFINITY))]
-        turn_back_every: f64,
         #[arg(long, default_value = "runs/planner-data")]
         out: PathBuf,
     },
@@ -230,8 +221,6 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             trajectories,
             heading_noise,
             drift,
-            wall_approach_every,
-            turn_back_every,
             out,
         } => {
             crate::args::check_dir(&out)?;
@@ -241,8 +230,6 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 trajectories_per_building: trajectories,
                 heading_noise,
                 drift,
-                wall_approach_every_m: wall_approach_every,
-                turn_back_every_m: turn_back_every,
                 ..Default::default()
             };
             let summary = quadnav_nav::dataset::collect(&config, &out, true)?;

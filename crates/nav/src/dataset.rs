@@ -18,7 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::NavError;
-use crate::expert::{Excursions, drifting_walk, excursion_walk, random_route};
+use crate::expert::{drifting_walk, random_route};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CollectConfig {
@@ -39,14 +39,6 @@ pub struct CollectConfig {
     pub drift: f64,
     /// Clearance the drifting walk keeps from walls and furniture (m), under `clearance`.
     pub drift_clearance: f64,
-    /// Metres between turns off the route to a wall on average ([`excursion_walk`], which
-    /// stops at `drift_clearance`); 0: none. Excursions are the other kind of walk than
-    /// `drift`'s.
-    #[serde(default)]
-    pub wall_approach_every_m: f64,
-    /// Metres between turns back, the wrong way along the route, on average; 0: none.
-    #[serde(default)]
-    pub turn_back_every_m: f64,
     /// Share of trajectories in the test split.
     pub test_fraction: f64,
     pub dataset: String,
@@ -65,8 +57,6 @@ impl Default for CollectConfig {
             heading_noise: 0.12,
             drift: 0.5,
             drift_clearance: 0.15,
-            wall_approach_every_m: 0.0,
-            turn_back_every_m: 0.0,
             test_fraction: 0.1,
             dataset: "quadnav_sim".into(),
         }
@@ -86,8 +76,6 @@ pub struct CollectSummary {
 struct TrajData<'a> {
     position: &'a [[f64; 2]],
     yaw: &'a [f64],
-    #[serde(skip_serializing_if = "<[bool]>::is_empty")]
-    off_course: &'a [bool],
     building_seed: u64,
     robot_seed: u64,
     camera_height_m: f64,
@@ -121,19 +109,7 @@ fn collect_one(config: &CollectConfig, site: &Site, index: usize, dir: &Path) ->
         &mut rng,
     )
     .ok_or_else(|| NavError::Invalid(format!("no route of {} m in building {}", config.min_route_m, building.seed)))?;
-    let excursions =
-        Excursions { to_walls_every_m: config.wall_approach_every_m, back_every_m: config.turn_back_every_m };
-    let expert = if config.wall_approach_every_m > 0.0 || config.turn_back_every_m > 0.0 {
-        excursion_walk(
-            &site.planning,
-            &site.obstacles,
-            &route.positions,
-            spacing,
-            excursions,
-            config.heading_noise,
-            &mut rng,
-        )
-    } else if config.drift > 0.0 {
+    let expert = if config.drift > 0.0 {
         drifting_walk(&site.obstacles, &route.positions, spacing, config.drift, config.heading_noise, &mut rng)
     } else {
         route
@@ -149,7 +125,6 @@ fn collect_one(config: &CollectConfig, site: &Site, index: usize, dir: &Path) ->
     let data = TrajData {
         position: &expert.positions,
         yaw: &expert.yaws,
-        off_course: &expert.off_course,
         building_seed: building.seed,
         robot_seed,
         camera_height_m: height,
@@ -164,12 +139,6 @@ fn collect_one(config: &CollectConfig, site: &Site, index: usize, dir: &Path) ->
 
 pub fn collect(config: &CollectConfig, out: &Path, progress: bool) -> Result<CollectSummary, NavError> {
     let started = std::time::Instant::now();
-    if config.drift > 0.0 && (config.wall_approach_every_m > 0.0 || config.turn_back_every_m > 0.0) {
-        return Err(NavError::Invalid(
-            "a drift and excursions (wall approaches, turns back) are two kinds of walk: set one (drift 0 for excursions)"
-                .into(),
-        ));
-    }
     keep_settings(config, out)?;
     let root = out.join(&config.dataset);
     let jobs: Vec<(u64, usize)> = (0..config.buildings)

@@ -64,9 +64,6 @@ pub fn resample(path: &[[f64; 2]], spacing: f64) -> Vec<[f64; 2]> {
 pub struct Route {
     pub positions: Vec<[f64; 2]>,
     pub yaws: Vec<f64>,
-    /// Frames whose next steps head off the route on purpose ([`excursion_walk`]): not a
-    /// way to reach anything, so the planner learns no actions there. Empty: none.
-    pub off_course: Vec<bool>,
 }
 
 /// The expert's route from `start` to `goal` on `grid` (already inflated by the body's
@@ -86,7 +83,7 @@ pub fn route(
         return None;
     }
     let yaws = headings(&positions, heading_noise, rng);
-    Some(Route { positions, yaws, off_course: Vec::new() })
+    Some(Route { positions, yaws })
 }
 
 /// The heading at each point: the direction to the next point plus noise of `heading_noise`
@@ -181,137 +178,12 @@ pub fn drifting_walk(
         positions.push(position);
     }
     let yaws = headings(&positions, heading_noise, rng);
-    Route { positions, yaws, off_course: Vec::new() }
+    Route { positions, yaws }
 }
 
 /// Route points ahead of the nearest one that [`drifting_walk`] steers for (0.5 m at 0.125 m a
 /// point).
 const LOOKAHEAD: usize = 4;
-
-/// How often an [`excursion_walk`] turns off its route on purpose: metres between turns of each
-/// kind on average (0: never).
-#[derive(Clone, Copy, Debug, Default)]
-pub struct Excursions {
-    /// Turns of 0.7–1.4 rad to a random side where a wall or furniture lies within
-    /// [`EXCURSION_STEPS`], straight on until it stops there.
-    pub to_walls_every_m: f64,
-    /// Turns back (π ± 0.4 rad), straight on for 0.5–1.5 m (or to a wall).
-    pub back_every_m: f64,
-}
-
-/// A walk along `route` that turns off it now and then ([`Excursions`]), goes straight, stops,
-/// and takes the shortest path on `planning` back to the route, a metre past where it is
-/// nearest, and walks on. The frame where it stopped faces the way it came, as a robot faces the
-/// wall it walked into or the way it went wrong. The drifting walk does neither: it turns before
-/// walls and never faces away from its goal, and a planner that learnt from it slides along the
-/// wall beside a door, or walks on down a corridor the wrong way (docs/planner.md). The
-/// excursion's frames are `off_course`; the stop and the way back are labels.
-pub fn excursion_walk(
-    planning: &OccupancyGrid,
-    obstacles: &OccupancyGrid,
-    route: &[[f64; 2]],
-    spacing: f64,
-    excursions: Excursions,
-    heading_noise: f64,
-    rng: &mut impl Rng,
-) -> Route {
-    let Some(&start) = route.first() else { return Route::default() };
-    let (mut positions, mut off_course, mut stops) = (vec![start], vec![false], Vec::new());
-    // Drawn only for the kinds asked for, so each kind alone keeps its random stream.
-    let turns = |every_m: f64, rng: &mut _| every_m > 0.0 && Rng::random_bool(rng, (spacing / every_m).min(1.0));
-    let mut i = 0;
-    while i + 1 < route.len() {
-        let along = heading(route[i], route[i + 1]);
-        let steps = if turns(excursions.to_walls_every_m, rng) {
-            (0..WALL_TRIES).find_map(|_| {
-                let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-                straight(obstacles, route[i], along + side * rng.random_range(0.7..1.4), spacing, EXCURSION_STEPS)
-                    .filter(|(_, stopped)| *stopped)
-            })
-        } else if turns(excursions.back_every_m, rng) {
-            let angle = along + std::f64::consts::PI + rng.random_range(-0.4..0.4);
-            straight(obstacles, route[i], angle, spacing, rng.random_range(4..=EXCURSION_STEPS))
-        } else {
-            None
-        };
-        if let Some((steps, _)) = steps
-            && let Some((back, rejoined)) =
-                way_back(planning, obstacles, route, i, *steps.last().expect("steps"), spacing)
-        {
-            *off_course.last_mut().expect("the walk has a frame") = true;
-            off_course.extend((0..steps.len()).map(|k| k + 1 < steps.len()));
-            stops.push(positions.len() + steps.len() - 1);
-            positions.extend(steps);
-            off_course.extend(back.iter().map(|_| false));
-            positions.extend(back);
-            i = rejoined;
-        } else {
-            i += 1;
-            positions.push(route[i]);
-            off_course.push(false);
-        }
-    }
-    let mut yaws = headings(&positions, heading_noise, rng);
-    for c in stops {
-        yaws[c] += heading(positions[c - 1], positions[c]) - heading(positions[c], positions[c + 1]);
-    }
-    Route { positions, yaws, off_course }
-}
-
-/// Steps of an excursion at most (1.5 m at 0.125 m a step).
-pub const EXCURSION_STEPS: usize = 12;
-
-/// Directions tried for a turn to a wall: most turns off the route in a room meet no wall within
-/// [`EXCURSION_STEPS`], and such a turn teaches nothing the drifting walk does not.
-const WALL_TRIES: usize = 8;
-
-/// Up to `limit` steps from `from` along `angle`, the last at a wall or furniture of
-/// `obstacles` (to a tenth of a step) if one stops them first, and whether one did; none if
-/// fewer than two.
-fn straight(
-    obstacles: &OccupancyGrid,
-    from: [f64; 2],
-    angle: f64,
-    spacing: f64,
-    limit: usize,
-) -> Option<(Vec<[f64; 2]>, bool)> {
-    let (sin, cos) = angle.sin_cos();
-    let mut at = from;
-    let (mut steps, mut stopped) = (Vec::new(), false);
-    while steps.len() < limit {
-        let reach = |t: f64| [at[0] + t * spacing * cos, at[1] + t * spacing * sin];
-        if line_is_free(obstacles, at, reach(1.0)) {
-            at = reach(1.0);
-            steps.push(at);
-            continue;
-        }
-        if let Some(t) = (1..10).rev().map(|k| f64::from(k) / 10.0).find(|&t| line_is_free(obstacles, at, reach(t))) {
-            steps.push(reach(t));
-        }
-        stopped = true;
-        break;
-    }
-    (steps.len() >= 2).then_some((steps, stopped))
-}
-
-/// The points from `at` back to the route, past point `i`, on `planning`'s shortest path, and
-/// the route point they end on.
-fn way_back(
-    planning: &OccupancyGrid,
-    obstacles: &OccupancyGrid,
-    route: &[[f64; 2]],
-    i: usize,
-    at: [f64; 2],
-    spacing: f64,
-) -> Option<(Vec<[f64; 2]>, usize)> {
-    let nearest = nearest_point(route, i..route.len(), at).unwrap_or(i);
-    let rejoined = (nearest + 2 * LOOKAHEAD).min(route.len() - 1).max(i + 1);
-    let mut way = vec![at];
-    way.extend(planning.path(at, route[rejoined])?);
-    way.push(route[rejoined]);
-    let back = resample(&shortcut(obstacles, &way), spacing).split_off(1);
-    (!back.is_empty()).then_some((back, rejoined))
-}
 
 /// A route between two cells drawn from those connected to `anchor`, at least `min_length` m
 /// long (100 tries).

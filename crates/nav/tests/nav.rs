@@ -1,7 +1,7 @@
 //! Expert routes and planner data collection.
 
 use quadnav_nav::dataset::{CollectConfig, collect};
-use quadnav_nav::expert::{Excursions, drifting_walk, excursion_walk, line_is_free, resample, route};
+use quadnav_nav::expert::{drifting_walk, line_is_free, resample, route};
 use quadnav_nav::pickle::traj_data;
 use quadnav_world::{Building, BuildingConfig, OccupancyGrid};
 use rand::SeedableRng;
@@ -69,74 +69,6 @@ fn a_drifting_walk_leaves_the_route_recovers_and_never_enters_an_obstacle() {
     );
 }
 
-/// Excursion walks along the routes from building 7's first goal to each other one (no heading
-/// noise), each checked to end at its goal.
-fn excursions_to_every_goal(excursions: Excursions, seed: u64) -> Vec<quadnav_nav::expert::Route> {
-    let (building, obstacles, grid) = building_seven();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let mut walks = Vec::new();
-    for goal in &building.goals[1..] {
-        let r = route(&grid, building.goals[0].pos, goal.pos, 0.125, 0.0, &mut rng).unwrap();
-        let walk = excursion_walk(&grid, &obstacles, &r.positions, 0.125, excursions, 0.0, &mut rng);
-        let end = walk.positions.last().unwrap();
-        assert!((end[0] - goal.pos[0]).hypot(end[1] - goal.pos[1]) < 0.15, "ends {end:?}, goal {:?}", goal.pos);
-        walks.push(walk);
-    }
-    walks
-}
-
-#[test]
-fn a_wall_approach_walk_stops_facing_walls_and_walks_back_to_the_goal() {
-    let (_, obstacles, _) = building_seven();
-    let (mut facing_walls, mut off_course) = (0, 0);
-    for walk in excursions_to_every_goal(Excursions { to_walls_every_m: 2.0, back_every_m: 0.0 }, 3) {
-        assert_eq!((walk.yaws.len(), walk.off_course.len()), (walk.positions.len(), walk.positions.len()));
-        for pair in walk.positions.windows(2) {
-            let d = (pair[1][0] - pair[0][0]).hypot(pair[1][1] - pair[0][1]);
-            assert!(d <= 0.125 + 1e-9, "a jump of {d} m");
-            assert!(line_is_free(&obstacles, pair[0], pair[1]), "{pair:?} crosses an obstacle");
-        }
-        for (k, (p, yaw)) in walk.positions.iter().zip(&walk.yaws).enumerate() {
-            let ahead = [p[0] + 0.15 * yaw.cos(), p[1] + 0.15 * yaw.sin()];
-            if !line_is_free(&obstacles, *p, ahead) && !walk.off_course[k] {
-                facing_walls += 1;
-                // What faces a wall is on the way to one or where the way stopped.
-                assert!(k > 0 && walk.off_course[k - 1], "frame {k} faces a wall");
-            }
-        }
-        off_course += walk.off_course.iter().filter(|&&o| o).count();
-    }
-    assert!(
-        facing_walls >= 15 && off_course > 2 * facing_walls,
-        "{facing_walls} stops at walls, {off_course} frames off course"
-    );
-}
-
-#[test]
-fn a_walk_that_turns_back_stops_facing_away_from_the_goal_and_comes_back() {
-    let mut stops = 0;
-    for walk in excursions_to_every_goal(Excursions { to_walls_every_m: 0.0, back_every_m: 3.0 }, 4) {
-        for k in 1..walk.positions.len() {
-            if !walk.off_course[k - 1] || walk.off_course[k] {
-                continue;
-            }
-            // Where a turn back stopped: it faces the way it went, and its next steps lead back
-            // toward where it turned.
-            stops += 1;
-            let (p, next) = (walk.positions[k], walk.positions[k + 1]);
-            let went = (p[1] - walk.positions[k - 1][1]).atan2(p[0] - walk.positions[k - 1][0]);
-            let off =
-                (walk.yaws[k] - went + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-            assert!(off.abs() < 1e-9, "frame {k} faces {off} rad off the way it went");
-            let turned = walk.off_course[..k].iter().rposition(|&o| !o).map_or(0, |t| t + 1);
-            let from = walk.positions[turned];
-            let d = |q: [f64; 2]| (q[0] - from[0]).hypot(q[1] - from[1]);
-            assert!(d(next) < d(p), "frame {k} walks on away from where it turned");
-        }
-    }
-    assert!(stops >= 10, "{stops} turns back");
-}
-
 #[test]
 fn traj_data_pickles_as_numpy_arrays() {
     // Checked once with Python: pickle.load gives {"position": ndarray (1, 2) float64,
@@ -181,9 +113,6 @@ fn collection_writes_nomad_layout_and_resumes() {
     let other = CollectConfig { drift: 0.0, ..config.clone() };
     let refused = collect(&other, &out, false).unwrap_err().to_string();
     assert!(refused.contains("other settings"), "{refused}");
-    let both = CollectConfig { wall_approach_every_m: 3.0, ..config.clone() };
-    let refused = collect(&both, &out.join("both"), false).unwrap_err().to_string();
-    assert!(refused.contains("two kinds of walk"), "{refused}");
     let more = CollectConfig { trajectories_per_building: 3, ..config };
     assert_eq!(collect(&more, &out, false).unwrap().new_trajectories, 1, "a collection may grow");
     std::fs::remove_dir_all(&out).ok();

@@ -63,17 +63,12 @@ struct TrajData {
     /// Ours (`quadnav planner collect`); the authors' datasets have none.
     #[serde(default)]
     building_seed: Option<u64>,
-    /// Frames whose next steps head off the route on purpose (ours: excursion walks).
-    #[serde(default)]
-    off_course: Vec<bool>,
 }
 
 struct Trajectory {
     dir: PathBuf,
     positions: Vec<[f64; 2]>,
     yaws: Vec<f64>,
-    /// Frames that teach no actions (empty: none).
-    off_course: Vec<bool>,
     /// The other trajectories walked in the same building (crossed goals).
     neighbours: Vec<usize>,
 }
@@ -203,18 +198,10 @@ impl Dataset {
                 let data: TrajData =
                     serde_json::from_str(&std::fs::read_to_string(&json).map_err(|e| io_error(&json, e))?)
                         .map_err(|e| io_error(&json, e))?;
-                if data.position.len() != data.yaw.len()
-                    || !(data.off_course.is_empty() || data.off_course.len() == data.yaw.len())
-                {
-                    return Err(io_error(&json, "positions, yaws and off-course marks differ in length"));
+                if data.position.len() != data.yaw.len() {
+                    return Err(io_error(&json, "positions and yaws differ in length"));
                 }
-                trajectories.push(Trajectory {
-                    dir,
-                    positions: data.position,
-                    yaws: data.yaw,
-                    off_course: data.off_course,
-                    neighbours: Vec::new(),
-                });
+                trajectories.push(Trajectory { dir, positions: data.position, yaws: data.yaw, neighbours: Vec::new() });
                 buildings.push(data.building_seed);
             }
         }
@@ -273,16 +260,10 @@ impl Dataset {
         images::to_tensor(&images::load(&path)?, self.model.image_size)
     }
 
-    /// Whether the steps after `frame` are a way to the goal (not a turn off course on purpose).
-    fn on_course(&self, trajectory: usize, frame: usize) -> bool {
-        !self.trajectories[trajectory].off_course.get(frame).copied().unwrap_or(false)
-    }
-
-    /// Whether a goal `distance` frames on labels the actions at `frame`: NoMaD's 3 < d < 20,
-    /// on course.
-    fn teaches_actions(&self, trajectory: usize, frame: usize, distance: usize) -> bool {
+    /// Whether a goal `distance` frames on labels the actions: NoMaD's 3 < d < 20.
+    fn teaches_actions(&self, distance: usize) -> bool {
         let s = &self.sample;
-        self.on_course(trajectory, frame) && distance > s.min_action_distance && distance < s.max_action_distance
+        distance > s.min_action_distance && distance < s.max_action_distance
     }
 
     /// Frame `j`'s position in the robot's frame at `i`, in frames of travel.
@@ -387,7 +368,7 @@ impl Dataset {
                         frame,
                         goal,
                         distance,
-                        action: self.teaches_actions(trajectory, frame, distance),
+                        action: self.teaches_actions(distance),
                         masked: rng.random_bool(s.goal_mask_probability),
                         negative: false,
                         behind: false,
@@ -405,7 +386,7 @@ impl Dataset {
                     let offset = offset.min(reach);
                     ((trajectory, frame + offset), offset)
                 };
-                let action = !negative && self.teaches_actions(trajectory, frame, distance);
+                let action = !negative && self.teaches_actions(distance);
                 let masked = rng.random_bool(s.goal_mask_probability);
                 Draw { trajectory, frame, goal, distance, action, masked, negative, behind: false, crossed: false }
             })
@@ -554,33 +535,18 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn off_course_frames_teach_no_actions_and_folders_read_together() {
-        let base = std::env::temp_dir().join(format!("quadnav-off-course-{}", std::process::id()));
-        let (plain, marked) = (base.join("plain"), base.join("marked"));
-        dataset(&plain);
-        dataset(&marked);
-        // Every frame of the second folder's walks heads off course, but the last four.
-        for t in 0..2 {
-            let json = marked.join("sim").join(format!("t{t}")).join("traj_data.json");
-            let mut data: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-            data["off_course"] = (0..30).map(|i| i < 26).collect::<Vec<bool>>().into();
-            std::fs::write(&json, data.to_string()).unwrap();
-        }
+    fn folders_read_together_and_a_walk_of_mismatched_lengths_is_refused() {
+        let base = std::env::temp_dir().join(format!("quadnav-folders-{}", std::process::id()));
+        let (first, second) = (base.join("first"), base.join("second"));
+        dataset(&first);
+        dataset(&second);
         let model = NomadConfig { image_size: 16, ..NomadConfig::default() };
-        let both = Dataset::open(&[&plain, &marked], &["train"], &model, SampleConfig::default()).unwrap();
+        let both = Dataset::open(&[&first, &second], &["train"], &model, SampleConfig::default()).unwrap();
         assert_eq!((both.trajectories(), both.len()), (4, 4 * 29));
-        let marked_only = Dataset::open(&[&marked], &["train"], &model, SampleConfig::default()).unwrap();
-        assert!((0..26).all(|f| !marked_only.on_course(0, f)) && marked_only.on_course(0, 26));
-        let batch = marked_only.batch(64, &mut rand_chacha::ChaCha8Rng::seed_from_u64(4)).unwrap();
-        let (distance, mask, _) = labels(&batch);
-        // Distances are still learnt there. The frames on course have their goals within 3
-        // frames, too near for actions (3 < d < 20), so no sample teaches any.
-        assert!(distance.iter().any(|&d| d > 3.0 && d < 20.0));
-        assert!(mask.iter().all(|&m| m == 0.0), "{mask:?}");
-        let short = marked.join("sim").join("t0").join("traj_data.json");
-        std::fs::write(&short, r#"{"position": [[0, 0], [1, 0]], "yaw": [0, 0], "off_course": [true]}"#).unwrap();
+        let short = second.join("sim").join("t0").join("traj_data.json");
+        std::fs::write(&short, r#"{"position": [[0, 0], [1, 0]], "yaw": [0]}"#).unwrap();
         assert!(matches!(
-            Dataset::open(&[&marked], &["train"], &model, SampleConfig::default()),
+            Dataset::open(&[&second], &["train"], &model, SampleConfig::default()),
             Err(PlannerError::Data(_))
         ));
         std::fs::remove_dir_all(&base).ok();
