@@ -20,6 +20,11 @@ pub const MAX_COMMAND: f64 = 5.0;
 /// number only makes the planner minutes slow.
 pub const MAX_SAMPLES: u64 = 1024;
 
+/// The help of every `--json [PATH|-]`: one meaning in every command. Declared as
+/// `#[arg(long, value_name = "PATH|-", num_args = 0..=1, default_missing_value = "-", help = JSON)]`.
+pub const JSON: &str = "Write the result as JSON to PATH, or to standard output for `-` (then it carries the JSON \
+                        alone; a bare --json means `-`)";
+
 /// A finite number in `[min, max]` (`max` infinite: no upper bound).
 pub fn within(min: f64, max: f64) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync + 'static {
     real(min, max, false)

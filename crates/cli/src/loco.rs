@@ -11,8 +11,8 @@ use quadnav_loco::train::{TrainOptions, export_policy, train};
 pub enum LocoCommand {
     /// Train the cross-embodiment policy with PPO (resumable: interrupt and pass --resume).
     Train {
-        /// cpu (a 2-core machine, about an hour), cpu-tune (its second stage, with --init-from) or
-        /// paper (4096 environments, 10,000 iterations)
+        /// cpu (sized for a 2-core machine), cpu-tune (its fine-tuning stages, with --init-from)
+        /// or paper (the paper's 4096 environments and 10,000 iterations)
         #[arg(long, default_value = "cpu", conflicts_with = "resume")]
         preset: String,
         /// An environment config (TOML, see configs/env.toml) layered over the preset's: it names only what it changes
@@ -27,6 +27,7 @@ pub enum LocoCommand {
         /// Seed of the environments and the networks (the preset's unless given)
         #[arg(long, conflicts_with = "resume")]
         seed: Option<u64>,
+        /// The run folder: checkpoint, metrics.csv, learning_curve.png and run.toml
         #[arg(long, default_value = "runs/loco")]
         out: PathBuf,
         /// Continue the run in OUT from its last checkpoint, exactly where it stopped
@@ -42,6 +43,7 @@ pub enum LocoCommand {
     },
     /// Success rate and velocity tracking error of a policy on a robot and terrain.
     Eval {
+        /// The policy: an exported policy or a training checkpoint
         #[arg(long)]
         policy: PathBuf,
         /// random (bodies from the paper's ranges), go2, a1, or an MJCF/URDF file
@@ -51,12 +53,13 @@ pub enum LocoCommand {
         /// terrain name (stairs_up:0.5, boxes_eval, …)
         #[arg(long, default_value = "flat")]
         terrain: String,
+        /// Episodes per robot and terrain
         #[arg(long, default_value_t = 1000)]
         episodes: usize,
+        /// Seed of the bodies, terrains and commands (training never uses the default)
         #[arg(long, default_value_t = 12345)]
         seed: u64,
-        /// Write the result as JSON to a file, or `-` for standard output
-        #[arg(long)]
+        #[arg(long, value_name = "PATH|-", num_args = 0..=1, default_missing_value = "-", help = crate::args::JSON)]
         json: Option<String>,
         /// Write paper Table 3 with our numbers beside the paper's
         #[arg(long)]
@@ -64,10 +67,13 @@ pub enum LocoCommand {
     },
     /// Render a chase-camera GIF of one robot following a command, with a velocity plot beside it.
     Play {
+        /// The policy: an exported policy or a training checkpoint
         #[arg(long)]
         policy: PathBuf,
+        /// go2, a1, seed:N or an MJCF/URDF file
         #[arg(long, default_value = "go2")]
         robot: String,
+        /// Any terrain name, as `loco eval --terrain` takes them
         #[arg(long, default_value = "flat")]
         terrain: String,
         /// vx,vy,wz (m/s, m/s, rad/s)
@@ -79,8 +85,10 @@ pub enum LocoCommand {
             value_parser = crate::args::within(-crate::args::MAX_COMMAND, crate::args::MAX_COMMAND)
         )]
         command: Vec<f64>,
+        /// Simulated seconds
         #[arg(long, default_value_t = 8.0, value_parser = crate::args::within(0.1, crate::args::MAX_SECONDS))]
         seconds: f64,
+        /// Seed of the terrain and the domain randomization
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// The GIF; the velocity plot (.png) and its trace (.csv) are written beside it
@@ -89,13 +97,16 @@ pub enum LocoCommand {
     },
     /// Draw a run's learning curve (RUN/learning_curve.png) from its metrics CSV.
     Curve {
+        /// The run folder (`loco train --out`)
         #[arg(long, default_value = "runs/loco")]
         run: PathBuf,
     },
     /// Write the policy part of a training checkpoint (what ships and what inference loads).
     Export {
+        /// A training checkpoint (`loco train --out`'s checkpoint.safetensors)
         #[arg(long)]
         checkpoint: PathBuf,
+        /// The policy file to write
         #[arg(long)]
         out: PathBuf,
     },
@@ -136,24 +147,28 @@ pub fn run(command: LocoCommand) -> Result<()> {
             let results = evaluate_all(&policy, &robot, &terrain, episodes, seed)?;
             let value =
                 if results.len() == 1 { serde_json::to_value(&results[0])? } else { serde_json::to_value(&results)? };
-            match json.as_deref() {
-                Some(dest) => crate::write_json(dest, &value)?,
-                None => {
-                    for r in &results {
-                        println!(
-                            "{} on {}: success (traversed) {:.1} %, no fall {:.1} % over {} episodes, VTE vx {:.3} vy {:.3} m/s, wz {:.3} rad/s ({:.1} s)",
-                            r.robot,
-                            r.terrain,
-                            100.0 * r.success_rate,
-                            100.0 * r.no_fall_rate,
-                            r.episodes,
-                            r.vte.vx,
-                            r.vte.vy,
-                            r.vte.wz,
-                            r.seconds
-                        );
-                    }
+            for r in &results {
+                let summary = format!(
+                    "{} on {}: success (traversed) {:.1} %, no fall {:.1} % over {} episodes, VTE vx {:.3} vy {:.3} m/s, wz {:.3} rad/s ({:.1} s)",
+                    r.robot,
+                    r.terrain,
+                    100.0 * r.success_rate,
+                    100.0 * r.no_fall_rate,
+                    r.episodes,
+                    r.vte.vx,
+                    r.vte.vy,
+                    r.vte.wz,
+                    r.seconds
+                );
+                // With `--json -` standard output carries the JSON alone; the summary goes to stderr.
+                if json.as_deref() == Some("-") {
+                    eprintln!("{summary}");
+                } else {
+                    println!("{summary}");
                 }
+            }
+            if let Some(dest) = &json {
+                crate::write_json(dest, &value)?;
             }
             if let Some(path) = markdown {
                 std::fs::write(&path, quadnav_loco::eval::markdown(&results))

@@ -177,3 +177,45 @@ fn main() -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    use super::Cli;
+
+    /// Every argument of every subcommand, named by its command line (`quadnav loco eval json`).
+    fn arguments(command: &clap::Command, path: &str, out: &mut Vec<(String, clap::Arg)>) {
+        for arg in command.get_arguments().filter(|a| !matches!(a.get_id().as_str(), "help" | "version")) {
+            out.push((format!("{path} {}", arg.get_id()), arg.clone()));
+        }
+        for sub in command.get_subcommands() {
+            arguments(sub, &format!("{path} {}", sub.get_name()), out);
+        }
+    }
+
+    #[test]
+    fn every_flag_has_help_without_figures_and_every_json_means_the_same() {
+        let mut all = Vec::new();
+        arguments(&Cli::command(), "quadnav", &mut all);
+        assert!(all.len() > 100, "{} arguments", all.len());
+        let help = |arg: &clap::Arg| arg.get_help().map(|h| h.to_string()).unwrap_or_default();
+        let without: Vec<&str> = all.iter().filter(|(_, a)| help(a).is_empty()).map(|(n, _)| n.as_str()).collect();
+        assert!(without.is_empty(), "without help: {without:?}");
+        // Measured figures go stale: help texts carry none (percentages, durations, rates).
+        let figures = ["%", " min", "hour", "per second", "samples/s", " ms"];
+        let stale: Vec<&str> =
+            all.iter().filter(|(_, a)| figures.iter().any(|f| help(a).contains(f))).map(|(n, _)| n.as_str()).collect();
+        assert!(stale.is_empty(), "figures in help: {stale:?}");
+        let json: Vec<&(String, clap::Arg)> = all.iter().filter(|(_, a)| a.get_id() == "json").collect();
+        assert!(json.len() >= 10, "{} --json flags", json.len());
+        for (name, arg) in json {
+            assert_eq!(help(arg), crate::args::JSON, "{name}");
+            let names: Vec<&str> = arg.get_value_names().unwrap_or_default().iter().map(|n| n.as_str()).collect();
+            assert_eq!(names, ["PATH|-"], "{name}");
+            let alone = clap::Command::new("quadnav").arg(arg.clone().required(false));
+            let bare = alone.try_get_matches_from(["quadnav", "--json"]).unwrap();
+            assert_eq!(bare.get_one::<String>("json").map(String::as_str), Some("-"), "{name}: a bare --json");
+        }
+    }
+}

@@ -13,6 +13,7 @@ pub enum NavCommand {
     /// episode, falls, stuck; with NoMaD over a topological graph (the default) or the expert
     /// planner (the shortest route on the occupancy grid, `--planner expert`).
     Eval {
+        /// The locomotion policy
         #[arg(long, default_value = "assets/policies/loco.safetensors")]
         policy: PathBuf,
         /// `nomad` or `expert`
@@ -46,6 +47,7 @@ pub enum NavCommand {
         /// random (a body from the paper's ranges per episode), go2, a1 or a robot file
         #[arg(long, default_value = "random")]
         robot: String,
+        /// Episodes, spread over the buildings and their goals
         #[arg(long, default_value_t = 100, value_parser = crate::args::count(1, 100_000))]
         episodes: usize,
         /// Start at this episode's number: `--first-episode 50 --episodes 50` is the second
@@ -55,6 +57,7 @@ pub enum NavCommand {
         /// Buildings seed, seed + 1, …
         #[arg(long, default_value_t = 1000)]
         seed: u64,
+        /// Buildings the episodes are spread over
         #[arg(long, default_value_t = 5, value_parser = crate::args::count(1, 1000))]
         buildings: usize,
         /// When an episode ends as stuck: `no-progress` (under 0.5 m of progress along the
@@ -67,9 +70,9 @@ pub enum NavCommand {
         /// paper's 5 m and 1 m; 5 ends it at the paper's success
         #[arg(long, default_value_t = 1.0, value_parser = crate::args::positive(100.0))]
         stop_within: f64,
-        /// Write the result (with every episode) as JSON to a file, or `-` for standard output
-        #[arg(long)]
+        #[arg(long, value_name = "PATH|-", num_args = 0..=1, default_missing_value = "-", help = crate::args::JSON)]
         json: Option<String>,
+        /// Write paper Table 4 with our numbers beside the paper's
         #[arg(long)]
         markdown: Option<PathBuf>,
         /// Write each episode's map to this folder as episode_NNN.png: the recorded route red,

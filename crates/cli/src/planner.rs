@@ -22,37 +22,43 @@ pub enum PlannerCommand {
         /// Context images, oldest first (the model takes 4; fewer are padded with the oldest)
         #[arg(long, value_delimiter = ',', required = true)]
         context: Vec<PathBuf>,
+        /// The goal image (without it, the model explores: no distance)
         #[arg(long)]
         goal: Option<PathBuf>,
+        /// Waypoint sets drawn (each its own denoising chain)
         #[arg(long, default_value_t = 8, value_parser = crate::args::count(1, crate::args::MAX_SAMPLES))]
         samples: usize,
+        /// Seed of the diffusion noise
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Write the plan as JSON to a file, or `-` for standard output
-        #[arg(long, default_value = "-")]
+        #[arg(long, value_name = "PATH|-", num_args = 0..=1, default_missing_value = "-", default_value = "-", help = crate::args::JSON)]
         json: String,
     },
     /// Reproduce a reference file of official inputs and outputs; prints the relative errors,
     /// and fails when one is above the tolerance or not a number.
     Verify {
+        /// NoMaD weights: the authors' nomad.pth or a converted .safetensors
         #[arg(long)]
         weights: PathBuf,
+        /// Inputs and outputs recorded from the official code (crates/planner/tests/fixtures)
         #[arg(long)]
         reference: PathBuf,
         /// The largest relative error (max |ours − reference| / max |reference|) any output may have
         #[arg(long, default_value_t = 1e-4, value_parser = crate::args::positive(1.0))]
         tolerance: f64,
-        #[arg(long, default_value = "-")]
+        #[arg(long, value_name = "PATH|-", num_args = 0..=1, default_missing_value = "-", default_value = "-", help = crate::args::JSON)]
         json: String,
     },
     /// Collect planner training data: expert walks through seeded buildings, fisheye frames at
     /// 4 Hz from camera heights of sampled bodies, in NoMaD's dataset layout (resumable).
     Collect {
+        /// Buildings walked through, seeds SEED, SEED + 1, …
         #[arg(long, default_value_t = 10, value_parser = crate::args::count(1, 100_000))]
         buildings: usize,
         /// The first building's seed (the others follow); keep evaluation buildings apart
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Walks per building
         #[arg(long, default_value_t = 20, value_parser = crate::args::count(1, 10_000))]
         trajectories: usize,
         /// Standard deviation of the wandering heading noise (rad; it is clamped at twice this)
@@ -62,6 +68,7 @@ pub enum PlannerCommand {
         /// leaves the route and comes back, so the data shows recoveries
         #[arg(long, default_value_t = 0.5, value_parser = crate::args::within(0.0, std::f64::consts::PI))]
         drift: f64,
+        /// The dataset folder (resumable: a walk already there is kept)
         #[arg(long, default_value = "runs/planner-data")]
         out: PathBuf,
     },
@@ -79,12 +86,16 @@ pub enum PlannerCommand {
         /// `cpu` (narrower, what a 2-core machine trains) or `full` (the authors')
         #[arg(long, default_value = "cpu")]
         config: String,
+        /// Passes over the training split; the cosine schedule ends there
         #[arg(long, default_value_t = 1.0, value_parser = crate::args::positive(10_000.0))]
         epochs: f64,
+        /// Samples per step
         #[arg(long, default_value_t = 32, value_parser = crate::args::count(1, 4096))]
         batch: usize,
+        /// The peak learning rate, reached at the end of the warm-up
         #[arg(long, default_value_t = 1e-4, value_parser = crate::args::positive(1.0))]
         lr: f64,
+        /// Steps of linear warm-up before the cosine decay
         #[arg(long, default_value_t = 200, value_parser = crate::args::count(0, 100_000_000))]
         warmup_steps: usize,
         /// Override the transformer's training dropout (the reference model's 0.1)
@@ -109,6 +120,7 @@ pub enum PlannerCommand {
         /// NoMaD's sampling, every goal from the same walk)
         #[arg(long, default_value_t = 0.0, value_parser = crate::args::within(0.0, 1.0))]
         crossing_probability: f64,
+        /// Seed of the initial weights and of every step's batch and noise draws
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// `nomad` (NoMaD's objective), `goal-distance` (the goal encoder alone on the temporal
@@ -116,8 +128,10 @@ pub enum PlannerCommand {
         /// and where the goal was taken, in the robot's frame)
         #[arg(long, default_value = "nomad")]
         objective: quadnav_planner::train::Objective,
+        /// The run folder
         #[arg(long, default_value = "runs/planner")]
         out: PathBuf,
+        /// Continue the run in OUT from its last checkpoint, exactly where it stopped
         #[arg(long)]
         resume: bool,
         /// Steps between checkpoints (and test-set evaluations)
@@ -135,13 +149,16 @@ pub enum PlannerCommand {
     /// error on expert traversals, and the goal-reaching rate of a kinematic point robot
     /// navigating a topological graph with the planner.
     Eval {
+        /// NoMaD weights: ours, or the authors' nomad.pth
         #[arg(long)]
         weights: PathBuf,
+        /// Held-out buildings, seeds SEED, SEED + 1, …
         #[arg(long, default_value_t = 5, value_parser = crate::args::count(1, 1000))]
         buildings: usize,
         /// The first building's seed (keep it apart from the training buildings')
         #[arg(long, default_value_t = 1000)]
         seed: u64,
+        /// Point-robot episodes per building
         #[arg(long, default_value_t = 4, value_parser = crate::args::count(1, 1000))]
         episodes_per_building: usize,
         /// Batches of 32 for the offline metrics
@@ -173,7 +190,7 @@ pub enum PlannerCommand {
         /// Waypoints (frames of travel) the point robot executes per plan [default: 2]
         #[arg(long, value_parser = crate::args::count(1, 1000))]
         frames_per_plan: Option<usize>,
-        #[arg(long, default_value = "-")]
+        #[arg(long, value_name = "PATH|-", num_args = 0..=1, default_missing_value = "-", default_value = "-", help = crate::args::JSON)]
         json: String,
         /// Write a top-down map of each point-robot episode here (the traversal red, the robot green)
         #[arg(long)]
@@ -181,7 +198,9 @@ pub enum PlannerCommand {
     },
     /// Convert a PyTorch state dict (nomad.pth) to safetensors, checking that it loads.
     Convert {
+        /// The PyTorch state dict (the authors' nomad.pth) or weights to rewrite
         input: PathBuf,
+        /// The safetensors file to write
         output: PathBuf,
         /// Store float16 (half the size)
         #[arg(long)]
@@ -192,38 +211,12 @@ pub enum PlannerCommand {
 pub fn run(command: PlannerCommand) -> Result<()> {
     match command {
         PlannerCommand::Run { weights, context, goal, samples, seed, json } => {
-            crate::args::check_dest(&json)?;
-            let model = Nomad::load(&weights)?;
-            let frames = context.iter().map(|p| images::load(p)).collect::<Result<Vec<_>, _>>()?;
-            let goal = goal.map(|p| images::load(&p)).transpose()?;
-            let plan = model.plan(&frames, goal.as_ref(), samples, &mut ChaCha8Rng::seed_from_u64(seed))?;
-            write_json(&json, &serde_json::to_value(&plan)?)
+            plan(&weights, &context, goal.as_deref(), samples, seed, &json)
         }
         PlannerCommand::Verify { weights, reference, tolerance, json } => {
-            crate::args::check_dest(&json)?;
-            let model = Nomad::load(&weights)?;
-            let result = verify(&model, &reference)?;
-            // Written only when it passes: a failed check leaves no file that reads like a result.
-            if let Some((name, error)) = result.worst() {
-                let over = result.outputs.values().filter(|e| e.is_nan() || **e > tolerance).count();
-                let of = format!("{over} of {} outputs fail", result.outputs.len());
-                anyhow::ensure!(!error.is_nan(), "{name}: ours or the reference holds a non-finite value ({of})");
-                anyhow::ensure!(
-                    error <= tolerance,
-                    "{name}: relative error {error:.2e} against the reference, above --tolerance {tolerance:e} ({of})"
-                );
-            }
-            write_json(&json, &serde_json::to_value(&result)?)
+            verify_weights(&weights, &reference, tolerance, &json)
         }
-        PlannerCommand::Collect {
-            buildings,
-            seed,
-            trajectories,
-            heading_noise,
-            drift,
-            out,
-        } => {
-            crate::args::check_dir(&out)?;
+        PlannerCommand::Collect { buildings, seed, trajectories, heading_noise, drift, out } => {
             let config = quadnav_nav::dataset::CollectConfig {
                 buildings,
                 seed,
@@ -232,16 +225,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 drift,
                 ..Default::default()
             };
-            let summary = quadnav_nav::dataset::collect(&config, &out, true)?;
-            println!(
-                "{} trajectories in {} ({} collected now, {} frames, {:.0} s)",
-                summary.trajectories,
-                out.display(),
-                summary.new_trajectories,
-                summary.frames,
-                summary.seconds
-            );
-            Ok(())
+            collect(&config, &out)
         }
         PlannerCommand::Train {
             data,
@@ -265,7 +249,6 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             until_step,
             fresh,
         } => {
-            crate::args::check_dir(&out)?;
             let mut model_config = model_config(&config)?;
             model_config.dropout = dropout.unwrap_or(model_config.dropout);
             model_config.efficientnet.drop_connect = drop_connect.unwrap_or(model_config.efficientnet.drop_connect);
@@ -285,9 +268,6 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 },
                 ..Default::default()
             };
-            let mut provenance = std::collections::BTreeMap::new();
-            provenance.insert("command".to_string(), std::env::args().collect::<Vec<_>>().join(" "));
-            provenance.insert("commit".to_string(), quadnav_training_tools::git_commit());
             let options = quadnav_planner::train::RunOptions {
                 data,
                 out,
@@ -298,19 +278,9 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 checkpoint_every,
                 test_batches: 4,
                 progress: true,
-                provenance,
+                provenance: provenance(),
             };
-            let trainer = quadnav_planner::train::run(model_config, train, &options, |dir| {
-                if let Err(e) = learning_curves(dir) {
-                    eprintln!("warning: no curves: {e}");
-                }
-            })?;
-            println!(
-                "{} steps; EMA weights in {}",
-                trainer.step,
-                options.out.join(quadnav_planner::train::WEIGHTS).display()
-            );
-            Ok(())
+            train_run(model_config, train, &options)
         }
         PlannerCommand::Eval {
             weights,
@@ -327,89 +297,189 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             json,
             maps,
         } => {
-            crate::args::check_dest(&json)?;
-            crate::args::check_dir(&cache)?;
-            if let Some(dir) = &maps {
-                crate::args::check_dir(dir)?;
-            }
-            let model = Nomad::load(&weights)?;
             // The point robot's own defaults where the flags are left out, kept in one place.
             let defaults = quadnav_nav::point_robot::PointRobotConfig::default();
-            let mut config = quadnav_nav::point_robot::PointRobotConfig {
+            let point_robot = quadnav_nav::point_robot::PointRobotConfig {
                 localization: localization.parse()?,
                 sample_choice: sample_choice.parse()?,
                 samples: samples.unwrap_or(defaults.samples),
                 frames_per_plan: frames_per_plan.unwrap_or(defaults.frames_per_plan),
                 ..defaults
             };
-            config.validate()?;
-            let collect = quadnav_nav::dataset::CollectConfig {
-                buildings,
-                seed,
-                trajectories_per_building: 4,
-                // The expert's own states: the offline metrics measure the route, not recoveries.
-                drift: 0.0,
-                dataset: "quadnav_sim_heldout".into(),
-                ..Default::default()
-            };
-            let data_dir = cache.join(format!("seed{seed}-buildings{buildings}"));
-            quadnav_nav::dataset::collect(&collect, &data_dir, true)?;
-            let data = quadnav_planner::data::Dataset::open(
-                &[&data_dir],
-                &["train", "test"],
-                &model.config,
-                quadnav_planner::data::SampleConfig::default(),
-            )?;
-            let offline = quadnav_planner::evaluate::offline(&model, &data, offline_batches, 32, 8, seed)?;
-            config.spacing = data.spacing;
-            let localize = |graph| {
-                quadnav_planner::evaluate::localization(
-                    &model,
-                    &data,
-                    graph,
-                    config.node_every,
-                    quadnav_nav::topological::SEARCH_RADIUS,
-                    localization_frames,
-                    seed,
-                )
-            };
-            let offline_localization = localize(quadnav_planner::evaluate::LocalizationGraph::OwnWalk)?;
-            let crossed_localization = localize(quadnav_planner::evaluate::LocalizationGraph::OtherWalk)?;
-            let point =
-                quadnav_nav::point_robot::evaluate(&model, buildings, seed, episodes_per_building, &config, true)?;
-            if let Some(dir) = &maps {
-                draw_point_robot_maps(&point, dir)?;
-            }
-            let report = serde_json::json!({
-                "waypoint_error_m": offline.waypoint_error_m,
-                "distance_mae": offline.distance_mae,
-                "point_robot_success_rate": point.success_rate,
-                "weights": weights.display().to_string(),
-                "buildings": buildings,
-                "seed": seed,
-                "offline": offline,
-                "offline_localization": offline_localization,
-                "crossed_localization": crossed_localization,
-                "point_robot": point,
-                "point_robot_config": config,
-            });
-            write_json(&json, &report)
+            let heldout = HeldOut { buildings, seed, episodes_per_building, offline_batches, localization_frames };
+            evaluate(&weights, &heldout, point_robot, &cache, &json, maps.as_deref())
         }
-        PlannerCommand::Convert { input, output, f16 } => {
-            crate::args::check_file(&output)?;
-            Nomad::load(&input)?;
-            let tensors = read_weights(&input)?;
-            quadnav_planner::nomad::write_weights(
-                &output,
-                &tensors,
-                f16,
-                quadnav_planner::nomad::weights_metadata(&input)?,
-            )?;
-            Nomad::load(&output)?;
-            println!("wrote {} tensors to {}", tensors.len(), output.display());
-            Ok(())
-        }
+        PlannerCommand::Convert { input, output, f16 } => convert(&input, &output, f16),
     }
+}
+
+/// `planner run`: one plan from context frames (and a goal), as JSON.
+fn plan(weights: &Path, context: &[PathBuf], goal: Option<&Path>, samples: usize, seed: u64, json: &str) -> Result<()> {
+    crate::args::check_dest(json)?;
+    let model = Nomad::load(weights)?;
+    let frames = context.iter().map(|p| images::load(p)).collect::<Result<Vec<_>, _>>()?;
+    let goal = goal.map(images::load).transpose()?;
+    let plan = model.plan(&frames, goal.as_ref(), samples, &mut ChaCha8Rng::seed_from_u64(seed))?;
+    write_json(json, &serde_json::to_value(&plan)?)
+}
+
+/// `planner verify`: the relative errors against a reference, written only when they pass, so
+/// that a failed check leaves no file that reads like a result.
+fn verify_weights(weights: &Path, reference: &Path, tolerance: f64, json: &str) -> Result<()> {
+    crate::args::check_dest(json)?;
+    let model = Nomad::load(weights)?;
+    let result = verify(&model, reference)?;
+    if let Some((name, error)) = result.worst() {
+        let over = result.outputs.values().filter(|e| e.is_nan() || **e > tolerance).count();
+        let of = format!("{over} of {} outputs fail", result.outputs.len());
+        anyhow::ensure!(!error.is_nan(), "{name}: ours or the reference holds a non-finite value ({of})");
+        anyhow::ensure!(
+            error <= tolerance,
+            "{name}: relative error {error:.2e} against the reference, above --tolerance {tolerance:e} ({of})"
+        );
+    }
+    write_json(json, &serde_json::to_value(&result)?)
+}
+
+/// `planner collect`: expert walks into `out` (resumable), with a one-line summary.
+fn collect(config: &quadnav_nav::dataset::CollectConfig, out: &Path) -> Result<()> {
+    crate::args::check_dir(out)?;
+    let summary = quadnav_nav::dataset::collect(config, out, true)?;
+    println!(
+        "{} trajectories in {} ({} collected now, {} frames, {:.0} s)",
+        summary.trajectories,
+        out.display(),
+        summary.new_trajectories,
+        summary.frames,
+        summary.seconds
+    );
+    Ok(())
+}
+
+/// The command line and the checkout's commit, recorded in the exported weights.
+fn provenance() -> std::collections::BTreeMap<String, String> {
+    let mut provenance = std::collections::BTreeMap::new();
+    provenance.insert("command".to_string(), std::env::args().collect::<Vec<_>>().join(" "));
+    provenance.insert("commit".to_string(), quadnav_training_tools::git_commit());
+    provenance
+}
+
+/// `planner train`: the run, its curves redrawn at every checkpoint.
+fn train_run(
+    model_config: quadnav_planner::NomadConfig,
+    train: quadnav_planner::train::TrainConfig,
+    options: &quadnav_planner::train::RunOptions,
+) -> Result<()> {
+    crate::args::check_dir(&options.out)?;
+    let trainer = quadnav_planner::train::run(model_config, train, options, |dir| {
+        if let Err(e) = learning_curves(dir) {
+            eprintln!("warning: no curves: {e}");
+        }
+    })?;
+    println!("{} steps; EMA weights in {}", trainer.step, options.out.join(quadnav_planner::train::WEIGHTS).display());
+    Ok(())
+}
+
+/// The held-out buildings `planner eval` measures in, and how much of each measure it takes.
+#[derive(Clone, Copy)]
+struct HeldOut {
+    buildings: usize,
+    /// The first building's seed.
+    seed: u64,
+    episodes_per_building: usize,
+    offline_batches: usize,
+    localization_frames: usize,
+}
+
+/// `planner eval`: offline measures on expert traversals of the held-out buildings (collected
+/// once into `cache`), then the point robot's episodes, as one JSON report.
+fn evaluate(
+    weights: &Path,
+    heldout: &HeldOut,
+    mut point_robot: quadnav_nav::point_robot::PointRobotConfig,
+    cache: &Path,
+    json: &str,
+    maps: Option<&Path>,
+) -> Result<()> {
+    crate::args::check_dest(json)?;
+    crate::args::check_dir(cache)?;
+    if let Some(dir) = maps {
+        crate::args::check_dir(dir)?;
+    }
+    point_robot.validate()?;
+    let model = Nomad::load(weights)?;
+    let HeldOut { buildings, seed, episodes_per_building, offline_batches, localization_frames } = *heldout;
+    let data = heldout_traversals(&model, buildings, seed, cache)?;
+    let offline = quadnav_planner::evaluate::offline(&model, &data, offline_batches, 32, 8, seed)?;
+    point_robot.spacing = data.spacing;
+    let localize = |graph| {
+        quadnav_planner::evaluate::localization(
+            &model,
+            &data,
+            graph,
+            point_robot.node_every,
+            quadnav_nav::topological::SEARCH_RADIUS,
+            localization_frames,
+            seed,
+        )
+    };
+    let offline_localization = localize(quadnav_planner::evaluate::LocalizationGraph::OwnWalk)?;
+    let crossed_localization = localize(quadnav_planner::evaluate::LocalizationGraph::OtherWalk)?;
+    let point = quadnav_nav::point_robot::evaluate(&model, buildings, seed, episodes_per_building, &point_robot, true)?;
+    if let Some(dir) = maps {
+        draw_point_robot_maps(&point, dir)?;
+    }
+    let report = serde_json::json!({
+        "waypoint_error_m": offline.waypoint_error_m,
+        "distance_mae": offline.distance_mae,
+        "point_robot_success_rate": point.success_rate,
+        "weights": weights.display().to_string(),
+        "buildings": buildings,
+        "seed": seed,
+        "offline": offline,
+        "offline_localization": offline_localization,
+        "crossed_localization": crossed_localization,
+        "point_robot": point,
+        "point_robot_config": point_robot,
+    });
+    write_json(json, &report)
+}
+
+/// Four expert traversals per held-out building, on the route itself (the offline measures
+/// measure the route, not recoveries), collected into `cache` once and read from there after.
+fn heldout_traversals(
+    model: &Nomad,
+    buildings: usize,
+    seed: u64,
+    cache: &Path,
+) -> Result<quadnav_planner::data::Dataset> {
+    let collect = quadnav_nav::dataset::CollectConfig {
+        buildings,
+        seed,
+        trajectories_per_building: 4,
+        drift: 0.0,
+        dataset: "quadnav_sim_heldout".into(),
+        ..Default::default()
+    };
+    let data_dir = cache.join(format!("seed{seed}-buildings{buildings}"));
+    quadnav_nav::dataset::collect(&collect, &data_dir, true)?;
+    Ok(quadnav_planner::data::Dataset::open(
+        &[&data_dir],
+        &["train", "test"],
+        &model.config,
+        quadnav_planner::data::SampleConfig::default(),
+    )?)
+}
+
+/// `planner convert`: a state dict (or weights) rewritten as safetensors, loaded before and after.
+fn convert(input: &Path, output: &Path, f16: bool) -> Result<()> {
+    crate::args::check_file(output)?;
+    Nomad::load(input)?;
+    let tensors = read_weights(input)?;
+    quadnav_planner::nomad::write_weights(output, &tensors, f16, quadnav_planner::nomad::weights_metadata(input)?)?;
+    Nomad::load(output)?;
+    println!("wrote {} tensors to {}", tensors.len(), output.display());
+    Ok(())
 }
 
 /// One top-down map per point-robot episode: the prior traversal (red, from its start disc) and

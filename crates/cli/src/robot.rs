@@ -12,8 +12,10 @@ use serde_json::json;
 pub enum RobotCommand {
     /// Write the MJCF of the body the morphology sampler draws for a seed (stock MuJoCo loads it).
     Sample {
+        /// The sampler's seed (`seed:N` names the same body elsewhere)
         #[arg(long)]
         seed: u64,
+        /// The MJCF file to write
         #[arg(long, default_value = "robot.xml")]
         out: PathBuf,
     },
@@ -26,13 +28,14 @@ pub enum RobotCommand {
         /// A sampled body instead of ROBOT
         #[arg(long, conflicts_with = "robot")]
         seed: Option<u64>,
-        /// Print JSON instead of text
-        #[arg(long)]
-        json: bool,
+        #[arg(long, value_name = "PATH|-", num_args = 0..=1, default_missing_value = "-", help = crate::args::JSON)]
+        json: Option<String>,
     },
     /// Drop a robot on flat ground and check that the nominal PD holds it standing.
     Stand {
+        /// go2, a1, seed:N or a path to an MJCF or URDF file
         robot: Option<String>,
+        /// A sampled body instead of ROBOT
         #[arg(long, conflicts_with = "robot")]
         seed: Option<u64>,
         /// Simulated seconds, more than the drop's settling at the start (which is not judged)
@@ -133,9 +136,12 @@ pub fn run(command: RobotCommand) -> Result<()> {
             );
         }
         RobotCommand::Info { robot, seed, json } => {
+            if let Some(dest) = &json {
+                crate::args::check_dest(dest)?;
+            }
             let robot = robot_arg(robot, seed)?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&info_json(&robot))?);
+            if let Some(dest) = &json {
+                crate::write_json(dest, &info_json(&robot))?;
             } else {
                 println!("{} ({})", robot.name, robot.origin);
                 println!(

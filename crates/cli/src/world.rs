@@ -12,11 +12,13 @@ pub enum WorldCommand {
     /// Write the building's map.png, the camera image at each goal (goal_0.png … goal_5.png) and
     /// goals.json with the goals' names and poses.
     Render {
+        /// The building's seed (evaluations use 1000 and up)
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// The robot whose camera takes the goal images (its height sets the camera's)
         #[arg(long, default_value = "go2")]
         robot: String,
+        /// The folder the pictures and goals.json go into
         #[arg(long, default_value = "out/world")]
         out: PathBuf,
     },

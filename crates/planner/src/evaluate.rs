@@ -80,6 +80,16 @@ impl WaypointErrors {
 /// on average (m).
 pub const TURNING_M: f64 = 0.1;
 
+/// A bar over `len` steps of one measurement, drawn on a terminal only (indicatif hides it
+/// elsewhere), so that pipes and tests see nothing.
+fn progress_bar(len: usize, what: &str, unit: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len as u64);
+    let template = format!("{{msg}} {{bar:30}} {{pos}}/{{len}} {unit} | {{elapsed}} elapsed, {{eta}} left");
+    bar.set_style(indicatif::ProgressStyle::with_template(&template).expect("a valid template"));
+    bar.set_message(what.to_string());
+    bar
+}
+
 /// Evaluates `batches` batches of `batch_size` drawn with `seed`, every goal visible, with
 /// `k` sampled sequences per sample.
 pub fn offline(
@@ -98,6 +108,7 @@ pub fn offline(
     let horizon = model.config.horizon;
     let ahead: Vec<f32> = (1..=horizon).flat_map(|k| [k as f32, 0.0]).collect();
     let ahead = Tensor::from_vec(ahead, (1, horizon, 2), &candle_core::Device::Cpu)?;
+    let bar = progress_bar(batches, "offline waypoints and distances", "batches");
     for _ in 0..batches {
         let batch = data.batch(batch_size, &mut rng)?;
         let visible = vec![false; batch_size];
@@ -156,7 +167,9 @@ pub fn offline(
                 turning.add(figures);
             }
         }
+        bar.inc(1);
     }
+    bar.finish_and_clear();
     let ratio = |sum: f64, n: usize| if n > 0 { sum / n as f64 } else { f64::NAN };
     let mean_prediction = ratio(predictions.iter().sum(), predictions.len());
     let spread = ratio(predictions.iter().map(|p| (p - mean_prediction).powi(2)).sum(), predictions.len()).sqrt();
@@ -229,6 +242,11 @@ pub fn localization(
     }
     let every = node_every.max(1);
     let (mut error, mut at_or_next, mut behind) = (0usize, 0usize, 0usize);
+    let what = match graph {
+        LocalizationGraph::OwnWalk => "localization on the frame's own walk",
+        LocalizationGraph::OtherWalk => "localization on another walk",
+    };
+    let bar = progress_bar(draws.len(), what, "frames");
     for &((trajectory, frame), (walk, place)) in &draws {
         let last = data.frames_in(walk) - 1;
         // Nodes at frames 0, every, 2·every, … and always the last frame.
@@ -251,7 +269,9 @@ pub fn localization(
         error += picked.abs_diff(truth);
         at_or_next += usize::from(picked == truth || picked == truth + 1);
         behind += usize::from(picked < truth);
+        bar.inc(1);
     }
+    bar.finish_and_clear();
     let n = draws.len().max(1) as f64;
     Ok(LocalizationMetrics {
         mean_error_nodes: error as f64 / n,
