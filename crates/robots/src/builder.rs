@@ -10,8 +10,9 @@
 
 use std::fmt::Write;
 
+use crate::canonical::LEGS;
 use crate::morphology::{HIP_MASS_FRACTION, Morphology};
-use crate::robot::{LEGS, MotorRule, motor_rule, standing_pose};
+use crate::robot::{MotorRule, motor_rule, standing_pose};
 
 /// Share of the calf mass in the foot sphere; the rest is in the shank capsule.
 const FOOT_MASS_FRACTION: f64 = 0.1;

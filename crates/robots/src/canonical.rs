@@ -18,6 +18,17 @@
 use quadnav_physics::math::{Vec3, cross, norm, scale, sub};
 use serde::{Deserialize, Serialize};
 
+/// Leg order of the canonical joint layout (docs/design.md §3).
+pub const LEGS: [&str; 4] = ["FL", "FR", "RL", "RR"];
+
+/// Joint roles within a leg, in canonical order.
+pub const ROLES: [&str; 3] = ["hip", "thigh", "calf"];
+
+/// The canonical joint name for index `i` in 0..12 (`FL_hip`, `FL_thigh`, …, `RR_calf`).
+pub fn canonical_joint(i: usize) -> String {
+    format!("{}_{}", LEGS[i / 3], ROLES[i % 3])
+}
+
 /// The smallest share of a joint's axis that must lie along its canonical axis. A hip whose
 /// axis is closer to the base's y or z than to its x is not an abduction joint; refusing it is
 /// clearer than walking it with the wrong meaning.
@@ -61,7 +72,7 @@ impl JointMap {
 
     /// Joints whose sign is −1, by canonical name, for messages and `robot info`.
     pub fn negated(&self) -> Vec<String> {
-        (0..12).filter(|&i| self.sign[i] < 0.0).map(crate::canonical_joint).collect()
+        (0..12).filter(|&i| self.sign[i] < 0.0).map(canonical_joint).collect()
     }
 }
 
@@ -84,7 +95,7 @@ pub fn knee_configuration(knees: &[KneeBend; 4]) -> String {
         [Back, Back, Forward, Forward] => "X: front knees back, hind knees forward".to_string(),
         [Forward, Forward, Back, Back] => "O: front knees forward, hind knees back".to_string(),
         _ => {
-            let forward: Vec<&str> = (0..4).filter(|&l| knees[l] == Forward).map(|l| crate::robot::LEGS[l]).collect();
+            let forward: Vec<&str> = (0..4).filter(|&l| knees[l] == Forward).map(|l| LEGS[l]).collect();
             format!("mixed: {} knees forward", forward.join(", "))
         }
     }

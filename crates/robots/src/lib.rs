@@ -17,7 +17,7 @@ pub mod robot;
 pub mod sim;
 pub mod twin;
 
-pub use canonical::{JointMap, KneeBend, PoseSource};
+pub use canonical::{JointMap, KneeBend, PoseSource, canonical_joint};
 pub use morphology::{Morphology, MorphologyError, RANGES};
-pub use robot::{FLAT_GROUND, Foot, Origin, Robot, RobotError, canonical_joint};
+pub use robot::{FLAT_GROUND, Foot, Origin, Robot, RobotError};
 pub use sim::{RobotSim, StandReport, stand_test};

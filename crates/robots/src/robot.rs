@@ -13,26 +13,15 @@ use serde::{Deserialize, Serialize};
 
 use crate::Morphology;
 use crate::canonical::{
-    JointMap, KneeBend, PoseSource, axis_sign, into_range, knee_bend, knee_configuration, knee_opening,
+    JointMap, KneeBend, LEGS, PoseSource, axis_sign, into_range, knee_bend, knee_configuration, knee_opening,
     level_thigh_axis, signed_angle, wrap_angle,
 };
-
-/// Leg order of the canonical joint layout (docs/design.md §3).
-pub const LEGS: [&str; 4] = ["FL", "FR", "RL", "RR"];
-
-/// Joint roles within a leg, in canonical order.
-pub const ROLES: [&str; 3] = ["hip", "thigh", "calf"];
 
 pub const GRAVITY: f64 = 9.81;
 
 /// Standing height as a share of the stretched leg length (hip to foot centre). Unitree's own
 /// poses sit between 0.62 (Go2 `home`) and 0.73 (legged_gym's Go2 defaults).
 const STANCE_HEIGHT_FRACTION: f64 = 0.7;
-
-/// The canonical joint name for index `i` in 0..12 (`FL_hip`, `FL_thigh`, …, `RR_calf`).
-pub fn canonical_joint(i: usize) -> String {
-    format!("{}_{}", LEGS[i / 3], ROLES[i % 3])
-}
 
 /// Motor and PD parameters that scale with the robot's size and mass, so that every sampled
 /// body can stand and walk.
@@ -313,7 +302,7 @@ impl Robot {
             foot_geoms,
         };
         let name_of = |i: usize| joint_name(canonical[i]);
-        let (file_pose, pose_source, file_knees) =
+        let DefaultPose { pose: file_pose, source: pose_source, file_knees } =
             default_pose(&model, &mut kin, &file_range, stand_fraction, &name_of)?;
         kin.set(&file_pose);
         let joint_map = kin.joint_map(&name_of)?;
@@ -554,16 +543,23 @@ fn leg_geometry(
     Ok(LegGeometry { feet, foot_geoms, thigh_length: mean(&thigh_lengths), calf_length: mean(&calf_lengths) })
 }
 
-/// The default pose (the file's joint angles, canonical order), where it came from and how the
-/// file's keyframe bends the knees: the keyframe where it bends every knee back, else the
-/// stand search.
+/// The default pose as [`default_pose`] chooses it.
+struct DefaultPose {
+    /// The file's joint angles, in canonical order.
+    pose: [f64; 12],
+    source: PoseSource,
+    /// How the file's keyframe bends the knees; `None` without one.
+    file_knees: Option<[KneeBend; 4]>,
+}
+
+/// The default pose: the keyframe where it bends every knee back, else the stand search's.
 fn default_pose(
     model: &Model,
     kin: &mut Kinematics,
     file_range: &[[f64; 2]; 12],
     stand_fraction: f64,
     name_of: &impl Fn(usize) -> String,
-) -> Result<([f64; 12], PoseSource, Option<[KneeBend; 4]>), RobotError> {
+) -> Result<DefaultPose, RobotError> {
     let raw = model.raw();
     let zero: [f64; 12] = std::array::from_fn(|i| raw.qpos0()[kin.qpos_adr[i]]);
     // A key that is unnamed and holds exactly the reference pose was only sized (`<size
@@ -585,7 +581,8 @@ fn default_pose(
             ))
         })?;
         let why = "the file has no keyframe".to_string();
-        return Ok((searched, PoseSource::StandSearch { height_fraction: stand_fraction, why }, None));
+        let source = PoseSource::StandSearch { height_fraction: stand_fraction, why };
+        return Ok(DefaultPose { pose: searched, source, file_knees: None });
     };
     let key_name = model.name(MjtObjBase::mjOBJ_KEY, k).map(str::to_string).unwrap_or(format!("{k}"));
     let q = &raw.key_qpos()[k * nq..(k + 1) * nq];
@@ -604,7 +601,7 @@ fn default_pose(
     let map = kin.joint_map(name_of)?;
     let knees = kin.knees(&map);
     if knees.iter().all(|&b| b == KneeBend::Back) {
-        return Ok((pose, PoseSource::Keyframe { name: key_name }, Some(knees)));
+        return Ok(DefaultPose { pose, source: PoseSource::Keyframe { name: key_name }, file_knees: Some(knees) });
     }
     let bent: Vec<&str> = (0..4).filter(|&l| knees[l] == KneeBend::Forward).map(|l| LEGS[l]).collect();
     let what =
@@ -614,7 +611,8 @@ fn default_pose(
             "{what} and they cannot stand bent back: {e}; the policy walks on knees that point back"
         ))
     })?;
-    Ok((searched, PoseSource::StandSearch { height_fraction: stand_fraction, why: what }, Some(knees)))
+    let source = PoseSource::StandSearch { height_fraction: stand_fraction, why: what };
+    Ok(DefaultPose { pose: searched, source, file_knees: Some(knees) })
 }
 
 /// At most this many rounds of the stand search per leg; a planar leg needs two.
