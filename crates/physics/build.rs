@@ -9,7 +9,9 @@ use std::path::PathBuf;
 fn main() {
     println!("cargo::rerun-if-env-changed=MUJOCO_DYNAMIC_LINK_DIR");
     let Some(dir) = std::env::var_os("MUJOCO_DYNAMIC_LINK_DIR").map(PathBuf::from) else {
-        println!("cargo::error=MUJOCO_DYNAMIC_LINK_DIR is not set: build inside the repository (.cargo/config.toml sets it)");
+        println!(
+            "cargo::error=MUJOCO_DYNAMIC_LINK_DIR is not set: build inside the repository (.cargo/config.toml sets it)"
+        );
         return;
     };
     let library = dir.join("libmujoco.so");
