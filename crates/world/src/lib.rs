@@ -8,6 +8,6 @@ pub mod occupancy;
 pub mod scene;
 pub mod sensors;
 
-pub use layout::{Building, BuildingConfig};
+pub use layout::{Building, BuildingConfig, Family};
 pub use occupancy::OccupancyGrid;
 pub use scene::{Scene, WorldError};

@@ -3,7 +3,7 @@
 
 use std::fmt::Write;
 
-use crate::layout::{Building, Shape, WALL_HEIGHT};
+use crate::layout::{AreaKind, Building, Rect, Shape, WALL_HEIGHT};
 
 /// MuJoCo's geom group of every building geom: visible by default and the only group the depth
 /// scan sees (robot geoms are in groups 0 and 3).
@@ -18,8 +18,8 @@ pub struct RenderSettings {
     pub shadows: bool,
     /// Multisample anti-aliasing samples (0 = off).
     pub antialias: u32,
-    /// Three ceiling spot lights over the lobby and the corridor, besides the camera's
-    /// headlight. Each costs software rendering about 3.5 ms of a 15 ms fisheye frame.
+    /// Three ceiling spot lights over the lobby and the largest corridor or hall, besides the
+    /// camera's headlight. Each costs software rendering about 3.5 ms of a 15 ms fisheye frame.
     pub ceiling_lights: bool,
 }
 
@@ -64,14 +64,24 @@ pub fn world_mjcf(building: &Building, render: RenderSettings) -> String {
         d / 2.0 + 0.5
     )
     .unwrap();
-    // Ceiling lights over the lobby and along the corridor, pointing down.
-    let corridor = building.areas[1].rect;
+    // Ceiling lights over the lobby and along the largest corridor or hall, pointing down.
     let lobby = building.areas[0].rect;
-    let lights = [
-        [(lobby[0] + lobby[2]) / 2.0, (lobby[1] + lobby[3]) / 2.0],
-        [corridor[0] + (corridor[2] - corridor[0]) * 0.25, (corridor[1] + corridor[3]) / 2.0],
-        [corridor[0] + (corridor[2] - corridor[0]) * 0.75, (corridor[1] + corridor[3]) / 2.0],
-    ];
+    let size = |r: &Rect| (r[2] - r[0]) * (r[3] - r[1]);
+    let corridor = building.areas[1..]
+        .iter()
+        .filter(|a| a.kind != AreaKind::Room)
+        .map(|a| a.rect)
+        .max_by(|a, b| size(a).total_cmp(&size(b)))
+        .unwrap_or(lobby);
+    let along = |share: f64| {
+        let [x0, y0, x1, y1] = corridor;
+        if x1 - x0 >= y1 - y0 {
+            [x0 + (x1 - x0) * share, (y0 + y1) / 2.0]
+        } else {
+            [(x0 + x1) / 2.0, y0 + (y1 - y0) * share]
+        }
+    };
+    let lights = [[(lobby[0] + lobby[2]) / 2.0, (lobby[1] + lobby[3]) / 2.0], along(0.25), along(0.75)];
     for (i, [x, y]) in lights.iter().enumerate().filter(|_| render.ceiling_lights) {
         writeln!(s, r#"    <light name="{PREFIX}light_{i}" pos="{x:.2} {y:.2} {:.2}" dir="0 0 -1" diffuse="0.35 0.35 0.33" attenuation="1 0.02 0" cutoff="80" castshadow="{}"/>"#, WALL_HEIGHT - 0.1, render.shadows).unwrap();
     }

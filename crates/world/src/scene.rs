@@ -119,6 +119,7 @@ pub fn render_goals(building: &Building, robot: &Robot, dir: &Path) -> Result<()
     }
     let goals = serde_json::json!({
         "seed": building.seed,
+        "family": building.config.family,
         "size_m": [building.config.width, building.config.depth],
         "rooms": building.rooms(),
         "goals": building.goals,

@@ -165,3 +165,30 @@ fn the_nearest_occupied_point_is_across_a_face_or_on_a_corner() {
     assert!((corner[0] - 1.0).abs() < 1e-12 && (corner[1] - 1.0).abs() < 1e-12, "{corner:?}");
     assert_eq!(near([0.3, 0.45], 0.5), None, "0.7 m away, out of reach");
 }
+
+/// FNV-1a (64 bit), written out here: a hash whose value no Rust release changes, unlike std's
+/// `DefaultHasher`.
+fn fnv1a(text: &str) -> u64 {
+    text.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
+}
+
+#[test]
+fn the_corridor_plan_is_the_one_the_shipped_planner_was_trained_in() {
+    let settings = RenderSettings { ceiling_lights: true, ..Default::default() };
+    let hashes: Vec<(u64, u64)> = (0..4)
+        .map(|seed| {
+            let b = building(seed);
+            let plan = serde_json::to_string(&(&b.areas, &b.solids, &b.goals)).unwrap();
+            (fnv1a(&plan), fnv1a(&world_mjcf(&b, settings)))
+        })
+        .collect();
+    // The corridor plan the shipped planner was trained in, seeds 0–3: its areas, solids and
+    // goals, and its MJCF with the ceiling lights on.
+    let recorded = [
+        (0xd540_fe84_6ea4_1aea, 0x15fe_e171_e02c_531e),
+        (0xac02_7317_b016_355f, 0x494c_fa10_9287_c70d),
+        (0xbc9c_a5f2_94aa_31c5, 0xade2_0f73_ff32_5307),
+        (0x48a2_ff7f_27fc_1741, 0x8083_5ac8_76e6_4e38),
+    ];
+    assert_eq!(hashes, recorded);
+}

@@ -1,0 +1,212 @@
+//! Procedural hospital-like floors from a seed, in several layout families (`Family`): walls
+//! with doorways, rooms, furniture from primitives, goals, and colours that differ between areas
+//! so that views from different places can be told apart.
+
+mod families;
+mod furniture;
+mod goals;
+mod plan;
+mod walls;
+
+use std::fmt;
+use std::str::FromStr;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+pub use walls::{DOOR_WIDTH, WALL_HEIGHT, WALL_THICKNESS};
+
+/// A kind of floor plan. `Corridor` is the plan the shipped planner was trained in.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Family {
+    #[default]
+    Corridor,
+    Branching,
+    Ring,
+    Hall,
+    Wings,
+}
+
+impl Family {
+    pub const ALL: [Family; 5] = [Family::Corridor, Family::Branching, Family::Ring, Family::Hall, Family::Wings];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Family::Corridor => "corridor",
+            Family::Branching => "branching",
+            Family::Ring => "ring",
+            Family::Hall => "hall",
+            Family::Wings => "wings",
+        }
+    }
+
+    /// One line for `quadnav world families`.
+    pub fn description(self) -> &'static str {
+        match self {
+            Family::Corridor => "a lobby at the west end, one straight corridor east, a row of rooms on each side",
+            Family::Branching => {
+                "a lobby, a main corridor with branches off it (T junctions) and a turn at its end (L)"
+            }
+            Family::Ring => "a ring corridor around a core of rooms, rooms outside it, a lobby on the south side",
+            Family::Hall => {
+                "an open-plan hall (a ward, a waiting area) with islands, partitions and bays, rooms round it"
+            }
+            Family::Wings => "three wings joined at a central lobby, their corridors of different widths",
+        }
+    }
+}
+
+impl fmt::Display for Family {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Family {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Family::ALL.into_iter().find(|f| f.name() == s).ok_or_else(|| {
+            let names: Vec<&str> = Family::ALL.iter().map(|f| f.name()).collect();
+            format!("unknown building family '{s}' (one of: {})", names.join(", "))
+        })
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct BuildingConfig {
+    pub family: Family,
+    /// Outer size along x and y (m).
+    pub width: f64,
+    pub depth: f64,
+}
+
+impl BuildingConfig {
+    /// A 48 × 32 m building of `family`.
+    pub fn new(family: Family) -> Self {
+        Self { family, width: 48.0, depth: 32.0 }
+    }
+}
+
+impl Default for BuildingConfig {
+    fn default() -> Self {
+        Self::new(Family::Corridor)
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum AreaKind {
+    Lobby,
+    Corridor,
+    Room,
+    Hall,
+}
+
+/// An axis-aligned rectangle [x0, y0, x1, y1] (m).
+pub type Rect = [f64; 4];
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Area {
+    pub name: String,
+    pub kind: AreaKind,
+    pub rect: Rect,
+    pub floor_rgb: [f32; 3],
+    pub wall_rgb: [f32; 3],
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub enum Shape {
+    /// Half sizes (x, y, z).
+    Box([f64; 3]),
+    /// Radius and half height.
+    Cylinder(f64, f64),
+}
+
+/// A static piece of the building: a wall segment or a part of a piece of furniture.
+#[derive(Clone, Debug, Serialize)]
+pub struct Solid {
+    pub name: String,
+    pub shape: Shape,
+    /// Centre (m) and rotation about z (rad).
+    pub pos: [f64; 3],
+    pub yaw: f64,
+    pub rgb: [f32; 3],
+    pub is_wall: bool,
+}
+
+impl Solid {
+    /// The footprint's bounding rectangle.
+    pub fn footprint(&self) -> Rect {
+        let [x, y, _] = self.pos;
+        let (hx, hy) = match self.shape {
+            Shape::Box([hx, hy, _]) => {
+                let (c, s) = (self.yaw.cos().abs(), self.yaw.sin().abs());
+                (hx * c + hy * s, hx * s + hy * c)
+            }
+            Shape::Cylinder(r, _) => (r, r),
+        };
+        [x - hx, y - hy, x + hx, y + hy]
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Goal {
+    pub name: String,
+    /// Where the robot stands (m) and which way it faces (rad) when the goal image is taken.
+    pub pos: [f64; 2],
+    pub yaw: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Building {
+    pub seed: u64,
+    pub config: BuildingConfig,
+    /// The lobby (where the reception is) first.
+    pub areas: Vec<Area>,
+    pub solids: Vec<Solid>,
+    pub goals: Vec<Goal>,
+    /// Doorways and the openings between open areas, as thin rectangles across the wall line:
+    /// furniture keeps clear of them.
+    pub openings: Vec<Rect>,
+}
+
+/// The paper's six goal locations, named for a hospital.
+pub const GOAL_NAMES: [&str; 6] = ["reception", "pharmacy", "ward", "radiology", "cafeteria", "laboratory"];
+
+/// A random colour around a lightness drawn from `lightness`.
+fn colour(rng: &mut ChaCha8Rng, lightness: [f32; 2]) -> [f32; 3] {
+    let base: f32 = rng.random_range(lightness[0]..lightness[1]);
+    let mut c = [0f32; 3];
+    for v in c.iter_mut() {
+        *v = (base + rng.random_range(-0.25f32..0.25)).clamp(0.05, 0.95);
+    }
+    c
+}
+
+fn overlaps(a: Rect, b: Rect, margin: f64) -> bool {
+    a[0] < b[2] + margin && b[0] < a[2] + margin && a[1] < b[3] + margin && b[1] < a[3] + margin
+}
+
+impl Building {
+    pub fn generate(seed: u64, config: BuildingConfig) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        match config.family {
+            Family::Corridor => families::corridor::generate(seed, config, &mut rng),
+            Family::Branching => plan::realize(seed, config, families::branching::plan, &mut rng),
+            Family::Ring => plan::realize(seed, config, families::ring::plan, &mut rng),
+            Family::Hall => plan::realize(seed, config, families::hall::plan, &mut rng),
+            Family::Wings => plan::realize(seed, config, families::wings::plan, &mut rng),
+        }
+    }
+
+    pub fn rooms(&self) -> usize {
+        self.areas.iter().filter(|a| a.kind == AreaKind::Room).count()
+    }
+
+    /// The area containing a point, if any.
+    pub fn area_at(&self, x: f64, y: f64) -> Option<&Area> {
+        self.areas.iter().find(|a| x >= a.rect[0] && x <= a.rect[2] && y >= a.rect[1] && y <= a.rect[3])
+    }
+}
