@@ -234,6 +234,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
             0..DEMO_EPISODES,
             DEMO_EPISODES,
             1000,
+            quadnav_world::layout::Family::Corridor,
             EpisodeEnd::evaluation(StuckTest::NoProgress),
         )?;
         println!(

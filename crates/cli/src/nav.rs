@@ -57,6 +57,9 @@ pub enum NavCommand {
         seed: u64,
         #[arg(long, default_value_t = 5, value_parser = crate::args::count(1, 1000))]
         buildings: usize,
+        /// The buildings' layout family (`quadnav world families` lists them)
+        #[arg(long, default_value_t = quadnav_world::layout::Family::Corridor)]
+        family: quadnav_world::layout::Family,
         /// When an episode ends as stuck: `no-progress` (under 0.5 m of progress along the
         /// shortest route in 20 s, a robot walking the wrong way included: stricter than the
         /// paper) or `stalled` (the base stays within 0.5 m for 20 s: the paper's "irrecoverably
@@ -94,6 +97,7 @@ pub fn run(command: NavCommand) -> Result<()> {
             first_episode,
             seed,
             buildings,
+            family,
             stuck,
             stop_within,
             json,
@@ -127,7 +131,7 @@ pub fn run(command: NavCommand) -> Result<()> {
                 other => anyhow::bail!("unknown planner '{other}' (nomad or expert)"),
             };
             let episodes = first_episode..first_episode + episodes;
-            let result = evaluate(&policy, &robot, planner, episodes, buildings, seed, end)?;
+            let result = evaluate(&policy, &robot, planner, episodes, buildings, seed, family, end)?;
             // With `--json -` standard output carries the JSON alone; the summary goes to stderr.
             let to_stdout = json.as_deref() != Some("-");
             let summary = format!(

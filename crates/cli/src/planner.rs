@@ -53,6 +53,9 @@ pub enum PlannerCommand {
         /// The first building's seed (the others follow); keep evaluation buildings apart
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// The buildings' layout family (`quadnav world families` lists them)
+        #[arg(long, default_value_t = quadnav_world::layout::Family::Corridor)]
+        family: quadnav_world::layout::Family,
         #[arg(long, default_value_t = 20, value_parser = crate::args::count(1, 10_000))]
         trajectories: usize,
         /// Standard deviation of the wandering heading noise (rad; it is clamped at twice this)
@@ -227,6 +230,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
         PlannerCommand::Collect {
             buildings,
             seed,
+            family,
             trajectories,
             heading_noise,
             drift,
@@ -238,6 +242,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             let config = quadnav_nav::dataset::CollectConfig {
                 buildings,
                 seed,
+                family,
                 trajectories_per_building: trajectories,
                 heading_noise,
                 drift,

@@ -10,6 +10,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use quadnav_robots::external::sampled;
+use quadnav_world::layout::Family;
 use quadnav_world::mjcf::RenderSettings;
 use quadnav_world::sensors::Fisheye;
 use quadnav_world::{Building, BuildingConfig, OccupancyGrid, Scene};
@@ -25,6 +26,9 @@ pub struct CollectConfig {
     /// Buildings `seed`, `seed + 1`, … (keep them apart from the evaluation buildings' seeds).
     pub buildings: usize,
     pub seed: u64,
+    /// The buildings' layout family.
+    #[serde(default)]
+    pub family: Family,
     pub trajectories_per_building: usize,
     /// Walking speed (m/s) and NoMaD's frame rate (Hz): one frame every speed / rate metres.
     pub speed: f64,
@@ -57,6 +61,7 @@ impl Default for CollectConfig {
         Self {
             buildings: 10,
             seed: 0,
+            family: Family::Corridor,
             trajectories_per_building: 20,
             speed: 0.5,
             frame_rate: 4.0,
@@ -201,7 +206,7 @@ pub fn collect(config: &CollectConfig, out: &Path, progress: bool) -> Result<Col
                         break;
                     }
                     if cached.as_ref().is_none_or(|site| site.building.seed != seed) {
-                        let building = Building::generate(seed, BuildingConfig::default());
+                        let building = Building::generate(seed, BuildingConfig::new(config.family));
                         let grid = OccupancyGrid::new(&building, 0.1);
                         let (planning, obstacles) =
                             (grid.inflated(config.clearance), grid.inflated(config.drift_clearance));

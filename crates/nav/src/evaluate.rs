@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use quadnav_world::layout::Goal;
+use quadnav_world::layout::{Family, Goal};
 use quadnav_world::{Building, BuildingConfig, OccupancyGrid};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -43,9 +43,12 @@ pub struct EpisodeRecord {
     /// The episode's number (what `--first-episode` counts).
     pub episode: usize,
     pub building_seed: u64,
+    pub family: Family,
     pub robot: String,
     pub goal: String,
     pub start: [f64; 2],
+    /// The shortest route from the start to the goal on the evaluation's inflated grid (m).
+    pub route_m: f64,
     /// Where the graph's nodes were recorded (m; empty for the expert): the route NoMaD was
     /// shown, to set beside the path it walked.
     pub route: Vec<[f64; 2]>,
@@ -56,7 +59,7 @@ impl EpisodeRecord {
     /// The building's map with the recorded route (red), the robot's path (green) and its
     /// collisions (orange), as `planner eval --maps` draws the point robot's.
     pub fn map(&self) -> image::RgbImage {
-        let building = Building::generate(self.building_seed, BuildingConfig::default());
+        let building = Building::generate(self.building_seed, BuildingConfig::new(self.family));
         let mut map = quadnav_world::map::Map::new(&building, &OccupancyGrid::new(&building, 0.1));
         map.draw_path(&self.route, 0);
         self.result.draw(&mut map);
@@ -158,8 +161,8 @@ pub fn nomad_guide<'a>(
 }
 
 /// The episodes numbered `episodes` (each drawn from its number and `seed`, so a range is a
-/// shard of a longer evaluation) in buildings `seed`, `seed + 1`, … (`buildings` of them), in
-/// parallel. `robot`: `random` (a body drawn per episode) or a robot name or file.
+/// shard of a longer evaluation) in buildings `seed`, `seed + 1`, … (`buildings` of them, of
+/// `family`), in parallel. `robot`: `random` (a body drawn per episode) or a robot name or file.
 pub fn evaluate(
     policy: &Path,
     robot: &str,
@@ -167,12 +170,13 @@ pub fn evaluate(
     episodes: std::ops::Range<usize>,
     buildings: usize,
     seed: u64,
+    family: Family,
     end: EpisodeEnd,
 ) -> Result<NavEvaluation, NavError> {
     let started = std::time::Instant::now();
     let worlds: Vec<(Building, OccupancyGrid)> = (0..buildings.max(1))
         .map(|i| {
-            let building = Building::generate(seed + i as u64, BuildingConfig::default());
+            let building = Building::generate(seed + i as u64, BuildingConfig::new(family));
             let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
             (building, grid)
         })
@@ -191,7 +195,9 @@ pub fn evaluate(
             let name = if robot == "random" { format!("seed:{}", rng.random::<u64>()) } else { robot.to_string() };
             let goal = &building.goals[rng.random_range(0..building.goals.len())];
             let starts = grid.connected_cells(goal.pos);
-            let start = grid.centre(starts[rng.random_range(0..starts.len())]);
+            let start_cell = starts[rng.random_range(0..starts.len())];
+            let start = grid.centre(start_cell);
+            let route_m = grid.distances_from(goal.pos[0], goal.pos[1])[start_cell];
             let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             let mut walker = Walker::new(policy, &name, building, start, yaw, e as u64)?;
             let (route, result) = match planner {
@@ -207,7 +213,17 @@ pub fn evaluate(
             };
             let goal = goal.name.clone();
             bar.inc(1);
-            Ok(EpisodeRecord { episode: e, building_seed: building.seed, robot: name, goal, start, route, result })
+            Ok(EpisodeRecord {
+                episode: e,
+                building_seed: building.seed,
+                family,
+                robot: name,
+                goal,
+                start,
+                route_m,
+                route,
+                result,
+            })
         })
         .collect::<Result<Vec<_>, NavError>>()?;
     bar.finish_and_clear();

@@ -238,10 +238,17 @@ fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
 fn the_navigation_protocol_reports_the_papers_measures() {
     let end = quadnav_nav::episode::EpisodeEnd::evaluation(Default::default());
     let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
-    let result =
-        quadnav_nav::evaluate::evaluate(&policy, "go2", quadnav_nav::evaluate::Planner::Expert, 0..2, 1, 1000, end)
-            .unwrap();
+    let family = quadnav_world::layout::Family::Corridor;
+    let planner = quadnav_nav::evaluate::Planner::Expert;
+    let result = quadnav_nav::evaluate::evaluate(&policy, "go2", planner, 0..2, 1, 1000, family, end).unwrap();
     assert_eq!(result.episodes, 2);
+    // Each start is reached by a route on the grid, never shorter than the straight line.
+    let building = Building::generate(1000, BuildingConfig::default());
+    for r in &result.records {
+        let goal = building.goals.iter().find(|g| g.name == r.goal).unwrap();
+        let straight = (goal.pos[0] - r.start[0]).hypot(goal.pos[1] - r.start[1]);
+        assert!(r.route_m.is_finite() && r.route_m + 0.15 >= straight, "{} m for {straight} m", r.route_m);
+    }
     for r in &result.records {
         let r = &r.result;
         assert_eq!(r.collision_s.len(), r.collisions);

@@ -64,7 +64,7 @@ pub const SMALL_GAP: f64 = 0.45;
 
 /// A piece in its own frame: parts (shape, centre) and its half size (x along it, y across).
 pub struct Piece {
-    pub kind: Kind,
+    kind: Kind,
     parts: Vec<(Shape, [f64; 3])>,
     pub half: [f64; 2],
     rgb: [f32; 3],
@@ -150,8 +150,8 @@ pub fn bounds(solids: &[Solid]) -> Rect {
 
 /// Furniture already placed, and the places that must stay clear.
 pub struct Placer<'a> {
-    pub openings: &'a [Rect],
-    pub placed: Vec<Rect>,
+    openings: &'a [Rect],
+    placed: Vec<Rect>,
     pub solids: Vec<Solid>,
     count: usize,
 }
