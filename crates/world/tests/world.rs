@@ -5,7 +5,7 @@ use quadnav_world::mjcf::{RenderSettings, world_mjcf};
 use quadnav_world::sensors::{
     CollisionCounter, Fisheye, MAX_RANGE, VERTICAL_FOV, depth_scan, fisheye_ray, scan_obstacles,
 };
-use quadnav_world::{Building, BuildingConfig, OccupancyGrid, Scene};
+use quadnav_world::{Building, BuildingConfig, Family, OccupancyGrid, Scene};
 
 fn building(seed: u64) -> Building {
     Building::generate(seed, BuildingConfig::default())
@@ -86,6 +86,23 @@ fn goal_images_differ_and_nearby_views_are_alike() {
     let nearby = camera.render(scene.robot.sim_mut(), pose).unwrap();
     let d = mean_difference(&nearby, &images[1]);
     assert!(d < 4.0, "5 cm and 1° away the view changed by {d:.1}");
+}
+
+#[test]
+fn goal_images_differ_in_every_family() {
+    for family in Family::ALL.into_iter().filter(|f| *f != Family::Corridor) {
+        let b = Building::generate(0, BuildingConfig::new(family));
+        let goals = b.goals.clone();
+        let mut scene = Scene::new(b, &resolve("go2").unwrap(), RenderSettings::default()).unwrap();
+        let mut camera = Fisheye::paper(scene.robot.sim()).unwrap();
+        let images: Vec<_> = goals.iter().map(|g| scene.view(&mut camera, g.pos, g.yaw).unwrap()).collect();
+        for i in 0..images.len() {
+            for j in i + 1..images.len() {
+                let d = mean_difference(&images[i], &images[j]);
+                assert!(d > 8.0, "{family}: goals {i} and {j} look alike: mean difference {d:.1}");
+            }
+        }
+    }
 }
 
 #[test]

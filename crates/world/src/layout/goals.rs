@@ -74,9 +74,13 @@ pub fn place(building: &Building, spots: &[[f64; 2]], rng: &mut ChaCha8Rng) -> V
             chosen.push(room);
         }
     }
-    for share in [0.0, 0.6] {
-        if let Some(&spot) = spots.get(pick(spots.len(), share)) {
-            chosen.push((spot, rng.random_range(-std::f64::consts::PI..std::f64::consts::PI)));
+    // The farthest spot by route, and the spot farthest from it in a straight line, each facing
+    // out from the building's middle, so that the two views differ even within one hall.
+    if let Some(&first) = spots.first() {
+        let apart = |p: &[f64; 2]| (p[0] - first[0]).hypot(p[1] - first[1]);
+        let second = spots.iter().copied().max_by(|a, b| apart(a).total_cmp(&apart(b))).unwrap_or(first);
+        for spot in [first, second] {
+            chosen.push((spot, facing(middle, spot) + rng.random_range(-0.3..0.3)));
         }
     }
     for ((pos, yaw), name) in chosen.into_iter().zip(&GOAL_NAMES[1..]) {
