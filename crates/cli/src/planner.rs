@@ -58,6 +58,9 @@ pub enum PlannerCommand {
         /// The first building's seed (the others follow); keep evaluation buildings apart
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// The buildings' layout family (`quadnav world families` lists them)
+        #[arg(long, default_value_t = quadnav_world::layout::Family::Corridor)]
+        family: quadnav_world::layout::Family,
         /// Walks per building
         #[arg(long, default_value_t = 20, value_parser = crate::args::count(1, 10_000))]
         trajectories: usize,
@@ -220,10 +223,11 @@ pub fn run(command: PlannerCommand) -> Result<()> {
         PlannerCommand::Verify { weights, reference, tolerance, json } => {
             verify_weights(&weights, &reference, tolerance, &json)
         }
-        PlannerCommand::Collect { buildings, seed, trajectories, heading_noise, drift, out } => {
+        PlannerCommand::Collect { buildings, seed, family, trajectories, heading_noise, drift, out } => {
             let config = quadnav_nav::dataset::CollectConfig {
                 buildings,
                 seed,
+                family,
                 trajectories_per_building: trajectories,
                 heading_noise,
                 drift,

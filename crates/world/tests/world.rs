@@ -5,7 +5,7 @@ use quadnav_world::mjcf::{RenderSettings, world_mjcf};
 use quadnav_world::sensors::{
     CollisionCounter, Fisheye, MAX_RANGE, VERTICAL_FOV, depth_scan, fisheye_ray, scan_obstacles,
 };
-use quadnav_world::{Building, BuildingConfig, OccupancyGrid, Scene};
+use quadnav_world::{Building, BuildingConfig, Family, OccupancyGrid, Scene};
 
 fn building(seed: u64) -> Building {
     Building::generate(seed, BuildingConfig::default())
@@ -89,6 +89,23 @@ fn goal_images_differ_and_nearby_views_are_alike() {
 }
 
 #[test]
+fn goal_images_differ_in_every_family() {
+    for family in Family::ALL.into_iter().filter(|f| *f != Family::Corridor) {
+        let b = Building::generate(0, BuildingConfig::new(family));
+        let goals = b.goals.clone();
+        let mut scene = Scene::new(b, &resolve("go2").unwrap(), RenderSettings::default()).unwrap();
+        let mut camera = Fisheye::paper(scene.robot.sim()).unwrap();
+        let images: Vec<_> = goals.iter().map(|g| scene.view(&mut camera, g.pos, g.yaw).unwrap()).collect();
+        for i in 0..images.len() {
+            for j in i + 1..images.len() {
+                let d = mean_difference(&images[i], &images[j]);
+                assert!(d > 8.0, "{family}: goals {i} and {j} look alike: mean difference {d:.1}");
+            }
+        }
+    }
+}
+
+#[test]
 fn the_depth_scan_sees_walls_at_their_distance() {
     let b = building(0);
     let lobby = b.areas[0].rect;
@@ -164,4 +181,31 @@ fn the_nearest_occupied_point_is_across_a_face_or_on_a_corner() {
     let corner = near([0.9, 1.2], 0.5).unwrap();
     assert!((corner[0] - 1.0).abs() < 1e-12 && (corner[1] - 1.0).abs() < 1e-12, "{corner:?}");
     assert_eq!(near([0.3, 0.45], 0.5), None, "0.7 m away, out of reach");
+}
+
+/// FNV-1a (64 bit), written out here: a hash whose value no Rust release changes, unlike std's
+/// `DefaultHasher`.
+fn fnv1a(text: &str) -> u64 {
+    text.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
+}
+
+#[test]
+fn the_corridor_plan_is_the_one_the_shipped_planner_was_trained_in() {
+    let settings = RenderSettings { ceiling_lights: true, ..Default::default() };
+    let hashes: Vec<(u64, u64)> = (0..4)
+        .map(|seed| {
+            let b = building(seed);
+            let plan = serde_json::to_string(&(&b.areas, &b.solids, &b.goals)).unwrap();
+            (fnv1a(&plan), fnv1a(&world_mjcf(&b, settings)))
+        })
+        .collect();
+    // The corridor plan the shipped planner was trained in, seeds 0–3: its areas, solids and
+    // goals, and its MJCF with the ceiling lights on.
+    let recorded = [
+        (0xd540_fe84_6ea4_1aea, 0x15fe_e171_e02c_531e),
+        (0xac02_7317_b016_355f, 0x494c_fa10_9287_c70d),
+        (0xbc9c_a5f2_94aa_31c5, 0xade2_0f73_ff32_5307),
+        (0x48a2_ff7f_27fc_1741, 0x8083_5ac8_76e6_4e38),
+    ];
+    assert_eq!(hashes, recorded);
 }
