@@ -339,6 +339,11 @@ impl LocoEnv {
         self.ep.command
     }
 
+    /// The gait clock's phase in [0, 1), as the next observation shows it.
+    pub fn phase(&self) -> f64 {
+        self.ep.phase
+    }
+
     /// This body's command scale (√(leg / reference leg)): its speed range is the config's
     /// times this.
     pub fn command_scale(&self) -> f64 {

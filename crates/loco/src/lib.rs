@@ -1,11 +1,13 @@
 //! The cross-embodiment locomotion controller: the environment bound to the RL runner
-//! ([`task`]), training runs and presets ([`train`]) and evaluation ([`eval`]).
+//! ([`task`]), training runs and presets ([`train`]), evaluation ([`eval`]) and watching runs
+//! ([`play`], [`video`]).
 
 pub mod eval;
 pub mod play;
 pub mod plot;
 pub mod task;
 pub mod train;
+pub mod video;
 
 /// The files of a run folder: the resumable checkpoint, one metrics row per iteration, and the
 /// configs the run started from.

@@ -15,6 +15,8 @@ pub use mujoco_rs::prelude::{MjModel, MjtGeom, MjtJoint, MjtObjBase};
 pub mod math;
 #[cfg(feature = "render")]
 pub mod render;
+#[cfg(feature = "viewer")]
+pub mod viewer;
 
 /// Simulation time step used throughout quadnav (docs/design.md §1: physics at 200 Hz): every generated
 /// body's, and a loaded file's unless its model needs a smaller one (`quadnav_robots::external`);
