@@ -159,7 +159,7 @@ const DEMO_EPISODES: usize = 3;
 /// steered by NoMaD (our weights, over a topological graph of a prior traversal) through the
 /// waypoint controller and the policy; then a few episodes of the paper's protocol.
 fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
-    use quadnav_nav::episode::{EpisodeEnd, Guide, StuckTest, episode, videos_in};
+    use quadnav_nav::episode::{CHASE_VIDEO, EpisodeEnd, Guide, StuckTest, episode, videos_in};
     use quadnav_nav::evaluate::{NomadSettings, Planner, evaluate, goal_graph, markdown, nomad_guide};
     let building = quadnav_world::Building::generate(0, quadnav_world::BuildingConfig::default());
     let grid = quadnav_world::OccupancyGrid::new(&building, 0.1).inflated(0.4);
@@ -172,7 +172,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
     goals.sort_by(|a, b| route_m(a).total_cmp(&route_m(b)));
     let goal = *goals.get(goals.len() / 2).context("no goal is reachable")?;
     let mut walker = quadnav_nav::walker::Walker::new(policy, DEMO_ROBOT, &building, start.pos, start.yaw, 1)?;
-    let videos = videos_in(dir, "navigation");
+    let videos = videos_in(dir, "navigation", CHASE_VIDEO);
     let model = repo_file(PLANNER_WEIGHTS).map(|w| quadnav_planner::Nomad::load(&w)).transpose()?;
     let graph = match &model {
         Some(_) => Some(goal_graph(&building, &grid, walker.robot(), start.pos, goal)?),
@@ -235,6 +235,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
             DEMO_EPISODES,
             1000,
             EpisodeEnd::evaluation(StuckTest::NoProgress),
+            None,
         )?;
         println!(
             "short evaluation: {} episodes, success {:.0} %, {:.2} collisions per episode",
@@ -292,7 +293,11 @@ fn locomotion_section(policy: &Path, dir: &Path) -> Result<String> {
     for (robot, terrain, command) in [("go2", "flat", [0.6, 0.0, 0.0]), ("seed:424242", "rough:0.5", [0.5, 0.0, 0.3])] {
         let name = robot.replace(':', "_");
         let gif = dir.join(format!("walk_{name}.gif"));
-        match quadnav_loco::play::play(policy, robot, terrain, command, 6.0, 1, &gif) {
+        match quadnav_loco::play::play(
+            &quadnav_loco::play::PlaySetup { policy, robot, terrain, command, seconds: 6.0, seed: 1 },
+            &quadnav_loco::play::DEFAULT_VIDEO,
+            &gif,
+        ) {
             Ok(report) => {
                 println!("rendered {}", gif.display());
                 writeln!(

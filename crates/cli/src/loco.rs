@@ -5,7 +5,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use quadnav_loco::eval::evaluate_all;
+use quadnav_loco::play::PlaySetup;
 use quadnav_loco::train::{TrainOptions, export_policy, train};
+use quadnav_loco::video::{VideoFormat, VideoOptions};
 
 #[derive(Subcommand)]
 pub enum LocoCommand {
@@ -62,7 +64,7 @@ pub enum LocoCommand {
         #[arg(long)]
         markdown: Option<PathBuf>,
     },
-    /// Render a chase-camera GIF of one robot following a command, with a velocity plot beside it.
+    /// Render a chase-camera video of one robot following a command, with a velocity plot beside it.
     Play {
         #[arg(long)]
         policy: PathBuf,
@@ -83,22 +85,106 @@ pub enum LocoCommand {
         seconds: f64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// The GIF; the velocity plot (.png) and its trace (.csv) are written beside it
+        /// The video (.gif, or .mp4 where ffmpeg is installed); the velocity plot (.png) and its
+        /// trace (.csv) are written beside it
         #[arg(long, default_value = "walk.gif")]
         out: PathBuf,
+        #[command(flatten)]
+        video: VideoArgs,
+        /// Watch in MuJoCo's interactive viewer instead of writing a video (needs a display and a
+        /// binary built with `--features viewer`)
+        #[arg(long)]
+        viewer: bool,
     },
     /// Draw a run's learning curve (RUN/learning_curve.png) from its metrics CSV.
     Curve {
         #[arg(long, default_value = "runs/loco")]
         run: PathBuf,
     },
-    /// Write the policy part of a training checkpoint (what ships and what inference loads).
+    /// Write a policy for inference: its safetensors part (what ships and what quadnav loads), or
+    /// ONNX with a deploy description for a robot (`--format onnx --robot R --out DIR` writes
+    /// DIR/policy.onnx and DIR/deploy.json, docs/deploy.md).
     Export {
+        /// A training checkpoint, or (for ONNX) the shipped policy file
+        #[arg(long, alias = "checkpoint")]
+        policy: PathBuf,
+        /// safetensors or onnx
+        #[arg(long, default_value = "safetensors")]
+        format: String,
+        /// The robot the deploy description is for (go2, a1, or an MJCF/URDF file); ONNX only
         #[arg(long)]
-        checkpoint: PathBuf,
+        robot: Option<String>,
+        /// The file (safetensors) or the folder (onnx) to write
         #[arg(long)]
         out: PathBuf,
     },
+    /// Sim-to-sim: run an ONNX export in MuJoCo on the robot's file alone, the observation built
+    /// from deploy.json as a program on the robot would build it, and report the tracking error.
+    Deploy {
+        #[arg(long)]
+        onnx: PathBuf,
+        #[arg(long)]
+        deploy: PathBuf,
+        /// The robot's file (MJCF or URDF), or go2 / a1 for the presets
+        #[arg(long)]
+        robot: String,
+        /// vx,vy,wz (m/s, m/s, rad/s)
+        #[arg(
+            long,
+            default_value = "0.6,0,0",
+            value_delimiter = ',',
+            allow_hyphen_values = true,
+            value_parser = crate::args::within(-crate::args::MAX_COMMAND, crate::args::MAX_COMMAND)
+        )]
+        command: Vec<f64>,
+        #[arg(long, default_value_t = 8.0, value_parser = crate::args::within(0.1, crate::args::MAX_SECONDS))]
+        seconds: f64,
+        /// A chase-camera video of the run (.gif, or .mp4 where ffmpeg is installed)
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[command(flatten)]
+        video: VideoArgs,
+        /// Write the result as JSON to a file, or `-` for standard output
+        #[arg(long)]
+        json: Option<String>,
+    },
+}
+
+/// How a video is written.
+#[derive(clap::Args)]
+pub struct VideoArgs {
+    /// gif or mp4 (default: the extension of --out)
+    #[arg(long)]
+    pub format: Option<String>,
+    /// Frame size, WIDTHxHEIGHT in pixels
+    #[arg(long, default_value = "320x240")]
+    pub size: String,
+    /// Frames per second, 1 to 50 (the policy's rate); the video plays in real time
+    #[arg(long, default_value_t = 25)]
+    pub fps: usize,
+}
+
+impl VideoArgs {
+    /// The options for a video written to `out`.
+    pub fn options(&self, out: &std::path::Path) -> Result<VideoOptions> {
+        let format = VideoFormat::choose(self.format.as_deref(), out)?;
+        let (width, height) = self
+            .size
+            .split_once(['x', 'X'])
+            .and_then(|(w, h)| Some((w.trim().parse().ok()?, h.trim().parse().ok()?)))
+            .ok_or_else(|| anyhow::anyhow!("--size takes WIDTHxHEIGHT in pixels, e.g. 640x480; got '{}'", self.size))?;
+        let options = VideoOptions { format, width, height, frames_per_second: self.fps };
+        options.check()?;
+        if !out.extension().is_some_and(|e| e.eq_ignore_ascii_case(format.extension())) {
+            anyhow::bail!(
+                "--out {} must end in .{} for {} video",
+                out.display(),
+                format.extension(),
+                format.extension()
+            );
+        }
+        Ok(options)
+    }
 }
 
 pub fn run(command: LocoCommand) -> Result<()> {
@@ -160,23 +246,25 @@ pub fn run(command: LocoCommand) -> Result<()> {
                     .with_context(|| format!("cannot write {}", path.display()))?;
             }
         }
-        LocoCommand::Play { policy, robot, terrain, command, seconds, seed, out } => {
-            let [vx, vy, wz] = command[..] else {
-                anyhow::bail!("--command takes three numbers, vx,vy,wz; got {}", command.len());
-            };
-            // The plot and the trace take the GIF's name with their own extensions: any other
-            // name than a .gif would have one of them overwrite the GIF.
-            if !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif")) {
-                anyhow::bail!("--out names the GIF and must end in .gif, not {}", out.display());
+        LocoCommand::Play { policy, robot, terrain, command, seconds, seed, out, video, viewer } => {
+            let command = three(&command)?;
+            let terrain = quadnav_loco::eval::terrain_names(&terrain).remove(0).1;
+            let setup = PlaySetup { policy: &policy, robot: &robot, terrain: &terrain, command, seconds, seed };
+            if viewer {
+                let report = quadnav_loco::play::watch(&setup)?;
+                println!("watched {:.1} s{}", report.seconds, if report.fell { " (the robot fell)" } else { "" });
+                return Ok(());
             }
+            // The video's extension (.gif or .mp4) keeps the plot and the trace beside it from
+            // overwriting it.
+            let options = video.options(&out)?;
             for path in [out.clone(), out.with_extension("png"), out.with_extension("csv")] {
                 crate::args::check_file(&path)?;
             }
-            let terrain = quadnav_loco::eval::terrain_names(&terrain).remove(0).1;
-            let report = quadnav_loco::play::play(&policy, &robot, &terrain, [vx, vy, wz], seconds, seed, &out)?;
+            let report = quadnav_loco::play::play(&setup, &options, &out)?;
             println!(
                 "wrote {} and {}{}; tracking error vx {:.3} vy {:.3} m/s, wz {:.3} rad/s",
-                report.gif.display(),
+                report.video.display(),
                 report.plot.display(),
                 if report.fell { " (the robot fell)" } else { "" },
                 report.tracking_error[0],
@@ -187,11 +275,66 @@ pub fn run(command: LocoCommand) -> Result<()> {
         LocoCommand::Curve { run } => {
             println!("wrote {}", quadnav_loco::plot::learning_curve(&run)?.display());
         }
-        LocoCommand::Export { checkpoint, out } => {
-            crate::args::check_file(&out)?;
-            export_policy(&checkpoint, &out)?;
-            println!("wrote {}", out.display());
+        LocoCommand::Export { policy, format, robot, out } => match format.to_ascii_lowercase().as_str() {
+            "safetensors" => {
+                if robot.is_some() {
+                    anyhow::bail!("--robot is for --format onnx: a safetensors policy drives any robot");
+                }
+                crate::args::check_file(&out)?;
+                export_policy(&policy, &out)?;
+                println!("wrote {}", out.display());
+            }
+            "onnx" => {
+                let robot = robot.ok_or_else(|| {
+                    anyhow::anyhow!("--format onnx needs --robot: the deploy description is for one robot")
+                })?;
+                crate::args::check_dir(&out)?;
+                let description = quadnav_deploy::export::write(&crate::shipped(policy), &robot, &out)?;
+                println!(
+                    "wrote {} and {} for {}",
+                    out.join(quadnav_deploy::export::ONNX).display(),
+                    out.join(quadnav_deploy::export::DEPLOY).display(),
+                    description.robot
+                );
+            }
+            other => anyhow::bail!("unknown --format '{other}': expected safetensors or onnx"),
+        },
+        LocoCommand::Deploy { onnx, deploy, robot, command, seconds, out, video, json } => {
+            let command = three(&command)?;
+            if let Some(dest) = &json {
+                crate::args::check_dest(dest)?;
+            }
+            let options = out.as_ref().map(|out| video.options(out)).transpose()?;
+            if let Some(out) = &out {
+                crate::args::check_file(out)?;
+            }
+            let mut controller = quadnav_deploy::Controller::load(&onnx, &deploy)?;
+            let robot = quadnav_robots::external::resolve(&robot)?;
+            let video = out.as_deref().zip(options.as_ref());
+            let report = quadnav_deploy::sim2sim::run(&mut controller, &robot, command, seconds, video)?;
+            match json.as_deref() {
+                Some(dest) => crate::write_json(dest, &serde_json::to_value(&report)?)?,
+                None => println!(
+                    "{} under {:?} for {:.1} s{}: VTE vx {:.3} vy {:.3} m/s, wz {:.3} rad/s{}",
+                    report.robot,
+                    report.command,
+                    report.seconds,
+                    if report.fell { " (the robot fell)" } else { "" },
+                    report.vte.vx,
+                    report.vte.vy,
+                    report.vte.wz,
+                    report.video.as_ref().map(|p| format!("; wrote {}", p.display())).unwrap_or_default()
+                ),
+            }
         }
     }
     Ok(())
+}
+
+/// vx, vy, wz from `--command`.
+fn three(command: &[f64]) -> Result<[f64; 3]> {
+    match command {
+        [vx, vy, wz] => Ok([*vx, *vy, *wz]),
+        _ => anyhow::bail!("--command takes three numbers, vx,vy,wz; got {}", command.len()),
+    }
 }

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
-use quadnav_nav::episode::EpisodeEnd;
+use quadnav_nav::episode::{EpisodeEnd, videos_in};
 use quadnav_nav::evaluate::{NomadSettings, Planner, evaluate, markdown};
 
 #[derive(Subcommand)]
@@ -76,6 +76,13 @@ pub enum NavCommand {
         /// the robot's path green, its collisions orange
         #[arg(long)]
         maps: Option<PathBuf>,
+        /// With --episodes 1: write the episode's fisheye and chase-camera videos to this folder
+        /// (episode_NNN_fisheye.gif and episode_NNN_chase.gif, or .mp4 with --format mp4)
+        #[arg(long)]
+        videos: Option<PathBuf>,
+        /// The chase camera's video; the fisheye's takes its format
+        #[command(flatten)]
+        video: crate::loco::VideoArgs,
     },
 }
 
@@ -99,6 +106,8 @@ pub fn run(command: NavCommand) -> Result<()> {
             json,
             markdown: md,
             maps,
+            videos,
+            video,
         } => {
             let (policy, weights) = (crate::shipped(policy), crate::shipped(weights));
             if let Some(dest) = &json {
@@ -126,8 +135,21 @@ pub fn run(command: NavCommand) -> Result<()> {
                 }
                 other => anyhow::bail!("unknown planner '{other}' (nomad or expert)"),
             };
+            let name = format!("episode_{first_episode:03}");
+            let videos = match &videos {
+                Some(dir) if episodes == 1 => {
+                    crate::args::check_dir(dir)?;
+                    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+                    let chase = dir.join(format!("{name}_chase"));
+                    let format = video.format.as_deref().unwrap_or("gif");
+                    let options = video.options(&chase.with_extension(format))?;
+                    Some(videos_in(dir, &name, options))
+                }
+                Some(_) => anyhow::bail!("--videos records one episode: add --episodes 1"),
+                None => None,
+            };
             let episodes = first_episode..first_episode + episodes;
-            let result = evaluate(&policy, &robot, planner, episodes, buildings, seed, end)?;
+            let result = evaluate(&policy, &robot, planner, episodes, buildings, seed, end, videos.as_ref())?;
             // With `--json -` standard output carries the JSON alone; the summary goes to stderr.
             let to_stdout = json.as_deref() != Some("-");
             let summary = format!(

@@ -697,3 +697,61 @@ fn bad_files_are_refused_in_one_line() {
     check_cases("files", &cases);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn deploy_files_that_do_not_fit_the_policy_or_the_robot() {
+    let dir = scratch("deploy");
+    let out = dir.join("go2").display().to_string();
+    let policy = repo(POLICY);
+    let (code, _, stderr) =
+        quadnav(&["loco", "export", "--policy", &policy, "--format", "onnx", "--robot", "go2", "--out", &out]);
+    assert_eq!(code, 0, "{stderr}");
+    let onnx = format!("{out}/policy.onnx");
+    let deploy = format!("{out}/deploy.json");
+    let description: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&deploy).unwrap()).unwrap();
+    let edited = |name: &str, edit: &dyn Fn(&mut serde_json::Value)| {
+        let mut d = description.clone();
+        edit(&mut d);
+        let path = dir.join(name);
+        std::fs::write(&path, d.to_string()).unwrap();
+        path.display().to_string()
+    };
+    let longer_history = edited("history.json", &|d| {
+        d["observation"]["history"] = 7.into();
+        d["observation"]["size"] = 400.into();
+    });
+    let eleven_joints = edited("eleven.json", &|d| {
+        d["joints"].as_array_mut().unwrap().pop();
+    });
+    let renamed = edited("renamed.json", &|d| d["joints"][4]["file_name"] = "FR_knee".into());
+    let deploy_with = |onnx: &str, deploy: &str| -> Vec<String> {
+        ["loco", "deploy", "--onnx", onnx, "--deploy", deploy, "--robot", "go2", "--seconds", "0.1"]
+            .map(String::from)
+            .to_vec()
+    };
+    for (args, expected) in [
+        (deploy_with(&onnx, &longer_history), "different exports"),
+        (deploy_with(&onnx, &eleven_joints), "11 joints"),
+        (deploy_with(&onnx, &renamed), "'FR_knee'"),
+        (deploy_with(&deploy, &deploy), "deploy.json"),
+        (deploy_with(&onnx, &onnx), "policy.onnx"),
+    ] {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        assert_one_line_error(&args, expected);
+    }
+    let elsewhere = dir.join("none").display().to_string();
+    assert_one_line_error(
+        &["loco", "export", "--policy", &policy, "--format", "onnx", "--out", &elsewhere],
+        "needs --robot",
+    );
+    assert_one_line_error(&["loco", "play", "--policy", &policy, "--out", "walk.mp4", "--size", "321x240"], "even");
+    assert_one_line_error(&["loco", "play", "--policy", &policy, "--out", "walk.avi"], ".gif nor .mp4");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The default build has no viewer; `--viewer` says how to get one.
+#[cfg(not(feature = "viewer"))]
+#[test]
+fn the_viewer_is_refused_where_it_was_not_built() {
+    assert_one_line_error(&["loco", "play", "--policy", &repo(POLICY), "--viewer"], "--features viewer");
+}

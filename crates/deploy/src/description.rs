@@ -76,7 +76,8 @@ pub struct DeployDescription {
     pub action: Action,
     /// The policy's rate (Hz): one observation and one action per period.
     pub control_hz: f64,
-    /// The rate the PD ran at in training (Hz); the targets hold over each control period.
+    /// The rate the PD runs at in simulation, every physics step of this robot's model (Hz);
+    /// the targets hold over each control period.
     pub physics_hz: f64,
     /// The gait clock's frequency for this robot (Hz); the clock's phase advances by
     /// `gait_frequency_hz / control_hz` after every action.
@@ -119,7 +120,7 @@ impl DeployDescription {
             joints,
             action: Action { scale: layout.action_scale, clip: env.action_clip },
             control_hz: 1.0 / control_period,
-            physics_hz: 1.0 / quadnav_physics::TIMESTEP,
+            physics_hz: 1.0 / robot.timestep,
             gait_frequency_hz: env.rewards.gait_frequency / command_scale,
             observation: Observation { frame, history: layout.history, size: layout.actor_size },
             commands: CommandRanges { vx: range(c.vx_max), vy: range(c.vy_max), wz: range(c.wz_max) },

@@ -4,7 +4,8 @@
 
 use std::path::{Path, PathBuf};
 
-use quadnav_loco::play::GifWriter;
+use quadnav_loco::play::steps_per_frame;
+use quadnav_loco::video::{VideoFormat, VideoOptions, VideoWriter};
 use quadnav_physics::render::Renderer;
 use quadnav_world::OccupancyGrid;
 use quadnav_world::scene::{CameraMount, floor_geoms};
@@ -258,7 +259,17 @@ impl EpisodeResult {
 pub struct Videos {
     pub fisheye: PathBuf,
     pub chase: PathBuf,
+    /// The chase camera's video; the fisheye's takes its format, at the camera's size and the
+    /// planner's rate.
+    pub chase_video: VideoOptions,
 }
+
+/// The chase camera's video unless told otherwise: a GIF of 320 × 240 at 10 frames per second.
+pub const CHASE_VIDEO: VideoOptions =
+    VideoOptions { format: VideoFormat::Gif, width: 320, height: 240, frames_per_second: 10 };
+
+/// Fisheye frames per second: one per plan.
+const FISHEYE_FPS: usize = 4;
 
 /// Metres still to walk from `p` to the goal along `field` (`grid`'s shortest routes to it). A
 /// robot nearer an obstacle than the grid's inflation stands on an occupied cell, so the
@@ -362,7 +373,7 @@ pub fn episode(
             result.collision_s.push(result.seconds);
         }
         if let Some(r) = recording.as_mut()
-            && step % CHASE_EVERY == 0
+            && step % r.chase_every == 0
         {
             r.chase_frame(walker)?;
         }
@@ -375,36 +386,47 @@ pub fn episode(
     if let Guide::Nomad(nomad) = guide {
         result.localized = std::mem::take(&mut nomad.navigator.trace);
     }
+    if let Some(r) = recording {
+        r.finish()?;
+    }
     Ok(result)
 }
 
-/// Chase-camera frames every this many policy steps (10 per second).
-const CHASE_EVERY: usize = 5;
-const CHASE_SIZE: (u32, u32) = (320, 240);
-
 struct Recording {
     fisheye: Fisheye,
-    fisheye_gif: GifWriter,
+    fisheye_video: VideoWriter,
     chase: Renderer,
-    chase_gif: GifWriter,
+    chase_video: VideoWriter,
+    /// Policy steps between chase frames.
+    chase_every: usize,
 }
 
 impl Recording {
     fn new(walker: &Walker, videos: &Videos) -> Result<Self, NavError> {
         let fisheye = Fisheye::paper(walker.robot_sim().sim())?;
         let size = fisheye.size as u32;
+        let chase = videos.chase_video;
+        let fisheye_options = VideoOptions { width: size, height: size, frames_per_second: FISHEYE_FPS, ..chase };
+        let chase_every = steps_per_frame(chase.frames_per_second);
+        let chase_options = VideoOptions { frames_per_second: (50 / chase_every).max(1), ..chase };
         Ok(Self {
-            fisheye_gif: GifWriter::create(&videos.fisheye, size, size, 4)?,
+            fisheye_video: VideoWriter::create(&videos.fisheye, &fisheye_options)?,
             fisheye,
-            chase: Renderer::new(walker.robot_sim().sim(), CHASE_SIZE.0, CHASE_SIZE.1)?,
-            chase_gif: GifWriter::create(&videos.chase, CHASE_SIZE.0, CHASE_SIZE.1, 10)?,
+            chase: Renderer::new(walker.robot_sim().sim(), chase.width, chase.height)?,
+            chase_video: VideoWriter::create(&videos.chase, &chase_options)?,
+            chase_every,
         })
+    }
+
+    fn finish(self) -> Result<(), NavError> {
+        self.fisheye_video.finish()?;
+        Ok(self.chase_video.finish()?)
     }
 
     fn fisheye_frame(&mut self, walker: &mut Walker, camera: &CameraMount) -> Result<(), NavError> {
         let pose = camera.pose(walker.robot_sim());
         let image = self.fisheye.render(walker.robot_sim_mut().sim_mut(), pose)?;
-        Ok(self.fisheye_gif.frame(image.as_raw())?)
+        Ok(self.fisheye_video.frame(image.as_raw())?)
     }
 
     fn chase_frame(&mut self, walker: &mut Walker) -> Result<(), NavError> {
@@ -413,13 +435,18 @@ impl Recording {
         // From behind: a MuJoCo camera at azimuth a looks along a.
         let yaw = quadnav_physics::math::heading(sim.base_quat());
         let rgb = self.chase.chase(sim.sim_mut(), body, 1.6, yaw.to_degrees(), -20.0)?;
-        Ok(self.chase_gif.frame(&rgb)?)
+        Ok(self.chase_video.frame(&rgb)?)
     }
 }
 
-/// `videos` in `dir` named after `name`.
-pub fn videos_in(dir: &Path, name: &str) -> Videos {
-    Videos { fisheye: dir.join(format!("{name}_fisheye.gif")), chase: dir.join(format!("{name}_chase.gif")) }
+/// `videos` in `dir` named after `name`, the chase camera's as `chase_video` says.
+pub fn videos_in(dir: &Path, name: &str, chase_video: VideoOptions) -> Videos {
+    let ext = chase_video.format.extension();
+    Videos {
+        fisheye: dir.join(format!("{name}_fisheye.{ext}")),
+        chase: dir.join(format!("{name}_chase.{ext}")),
+        chase_video,
+    }
 }
 
 #[cfg(test)]

@@ -15,7 +15,7 @@ use quadnav_planner::Nomad;
 use quadnav_world::sensors::Fisheye;
 
 use crate::NavError;
-use crate::episode::{EpisodeEnd, EpisodeResult, Guide, NomadGuide, StuckTest, episode};
+use crate::episode::{EpisodeEnd, EpisodeResult, Guide, NomadGuide, StuckTest, Videos, episode};
 use crate::expert::route;
 use crate::topological::{
     CLEAR_MARGIN_M, Localization, LookAround, SampleChoice, TopologicalGraph, TopologicalNavigator, record_traversal,
@@ -159,7 +159,9 @@ pub fn nomad_guide<'a>(
 
 /// The episodes numbered `episodes` (each drawn from its number and `seed`, so a range is a
 /// shard of a longer evaluation) in buildings `seed`, `seed + 1`, … (`buildings` of them), in
-/// parallel. `robot`: `random` (a body drawn per episode) or a robot name or file.
+/// parallel. `robot`: `random` (a body drawn per episode) or a robot name or file. With
+/// `videos`, the one episode of a one-episode range is recorded.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     policy: &Path,
     robot: &str,
@@ -168,7 +170,11 @@ pub fn evaluate(
     buildings: usize,
     seed: u64,
     end: EpisodeEnd,
+    videos: Option<&Videos>,
 ) -> Result<NavEvaluation, NavError> {
+    if videos.is_some() && episodes.len() != 1 {
+        return Err(NavError::Invalid(format!("videos record one episode, not {}", episodes.len())));
+    }
     let started = std::time::Instant::now();
     let worlds: Vec<(Building, OccupancyGrid)> = (0..buildings.max(1))
         .map(|i| {
@@ -196,12 +202,12 @@ pub fn evaluate(
             let mut walker = Walker::new(policy, &name, building, start, yaw, e as u64)?;
             let (route, result) = match planner {
                 Planner::Expert => {
-                    (Vec::new(), episode(&mut walker, &mut Guide::Expert(grid), grid, goal.pos, end, None)?)
+                    (Vec::new(), episode(&mut walker, &mut Guide::Expert(grid), grid, goal.pos, end, videos)?)
                 }
                 Planner::Nomad(model, settings) => {
                     let graph = goal_graph(building, grid, walker.robot(), start, goal)?;
                     let mut guide = nomad_guide(model, &graph, settings, &walker, rng.random())?;
-                    let result = episode(&mut walker, &mut guide, grid, goal.pos, end, None)?;
+                    let result = episode(&mut walker, &mut guide, grid, goal.pos, end, videos)?;
                     (graph.positions, result)
                 }
             };

@@ -238,9 +238,17 @@ fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
 fn the_navigation_protocol_reports_the_papers_measures() {
     let end = quadnav_nav::episode::EpisodeEnd::evaluation(Default::default());
     let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
-    let result =
-        quadnav_nav::evaluate::evaluate(&policy, "go2", quadnav_nav::evaluate::Planner::Expert, 0..2, 1, 1000, end)
-            .unwrap();
+    let result = quadnav_nav::evaluate::evaluate(
+        &policy,
+        "go2",
+        quadnav_nav::evaluate::Planner::Expert,
+        0..2,
+        1,
+        1000,
+        end,
+        None,
+    )
+    .unwrap();
     assert_eq!(result.episodes, 2);
     for r in &result.records {
         let r = &r.result;
