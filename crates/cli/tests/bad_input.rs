@@ -430,8 +430,11 @@ fn outputs_are_checked_before_any_work() {
     let missing_dir = dir.join("no/such/folder/out.json");
     let s = |p: &PathBuf| p.display().to_string();
     let cases = [
-        case(&["loco", "play", "--policy", &policy, "--seconds", "0.1", "--out", &s(&walk_png)], "must end in .gif")
-            .leaving_no(&walk_png),
+        case(
+            &["loco", "play", "--policy", &policy, "--seconds", "0.1", "--out", &s(&walk_png)],
+            "neither .gif nor .mp4",
+        )
+        .leaving_no(&walk_png),
         case(&["loco", "play", "--policy", &policy, "--seconds", "0.1", "--out", &s(&blocked_gif)], "walk.png")
             .leaving_no(&blocked_gif)
             .leaving_no(blocked.join("walk.csv")),
