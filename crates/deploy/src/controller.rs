@@ -58,7 +58,11 @@ impl Source {
 /// (50 Hz): it builds the observation (scales, history, last action, gait clock), runs the ONNX
 /// model and returns joint position targets for the robot's PD, in the file's joint directions.
 ///
-/// ```
+/// The example is a complete program; `cargo test` only compiles it (`no_run`): rustdoc links
+/// doctests outside `target/`, where the MuJoCo runtime's rpath does not reach. It runs where
+/// the runtime is on the library path (`LD_LIBRARY_PATH=third_party/mujoco/lib`).
+///
+/// ```no_run
 /// use quadnav_deploy::{Controller, Imu, export};
 ///
 /// // Export the shipped policy for the Go2 preset, then drive it for one step.

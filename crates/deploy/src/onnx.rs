@@ -96,19 +96,28 @@ fn value_info(name: &str, dims: [usize; 2]) -> pb::ValueInfoProto {
     }
 }
 
-/// The actor's layers as (weight `[out, in]`, bias `[out]`, out, in), input to output.
-fn actor_layers(policy: &Policy) -> Result<Vec<(Vec<f32>, Vec<f32>, usize, usize)>, DeployError> {
+/// One linear layer of the actor.
+struct Layer {
+    /// `[outputs, inputs]`, row-major.
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+    outputs: usize,
+    inputs: usize,
+}
+
+/// The actor's layers, input to output.
+fn actor_layers(policy: &Policy) -> Result<Vec<Layer>, DeployError> {
     let vars = policy.network.named_vars();
     let find = |name: &str| vars.iter().find(|(n, _)| n == name).map(|(_, v)| v.clone());
     let mut layers = Vec::new();
     while let (Some(w), Some(b)) =
         (find(&format!("actor.{}.weight", layers.len())), find(&format!("actor.{}.bias", layers.len())))
     {
-        let (out, input) = w.dims2().map_err(|e| DeployError::Invalid(e.to_string()))?;
+        let (outputs, inputs) = w.dims2().map_err(|e| DeployError::Invalid(e.to_string()))?;
         let read = |t: &candle_core::Var| -> Result<Vec<f32>, DeployError> {
             t.as_tensor().flatten_all().and_then(|t| t.to_vec1()).map_err(|e| DeployError::Invalid(e.to_string()))
         };
-        layers.push((read(&w)?, read(&b)?, out, input));
+        layers.push(Layer { weight: read(&w)?, bias: read(&b)?, outputs, inputs });
     }
     if layers.is_empty() {
         return Err(DeployError::Invalid("the policy has no actor layers".into()));
@@ -139,10 +148,10 @@ pub fn export(policy: &Policy) -> Result<Vec<u8>, DeployError> {
     ];
     let mut x = "obs.normalized".to_string();
     let last = layers.len() - 1;
-    for (i, (w, b, out, fan_in)) in layers.iter().enumerate() {
+    for (i, layer) in layers.iter().enumerate() {
         let (wn, bn) = (format!("actor.{i}.weight"), format!("actor.{i}.bias"));
-        initializer.push(tensor_f32(&wn, &[*out, *fan_in], w));
-        initializer.push(tensor_f32(&bn, &[*out], b));
+        initializer.push(tensor_f32(&wn, &[layer.outputs, layer.inputs], &layer.weight));
+        initializer.push(tensor_f32(&bn, &[layer.outputs], &layer.bias));
         let linear = if i == last { OUTPUT.to_string() } else { format!("actor.{i}.linear") };
         nodes.push(node("Gemm", &[&x, &wn, &bn], &linear, vec![int_attribute("transB", 1)]));
         x = if i == last {
@@ -153,7 +162,7 @@ pub fn export(policy: &Policy) -> Result<Vec<u8>, DeployError> {
             activated
         };
     }
-    let actions = layers[last].2;
+    let actions = layers[last].outputs;
     let model = pb::ModelProto {
         ir_version: IR_VERSION,
         opset_import: vec![pb::OperatorSetIdProto { domain: String::new(), version: OPSET }],
