@@ -107,18 +107,8 @@ pub enum LocoCommand {
         /// Any terrain name, as `loco eval --terrain` takes them
         #[arg(long, default_value = "flat")]
         terrain: String,
-        /// vx,vy,wz (m/s, m/s, rad/s)
-        #[arg(
-            long,
-            default_value = "0.6,0,0",
-            value_delimiter = ',',
-            allow_hyphen_values = true,
-            value_parser = crate::args::within(-crate::args::MAX_COMMAND, crate::args::MAX_COMMAND)
-        )]
-        command: Vec<f64>,
-        /// Simulated seconds
-        #[arg(long, default_value_t = 8.0, value_parser = crate::args::within(0.1, crate::args::MAX_SECONDS))]
-        seconds: f64,
+        #[command(flatten)]
+        walk: WalkArgs,
         /// Seed of the terrain and the domain randomization
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -159,31 +149,23 @@ pub enum LocoCommand {
     /// Sim-to-sim: run an ONNX export in MuJoCo on the robot's file alone, the observation built
     /// from deploy.json as a program on the robot would build it, and report the tracking error.
     Deploy {
+        /// The exported policy (`loco export --format onnx`'s policy.onnx)
         #[arg(long)]
         onnx: PathBuf,
+        /// Its deployment description (the deploy.json written beside it)
         #[arg(long)]
         deploy: PathBuf,
         /// The robot's file (MJCF or URDF), or go2 / a1 for the presets
         #[arg(long)]
         robot: String,
-        /// vx,vy,wz (m/s, m/s, rad/s)
-        #[arg(
-            long,
-            default_value = "0.6,0,0",
-            value_delimiter = ',',
-            allow_hyphen_values = true,
-            value_parser = crate::args::within(-crate::args::MAX_COMMAND, crate::args::MAX_COMMAND)
-        )]
-        command: Vec<f64>,
-        #[arg(long, default_value_t = 8.0, value_parser = crate::args::within(0.1, crate::args::MAX_SECONDS))]
-        seconds: f64,
+        #[command(flatten)]
+        walk: WalkArgs,
         /// A chase-camera video of the run (.gif, or .mp4 where ffmpeg is installed)
         #[arg(long)]
         out: Option<PathBuf>,
         #[command(flatten)]
         video: VideoArgs,
-        /// Write the result as JSON to a file, or `-` for standard output
-        #[arg(long)]
+        #[arg(long, value_name = "PATH|-", num_args = 0..=1, default_missing_value = "-", help = crate::args::JSON)]
         json: Option<String>,
     },
 }
@@ -197,7 +179,7 @@ pub struct VideoArgs {
     /// Frame size, WIDTHxHEIGHT in pixels
     #[arg(long, default_value = "320x240")]
     pub size: String,
-    /// Frames per second, 1 to 50 (the policy's rate); the video plays in real time
+    /// The video's frame rate (frames/s), 1 to 50 (the policy's rate); it plays in real time
     #[arg(long, default_value_t = 25)]
     pub fps: usize,
 }
@@ -317,7 +299,7 @@ pub fn run(command: LocoCommand) -> Result<()> {
                 }
             }
         }
-        LocoCommand::Play { policy, robot, terrain, command, seconds, seed, out, video, viewer } => {
+        LocoCommand::Play { policy, robot, terrain, walk: WalkArgs { command, seconds }, seed, out, video, viewer } => {
             let command = three(&command)?;
             let terrain = quadnav_loco::eval::terrain_names(&terrain).remove(0).1;
             let setup = PlaySetup { policy: &policy, robot: &robot, terrain: &terrain, command, seconds, seed };
@@ -370,7 +352,7 @@ pub fn run(command: LocoCommand) -> Result<()> {
             }
             other => anyhow::bail!("unknown --format '{other}': expected safetensors or onnx"),
         },
-        LocoCommand::Deploy { onnx, deploy, robot, command, seconds, out, video, json } => {
+        LocoCommand::Deploy { onnx, deploy, robot, walk: WalkArgs { command, seconds }, out, video, json } => {
             let command = three(&command)?;
             if let Some(dest) = &json {
                 crate::args::check_dest(dest)?;
@@ -400,6 +382,23 @@ pub fn run(command: LocoCommand) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The command a robot follows and for how long (`loco play`, `loco deploy`).
+#[derive(clap::Args)]
+pub struct WalkArgs {
+    /// vx,vy,wz (m/s, m/s, rad/s)
+    #[arg(
+        long,
+        default_value = "0.6,0,0",
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        value_parser = crate::args::within(-crate::args::MAX_COMMAND, crate::args::MAX_COMMAND)
+    )]
+    command: Vec<f64>,
+    /// Simulated seconds
+    #[arg(long, default_value_t = 8.0, value_parser = crate::args::within(0.1, crate::args::MAX_SECONDS))]
+    seconds: f64,
 }
 
 /// vx, vy, wz from `--command`.
