@@ -96,39 +96,10 @@ fn value_info(name: &str, dims: [usize; 2]) -> pb::ValueInfoProto {
     }
 }
 
-/// One linear layer of the actor.
-struct Layer {
-    /// `[outputs, inputs]`, row-major.
-    weight: Vec<f32>,
-    bias: Vec<f32>,
-    outputs: usize,
-    inputs: usize,
-}
-
-/// The actor's layers, input to output.
-fn actor_layers(policy: &Policy) -> Result<Vec<Layer>, DeployError> {
-    let vars = policy.network.named_vars();
-    let find = |name: &str| vars.iter().find(|(n, _)| n == name).map(|(_, v)| v.clone());
-    let mut layers = Vec::new();
-    while let (Some(w), Some(b)) =
-        (find(&format!("actor.{}.weight", layers.len())), find(&format!("actor.{}.bias", layers.len())))
-    {
-        let (outputs, inputs) = w.dims2().map_err(|e| DeployError::Invalid(e.to_string()))?;
-        let read = |t: &candle_core::Var| -> Result<Vec<f32>, DeployError> {
-            t.as_tensor().flatten_all().and_then(|t| t.to_vec1()).map_err(|e| DeployError::Invalid(e.to_string()))
-        };
-        layers.push(Layer { weight: read(&w)?, bias: read(&b)?, outputs, inputs });
-    }
-    if layers.is_empty() {
-        return Err(DeployError::Invalid("the policy has no actor layers".into()));
-    }
-    Ok(layers)
-}
-
 /// The policy's normalizer and actor as a serialized ONNX model.
 pub fn export(policy: &Policy) -> Result<Vec<u8>, DeployError> {
-    let layers = actor_layers(policy)?;
-    let input = policy.network.actor_input;
+    let layers = &policy.network.actor.layers;
+    let input = policy.network.actor_input();
     let norm = &policy.actor_norm;
     let inv_std: Vec<f64> = norm.var.iter().map(|v| 1.0 / (v.sqrt() + NORM_EPS)).collect();
     let mut initializer = vec![
@@ -150,8 +121,8 @@ pub fn export(policy: &Policy) -> Result<Vec<u8>, DeployError> {
     let last = layers.len() - 1;
     for (i, layer) in layers.iter().enumerate() {
         let (wn, bn) = (format!("actor.{i}.weight"), format!("actor.{i}.bias"));
-        initializer.push(tensor_f32(&wn, &[layer.outputs, layer.inputs], &layer.weight));
-        initializer.push(tensor_f32(&bn, &[layer.outputs], &layer.bias));
+        initializer.push(tensor_f32(&wn, &[layer.output, layer.input], &layer.weight));
+        initializer.push(tensor_f32(&bn, &[layer.output], &layer.bias));
         let linear = if i == last { OUTPUT.to_string() } else { format!("actor.{i}.linear") };
         nodes.push(node("Gemm", &[&x, &wn, &bn], &linear, vec![int_attribute("transB", 1)]));
         x = if i == last {
@@ -162,7 +133,7 @@ pub fn export(policy: &Policy) -> Result<Vec<u8>, DeployError> {
             activated
         };
     }
-    let actions = layers[last].outputs;
+    let actions = layers[last].output;
     let model = pb::ModelProto {
         ir_version: IR_VERSION,
         opset_import: vec![pb::OperatorSetIdProto { domain: String::new(), version: OPSET }],

@@ -1,4 +1,4 @@
-//! The export against the code it came from: ONNX actions against candle's, the robot-side
+//! The export against the code it came from: ONNX actions against the policy's own forward pass, the robot-side
 //! observation against the environment's, sim-to-sim walking against `loco play`.
 
 use std::path::{Path, PathBuf};
@@ -17,7 +17,7 @@ fn temp_dir(name: &str) -> PathBuf {
     dir
 }
 
-/// One Go2 on flat ground as `loco play` sets it up (no noise), driven by the candle policy.
+/// One Go2 on flat ground as `loco play` sets it up (no noise), driven by the policy's own forward pass.
 fn play_env(observation_noise: f64) -> (VecEnv, Policy) {
     let mut config = eval_config(&policy_env_config(Path::new(POLICY)).unwrap(), "go2", "flat", 7, 1);
     config.observation.level = observation_noise;
@@ -34,7 +34,7 @@ fn max_difference(a: &[f32], b: &[f32]) -> f32 {
 }
 
 #[test]
-fn the_onnx_export_acts_as_candle_does_on_recorded_observations() {
+fn the_onnx_export_acts_as_the_policy_does_on_recorded_observations() {
     let policy = Policy::load(Path::new(POLICY), None).unwrap();
     let onnx = OnnxPolicy::from_bytes(&quadnav_deploy::onnx::export(&policy).unwrap()).unwrap();
     assert_eq!((onnx.input_size(), onnx.output_size()), (300, 12));
@@ -43,16 +43,16 @@ fn the_onnx_export_acts_as_candle_does_on_recorded_observations() {
     env.envs_mut()[0].set_command([0.5, 0.0, 0.3]);
     let mut worst = 0.0f32;
     for _ in 0..40 {
-        let candle = policy.act(&env.actor_obs).unwrap();
+        let native = policy.act(&env.actor_obs);
         let tract = onnx.run(&env.actor_obs).unwrap();
-        worst = worst.max(max_difference(&candle, &tract));
-        env.step(&candle).unwrap();
+        worst = worst.max(max_difference(&native, &tract));
+        env.step(&native).unwrap();
     }
-    println!("ONNX against candle: largest difference {worst:e}");
-    assert!(worst < 1e-5, "ONNX and candle actions differ by {worst}");
+    println!("ONNX against the policy: largest difference {worst:e}");
+    assert!(worst < 1e-5, "ONNX and native actions differ by {worst}");
     // Far outside the normalizer's range: both clip.
     let extreme = vec![1e4f32; 300];
-    assert!(max_difference(&policy.act(&extreme).unwrap(), &onnx.run(&extreme).unwrap()) < 1e-5);
+    assert!(max_difference(&policy.act(&extreme), &onnx.run(&extreme).unwrap()) < 1e-5);
 }
 
 #[test]
@@ -80,7 +80,7 @@ fn the_robot_side_observation_is_the_environments() {
         let targets =
             controller.step(&imu, &map.to_file(sim.joint_pos()), &map.to_file(sim.joint_vel()), current).unwrap();
         worst = worst.max(max_difference(controller.observation(), &env.actor_obs));
-        let actions = policy.act(&env.actor_obs).unwrap();
+        let actions = policy.act(&env.actor_obs);
         // The targets are the environment's: default + scale × action, in the file's directions.
         let expected: [f64; 12] =
             std::array::from_fn(|i| e.robot().default_pose[i] + 0.25 * f64::from(actions[i].clamp(-10.0, 10.0)));

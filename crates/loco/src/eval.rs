@@ -238,7 +238,7 @@ pub fn evaluate(
     );
     bar.set_message(format!("{robot} on {terrain}"));
     while done.len() < episodes {
-        let actions = policy.act(&env.actor_obs)?;
+        let actions = policy.act(&env.actor_obs);
         env.step(&actions)?;
         for info in &env.finished {
             if info.ending == Ending::Diverged {

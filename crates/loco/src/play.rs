@@ -71,7 +71,7 @@ pub fn play(setup: &PlaySetup, video: &VideoOptions, out: &Path) -> Result<PlayR
     let mut trace: Vec<[f64; 7]> = Vec::with_capacity(steps);
     let mut fell = false;
     for step in 0..steps {
-        let actions = policy.act(&env.actor_obs)?;
+        let actions = policy.act(&env.actor_obs);
         env.step(&actions)?;
         if let Some(info) = env.finished.first() {
             fell = info.ending == quadnav_env::Ending::Fell;
@@ -134,7 +134,7 @@ pub fn watch(setup: &PlaySetup) -> Result<WatchReport, LocoError> {
     let start = std::time::Instant::now();
     let steps = (setup.seconds / 0.02).round() as usize;
     for step in 0..steps {
-        let actions = policy.act(&env.actor_obs)?;
+        let actions = policy.act(&env.actor_obs);
         env.step(&actions)?;
         if let Some(info) = env.finished.first() {
             return Ok(WatchReport { seconds: step as f64 * 0.02, fell: info.ending == quadnav_env::Ending::Fell });

@@ -41,7 +41,7 @@ fn walk(robot: &Path) -> (Vec<Vec<f32>>, Vec<[f64; 3]>) {
     let (mut actions, mut path) = (Vec::new(), Vec::new());
     for step in 0..STEPS {
         env.envs_mut()[0].set_command([0.6, 0.0, 0.0]);
-        let a = policy.act(&env.actor_obs).unwrap();
+        let a = policy.act(&env.actor_obs);
         env.step(&a).unwrap();
         assert!(env.finished.is_empty(), "{}: the episode ended at step {step}: {:?}", robot.display(), env.finished);
         actions.push(a);

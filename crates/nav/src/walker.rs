@@ -44,7 +44,7 @@ impl Walker {
     /// put it back at the start).
     pub fn step(&mut self, command: [f64; 3]) -> Result<Option<Ending>, NavError> {
         self.env.envs_mut()[0].set_command(command);
-        let actions = self.policy.act(&self.env.actor_obs)?;
+        let actions = self.policy.act(&self.env.actor_obs);
         self.env.step(&actions)?;
         Ok(self.env.finished.first().map(|info| info.ending))
     }

@@ -1,4 +1,4 @@
-//! Reinforcement learning as plain as rsl_rl, on candle:
+//! Reinforcement learning as plain as rsl_rl, on plain buffers and faer's matrix products:
 //! [`networks`] (actor, critic, Gaussian head), [`storage`] (rollouts, GAE), [`ppo`] (the
 //! algorithm), [`runner`] (the training loop, checkpoints, exact resume) and [`Policy`]
 //! (inference from a checkpoint). Adam and the checkpoint file format come from
@@ -10,7 +10,6 @@ pub mod ppo;
 pub mod runner;
 pub mod storage;
 
-use candle_core::{Device, Tensor};
 pub use networks::{ActorCritic, NetworkConfig};
 pub use normalizer::Normalizer;
 pub use ppo::{Ppo, PpoConfig, UpdateStats};
@@ -22,8 +21,6 @@ pub const FORMAT: &str = "quadnav-policy-1";
 
 #[derive(Debug, thiserror::Error)]
 pub enum RlError {
-    #[error(transparent)]
-    Candle(#[from] candle_core::Error),
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
     #[error("environment: {0}")]
@@ -79,24 +76,22 @@ pub fn check_layout(checkpoint: &Checkpoint, layout: &serde_json::Value) -> Resu
     Ok(())
 }
 
-fn load_policy_params(policy: &ActorCritic, checkpoint: &Checkpoint) -> Result<(), CheckpointError> {
-    for (name, var) in policy.named_vars() {
+fn load_policy_params(policy: &mut ActorCritic, checkpoint: &Checkpoint) -> Result<(), CheckpointError> {
+    for (name, param) in policy.named_params_mut() {
         let data = checkpoint.f32(&format!("policy.{name}"))?;
         if let Some(bad) = data.iter().find(|x| !x.is_finite()) {
             return Err(CheckpointError::Mismatch(format!(
                 "policy.{name} holds a non-finite value ({bad}); refusing it"
             )));
         }
-        if data.len() != var.elem_count() {
+        if data.len() != param.len() {
             return Err(CheckpointError::Mismatch(format!(
                 "policy.{name} has {} values, the network {}",
                 data.len(),
-                var.elem_count()
+                param.len()
             )));
         }
-        let tensor = Tensor::from_slice(data, var.shape(), &Device::Cpu)
-            .map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
-        var.set(&tensor).map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
+        param.copy_from_slice(data);
     }
     Ok(())
 }
@@ -148,27 +143,26 @@ impl Policy {
                 .map(|v| v as usize)
                 .ok_or_else(|| CheckpointError::Mismatch(format!("layout has no {key}")))
         };
-        let network = ActorCritic::new(
+        let mut network = ActorCritic::new(
             &config.network,
             size("actor_size")?,
             size("critic_size")?,
             size("action_size")?,
             config.seed,
-        )?;
-        load_policy_params(&network, &checkpoint)?;
-        let mut actor_norm = Normalizer::new(network.actor_input);
+        );
+        load_policy_params(&mut network, &checkpoint)?;
+        let mut actor_norm = Normalizer::new(network.actor_input());
         actor_norm.mean = checkpoint.f64("actor_norm.mean")?.to_vec();
         actor_norm.var = checkpoint.f64("actor_norm.var")?.to_vec();
-        check_normalizer("actor_norm", &actor_norm, network.actor_input)?;
+        check_normalizer("actor_norm", &actor_norm, network.actor_input())?;
         Ok(Self { network, actor_norm, layout, metadata: checkpoint.metadata })
     }
 
     /// Mean actions for a batch of raw actor observations (rows of `actor_input`).
-    pub fn act(&self, actor_obs: &[f32]) -> Result<Vec<f32>, RlError> {
+    pub fn act(&self, actor_obs: &[f32]) -> Vec<f32> {
         let mut obs = actor_obs.to_vec();
         self.actor_norm.apply(&mut obs);
-        let rows = obs.len() / self.network.actor_input;
-        let x = Tensor::from_vec(obs, (rows, self.network.actor_input), &Device::Cpu)?;
-        Ok(self.network.action_mean(&x)?.flatten_all()?.to_vec1()?)
+        let rows = obs.len() / self.network.actor_input();
+        self.network.action_mean(&obs, rows)
     }
 }

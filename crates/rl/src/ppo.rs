@@ -1,12 +1,13 @@
 //! PPO with rsl_rl's defaults.
 
-use candle_core::{Device, Result, Tensor};
 use quadnav_training_tools::Adam;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::networks::{ActorCritic, entropy, log_prob};
+use rayon::prelude::*;
+
+use crate::networks::{Activations, ActorCritic, ROWS_PER_BLOCK, entropy};
 use crate::storage::Rollout;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -63,83 +64,219 @@ pub struct Ppo {
     pub policy: ActorCritic,
     pub adam: Adam,
     pub learning_rate: f64,
+    workspace: Workspace,
 }
 
-fn rows(data: &[f32], width: usize, idx: &[usize]) -> Vec<f32> {
-    let mut out = Vec::with_capacity(idx.len() * width);
+/// One minibatch of transitions, row for row. Advantages must already be normalized.
+pub struct Minibatch<'a> {
+    pub actor_obs: &'a [f32],
+    pub critic_obs: &'a [f32],
+    pub actions: &'a [f32],
+    pub old_log_probs: &'a [f32],
+    pub old_values: &'a [f32],
+    pub advantages: &'a [f32],
+    pub returns: &'a [f32],
+    pub old_means: &'a [f32],
+    /// σ while collecting (one row).
+    pub old_std: &'a [f32],
+}
+
+/// The PPO loss on one minibatch, its parts, and the KL between the old and new policies.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Loss {
+    pub total: f64,
+    pub surrogate: f64,
+    pub value: f64,
+    pub entropy: f64,
+    pub kl: f64,
+}
+
+/// What a minibatch's passes reuse, so the update allocates only once.
+#[derive(Default)]
+struct Workspace {
+    blocks: Vec<BlockWorkspace>,
+    /// The minibatch's rows gathered from the rollout.
+    rows: [Vec<f32>; 8],
+}
+
+/// One block of rows' activations, output gradients and parameter gradient.
+#[derive(Default)]
+struct BlockWorkspace {
+    actor: Activations,
+    critic: Activations,
+    d_mean: Vec<f32>,
+    d_value: Vec<f32>,
+    grads: Option<ActorCritic>,
+}
+
+/// A block's sums over its rows: the surrogate, the value loss, the KL and the gradient with
+/// respect to σ.
+struct BlockSums {
+    surrogate: f64,
+    value: f64,
+    kl: f64,
+    d_std: Vec<f64>,
+}
+
+/// What every block's loss reads: the current and the collecting σ, and the loss's constants.
+struct LossTerms {
+    std: Vec<f64>,
+    old_std: Vec<f64>,
+    log_norm: f64,
+    clip: f64,
+    value_coef: f64,
+    /// 1 / the minibatch's rows: every block's gradient is already a share of the mean.
+    inv_rows: f64,
+}
+
+/// Elements per parallel task when the blocks' gradients are added up.
+const SUM_CHUNK: usize = 16_384;
+
+/// Copies rows `idx` (each `width` wide) of `data` into `out`.
+fn gather(out: &mut Vec<f32>, data: &[f32], width: usize, idx: &[usize]) {
+    out.clear();
     for &i in idx {
         out.extend_from_slice(&data[i * width..(i + 1) * width]);
     }
-    out
 }
 
-/// A rows × cols CPU tensor.
-pub(crate) fn matrix(data: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
-    Tensor::from_vec(data, (rows, cols), &Device::Cpu)
+impl<'a> Minibatch<'a> {
+    fn rows(&self) -> usize {
+        self.old_log_probs.len()
+    }
+
+    /// Rows `r` of every field.
+    fn block(&self, r: std::ops::Range<usize>) -> Minibatch<'a> {
+        let n = self.rows();
+        let cut = |data: &'a [f32]| {
+            let width = data.len() / n;
+            &data[r.start * width..r.end * width]
+        };
+        Minibatch {
+            actor_obs: cut(self.actor_obs),
+            critic_obs: cut(self.critic_obs),
+            actions: cut(self.actions),
+            old_log_probs: cut(self.old_log_probs),
+            old_values: cut(self.old_values),
+            advantages: cut(self.advantages),
+            returns: cut(self.returns),
+            old_means: cut(self.old_means),
+            old_std: self.old_std,
+        }
+    }
 }
 
-fn vector(data: Vec<f32>) -> Result<Tensor> {
-    let n = data.len();
-    Tensor::from_vec(data, n, &Device::Cpu)
+/// One block's forward pass, loss sums and backward pass, on this core.
+fn block_loss(policy: &ActorCritic, t: &LossTerms, mb: &Minibatch<'_>, ws: &mut BlockWorkspace) -> BlockSums {
+    let (k, b) = (policy.actions(), mb.rows());
+    let mean = policy.actor.forward_into(mb.actor_obs, b, &mut ws.actor);
+    let values = policy.critic.forward_into(mb.critic_obs, b, &mut ws.critic);
+    ws.d_mean.resize(b * k, 0.0);
+    ws.d_value.resize(b, 0.0);
+    let mut sums = BlockSums { surrogate: 0.0, value: 0.0, kl: 0.0, d_std: vec![0.0; k] };
+    let std = &t.std;
+    // Every row reads six arrays and writes two: an index is the plain way to walk them.
+    #[allow(clippy::needless_range_loop)]
+    for i in 0..b {
+        let row = i * k..(i + 1) * k;
+        let (a, mu, mu_old) = (&mb.actions[row.clone()], &mean[row.clone()], &mb.old_means[row]);
+        let z: Vec<f64> = (0..k).map(|j| f64::from(a[j] - mu[j]) / std[j]).collect();
+        let log_prob = -0.5 * z.iter().map(|z| z * z).sum::<f64>() - t.log_norm;
+        let ratio = (log_prob - f64::from(mb.old_log_probs[i])).exp();
+        let adv = f64::from(mb.advantages[i]);
+        let (unclipped, clipped) = (-adv * ratio, -adv * ratio.clamp(1.0 - t.clip, 1.0 + t.clip));
+        sums.surrogate += unclipped.max(clipped);
+        // Where the clipped term wins, the ratio lies outside the band and has no gradient.
+        let d_log_prob = if unclipped >= clipped { -adv * ratio * t.inv_rows } else { 0.0 };
+        for j in 0..k {
+            ws.d_mean[i * k + j] = (d_log_prob * z[j] / std[j]) as f32;
+            sums.d_std[j] += d_log_prob * (z[j] * z[j] - 1.0) / std[j];
+        }
+
+        let (v, v_old, ret) = (f64::from(values[i]), f64::from(mb.old_values[i]), f64::from(mb.returns[i]));
+        let v_clipped = v_old + (v - v_old).clamp(-t.clip, t.clip);
+        let (plain, clipped) = ((v - ret).powi(2), (v_clipped - ret).powi(2));
+        sums.value += plain.max(clipped);
+        let d_value = if plain >= clipped {
+            2.0 * (v - ret)
+        } else if (v - v_old).abs() < t.clip {
+            2.0 * (v_clipped - ret)
+        } else {
+            0.0
+        };
+        ws.d_value[i] = (t.value_coef * d_value * t.inv_rows) as f32;
+
+        // KL(old ‖ new) of diagonal Gaussians (no gradient).
+        sums.kl += (0..k)
+            .map(|j| {
+                let d = f64::from(mu_old[j] - mu[j]);
+                (std[j] / t.old_std[j]).ln() + (t.old_std[j].powi(2) + d * d) / (2.0 * std[j] * std[j]) - 0.5
+            })
+            .sum::<f64>();
+    }
+    let grads = ws.grads.get_or_insert_with(|| policy.zeros_like());
+    policy.actor.backward(mb.actor_obs, &mut ws.actor, &ws.d_mean, &mut grads.actor);
+    policy.critic.backward(mb.critic_obs, &mut ws.critic, &ws.d_value, &mut grads.critic);
+    sums
 }
 
 impl Ppo {
     pub fn new(config: PpoConfig, policy: ActorCritic) -> Self {
         let learning_rate = config.learning_rate;
-        Self { config, policy, adam: Adam::default(), learning_rate }
+        Self { config, policy, adam: Adam::default(), learning_rate, workspace: Workspace::default() }
     }
 
-    /// The PPO loss on one minibatch, and the KL between the old and new policies on it.
-    /// Advantages must already be normalized.
-    #[allow(clippy::too_many_arguments)]
-    pub fn minibatch_loss(
-        &self,
-        actor_obs: &Tensor,
-        critic_obs: &Tensor,
-        actions: &Tensor,
-        old_log_probs: &Tensor,
-        old_values: &Tensor,
-        advantages: &Tensor,
-        returns: &Tensor,
-        old_means: &Tensor,
-        old_std: &Tensor,
-    ) -> Result<(Tensor, [f64; 4])> {
-        let c = &self.config;
-        let mean = self.policy.action_mean(actor_obs)?;
-        let std = self.policy.std()?;
-        let new_log_probs = log_prob(actions, &mean, &std)?;
-        let ratio = (new_log_probs - old_log_probs)?.exp()?;
-        let surrogate = (advantages.neg()? * &ratio)?;
-        let clipped = (advantages.neg()? * ratio.clamp(1.0 - c.clip, 1.0 + c.clip)?)?;
-        let surrogate_loss = surrogate.maximum(&clipped)?.mean_all()?;
-
-        let values = self.policy.value(critic_obs)?;
-        let clipped_values = (old_values + (&values - old_values)?.clamp(-c.clip, c.clip)?)?;
-        let value_losses = (&values - returns)?.sqr()?;
-        let clipped_losses = (clipped_values - returns)?.sqr()?;
-        let value_loss = value_losses.maximum(&clipped_losses)?.mean_all()?;
-
-        let ent = entropy(&std)?;
-        let loss = ((&surrogate_loss + (&value_loss * c.value_coef)?)? - (&ent * c.entropy_coef)?)?;
-
-        // KL(old ‖ new) of diagonal Gaussians, averaged over the minibatch (no gradient).
-        let (mean, std) = (mean.detach(), std.detach());
-        let ratio_std = std.broadcast_div(old_std)?;
-        let kl_terms = (ratio_std.log()?.broadcast_add(
-            &(old_std.sqr()?.broadcast_add(&(old_means - &mean)?.sqr()?)?.broadcast_div(&(std.sqr()? * 2.0)?)?),
-        )? - 0.5)?;
-        let kl = kl_terms.sum(1)?.mean_all()?.to_scalar::<f32>()? as f64;
-        let stats = [
-            surrogate_loss.to_scalar::<f32>()? as f64,
-            value_loss.to_scalar::<f32>()? as f64,
-            ent.to_scalar::<f32>()? as f64,
-            kl,
-        ];
-        Ok((loss, stats))
+    /// The loss on one minibatch and its gradient with respect to every parameter, written into
+    /// `grads` (shaped by [`ActorCritic::zeros_like`]). Blocks of rows run in parallel; their
+    /// sums are added in block order, so the result does not depend on the core count.
+    pub fn loss_and_gradient(&mut self, mb: &Minibatch<'_>, grads: &mut ActorCritic) -> Loss {
+        let Self { config: c, policy, workspace: ws, .. } = self;
+        let (k, b) = (policy.actions(), mb.rows());
+        let std: Vec<f64> = policy.std().iter().map(|s| f64::from(*s)).collect();
+        let log_norm = std.iter().map(|s| s.ln()).sum::<f64>() + 0.5 * k as f64 * (2.0 * std::f64::consts::PI).ln();
+        let terms = LossTerms {
+            old_std: mb.old_std.iter().map(|s| f64::from(*s)).collect(),
+            std,
+            log_norm,
+            clip: c.clip,
+            value_coef: c.value_coef,
+            inv_rows: 1.0 / b as f64,
+        };
+        ws.blocks.resize_with(b.div_ceil(ROWS_PER_BLOCK), BlockWorkspace::default);
+        let policy: &ActorCritic = policy;
+        let sums: Vec<BlockSums> = ws
+            .blocks
+            .par_iter_mut()
+            .enumerate()
+            .map(|(i, block)| {
+                let rows = i * ROWS_PER_BLOCK..((i + 1) * ROWS_PER_BLOCK).min(b);
+                block_loss(policy, &terms, &mb.block(rows), block)
+            })
+            .collect();
+        let parts: Vec<_> =
+            ws.blocks.iter().map(|b| b.grads.as_ref().expect("every block ran").named_params()).collect();
+        for (k, (_, total)) in grads.named_params_mut().into_iter().enumerate() {
+            total.par_chunks_mut(SUM_CHUNK).enumerate().for_each(|(c, total)| {
+                total.iter_mut().for_each(|g| *g = 0.0);
+                for part in &parts {
+                    let part = &part[k].2[c * SUM_CHUNK..c * SUM_CHUNK + total.len()];
+                    total.iter_mut().zip(part).for_each(|(g, p)| *g += p);
+                }
+            });
+        }
+        let ent = entropy(&policy.std());
+        let slope = policy.std_slope();
+        for (j, (grad, slope)) in grads.std_param.iter_mut().zip(slope).enumerate() {
+            let d_std: f64 = sums.iter().map(|s| s.d_std[j]).sum();
+            *grad = ((d_std - c.entropy_coef / terms.std[j]) * f64::from(slope)) as f32;
+        }
+        let mean_of = |f: fn(&BlockSums) -> f64| sums.iter().map(f).sum::<f64>() * terms.inv_rows;
+        let (surrogate, value, kl) = (mean_of(|s| s.surrogate), mean_of(|s| s.value), mean_of(|s| s.kl));
+        Loss { total: surrogate + c.value_coef * value - c.entropy_coef * ent, surrogate, value, entropy: ent, kl }
     }
 
     /// Epochs × minibatches of PPO on a filled rollout (advantages computed), shuffled by `rng`.
-    pub fn update(&mut self, rollout: &Rollout, rng: &mut ChaCha8Rng) -> Result<UpdateStats> {
+    pub fn update(&mut self, rollout: &Rollout, rng: &mut ChaCha8Rng) -> UpdateStats {
         let c = self.config.clone();
         let n = rollout.steps * rollout.envs;
         let mut advantages = rollout.advantages.clone();
@@ -147,44 +284,62 @@ impl Ppo {
         let std =
             (advantages.iter().map(|&a| (f64::from(a) - mean).powi(2)).sum::<f64>() / (n as f64 - 1.0).max(1.0)).sqrt();
         advantages.iter_mut().for_each(|a| *a = ((f64::from(*a) - mean) / (std + 1e-8)) as f32);
-        let old_std = Tensor::from_vec(rollout.std.clone(), rollout.action_size, &Device::Cpu)?;
-        let vars = self.policy.named_vars();
         let batch = n / c.minibatches.max(1);
         let mut indices: Vec<usize> = (0..n).collect();
+        let mut grads = self.policy.zeros_like();
+        let mut rows = std::mem::take(&mut self.workspace.rows);
         let mut stats = UpdateStats::default();
         let mut count = 0.0;
         for _ in 0..c.epochs {
             indices.shuffle(rng);
             for mb in indices.chunks(batch).filter(|mb| mb.len() == batch) {
                 let (a, cr, k) = (rollout.actor_size, rollout.critic_size, rollout.action_size);
-                let (loss, [surrogate, value, ent, kl]) = self.minibatch_loss(
-                    &matrix(rows(&rollout.actor_obs, a, mb), batch, a)?,
-                    &matrix(rows(&rollout.critic_obs, cr, mb), batch, cr)?,
-                    &matrix(rows(&rollout.actions, k, mb), batch, k)?,
-                    &vector(rows(&rollout.log_probs, 1, mb))?,
-                    &vector(rows(&rollout.values, 1, mb))?,
-                    &vector(rows(&advantages, 1, mb))?,
-                    &vector(rows(&rollout.returns, 1, mb))?,
-                    &matrix(rows(&rollout.means, k, mb), batch, k)?,
-                    &old_std,
-                )?;
+                let sources: [(&[f32], usize); 8] = [
+                    (&rollout.actor_obs, a),
+                    (&rollout.critic_obs, cr),
+                    (&rollout.actions, k),
+                    (&rollout.log_probs, 1),
+                    (&rollout.values, 1),
+                    (&advantages, 1),
+                    (&rollout.returns, 1),
+                    (&rollout.means, k),
+                ];
+                for (out, (data, width)) in rows.iter_mut().zip(sources) {
+                    gather(out, data, width, mb);
+                }
+                let [actor_obs, critic_obs, actions, old_log_probs, old_values, advantages, returns, old_means] = &rows;
+                let minibatch = Minibatch {
+                    actor_obs,
+                    critic_obs,
+                    actions,
+                    old_log_probs,
+                    old_values,
+                    advantages,
+                    returns,
+                    old_means,
+                    old_std: &rollout.std,
+                };
+                let loss = self.loss_and_gradient(&minibatch, &mut grads);
                 if c.schedule == "adaptive" && c.desired_kl > 0.0 {
-                    if kl > 2.0 * c.desired_kl {
+                    if loss.kl > 2.0 * c.desired_kl {
                         self.learning_rate = (self.learning_rate / 1.5).max(1e-5);
-                    } else if kl < 0.5 * c.desired_kl && kl > 0.0 {
+                    } else if loss.kl < 0.5 * c.desired_kl && loss.kl > 0.0 {
                         self.learning_rate = (self.learning_rate * 1.5).min(1e-2);
                     }
                 }
-                let grads = loss.backward()?;
-                let norm = self.adam.step(&vars, &grads, self.learning_rate, c.max_grad_norm)?;
-                stats.surrogate_loss += surrogate;
-                stats.value_loss += value;
-                stats.entropy += ent;
-                stats.kl += kl;
+                let grad_slices: Vec<Option<&[f32]>> =
+                    grads.named_params().into_iter().map(|(_, _, g)| Some(g)).collect();
+                let mut params: Vec<&mut [f32]> = self.policy.named_params_mut().into_iter().map(|(_, p)| p).collect();
+                let norm = self.adam.step_slices(&mut params, &grad_slices, self.learning_rate, c.max_grad_norm, 0.0);
+                stats.surrogate_loss += loss.surrogate;
+                stats.value_loss += loss.value;
+                stats.entropy += loss.entropy;
+                stats.kl += loss.kl;
                 stats.grad_norm += norm;
                 count += 1.0;
             }
         }
+        self.workspace.rows = rows;
         let count: f64 = f64::max(count, 1.0);
         stats.surrogate_loss /= count;
         stats.value_loss /= count;
@@ -192,7 +347,8 @@ impl Ppo {
         stats.kl /= count;
         stats.grad_norm /= count;
         stats.learning_rate = self.learning_rate;
-        stats.action_std = self.policy.std()?.mean_all()?.to_scalar::<f32>()? as f64;
-        Ok(stats)
+        let std = self.policy.std();
+        stats.action_std = std.iter().map(|s| f64::from(*s)).sum::<f64>() / std.len() as f64;
+        stats
     }
 }

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::networks::{ActorCritic, NetworkConfig};
 use crate::normalizer::Normalizer;
-use crate::ppo::{Ppo, PpoConfig, UpdateStats, matrix};
+use crate::ppo::{Ppo, PpoConfig, UpdateStats};
 use crate::storage::Rollout;
 use crate::{Environment, RlError};
 use quadnav_training_tools::{Adam, Array, Checkpoint, CheckpointError};
@@ -125,7 +125,7 @@ impl<E: Environment> Runner<E> {
     pub fn new(env: E, config: TrainConfig) -> Result<Self, RlError> {
         config.validate().map_err(RlError::Config)?;
         let (a, c, k) = (env.actor_size(), env.critic_size(), env.action_size());
-        let policy = ActorCritic::new(&config.network, a, c, k, config.seed)?;
+        let policy = ActorCritic::new(&config.network, a, c, k, config.seed);
         let rollout = Rollout::new(config.ppo.steps_per_env, env.num_envs(), a, c, k);
         Ok(Self {
             ppo: Ppo::new(config.ppo.clone(), policy),
@@ -145,7 +145,7 @@ impl<E: Environment> Runner<E> {
         let mut rng = iteration_rng(self.config.seed, self.iteration);
         let (n, k) = (self.env.num_envs(), self.env.action_size());
         let gamma = self.config.ppo.gamma;
-        let std: Vec<f32> = self.ppo.policy.std()?.to_vec1()?;
+        let std: Vec<f32> = self.ppo.policy.std();
         let log_std_sum: f64 = std.iter().map(|s| f64::from(*s).ln()).sum();
         let log_norm = 0.5 * k as f64 * (2.0 * std::f64::consts::PI).ln();
         self.rollout.clear();
@@ -159,14 +159,8 @@ impl<E: Environment> Runner<E> {
             self.critic_norm.update(&critic);
             self.actor_norm.apply(&mut actor);
             self.critic_norm.apply(&mut critic);
-            let mean: Vec<f32> = self
-                .ppo
-                .policy
-                .action_mean(&matrix(actor.clone(), n, self.env.actor_size())?)?
-                .flatten_all()?
-                .to_vec1()?;
-            let values: Vec<f32> =
-                self.ppo.policy.value(&matrix(critic.clone(), n, self.env.critic_size())?)?.to_vec1()?;
+            let mean = self.ppo.policy.action_mean(&actor, n);
+            let values = self.ppo.policy.value(&critic, n);
             let mut actions = vec![0f32; n * k];
             let mut log_probs = vec![0f32; n];
             for i in 0..n {
@@ -190,13 +184,12 @@ impl<E: Environment> Runner<E> {
         }
         let mut critic = self.env.critic_obs().to_vec();
         self.critic_norm.apply(&mut critic);
-        let last_values: Vec<f32> =
-            self.ppo.policy.value(&matrix(critic.clone(), n, self.env.critic_size())?)?.to_vec1()?;
+        let last_values = self.ppo.policy.value(&critic, n);
         self.rollout.compute_returns(&last_values, gamma, self.config.ppo.lambda);
         let collect_s = started.elapsed().as_secs_f64();
 
         let update_started = Instant::now();
-        let update = self.ppo.update(&self.rollout, &mut rng)?;
+        let update = self.ppo.update(&self.rollout, &mut rng);
         let update_s = update_started.elapsed().as_secs_f64();
         self.iteration += 1;
         let samples = n * self.rollout.steps;
@@ -215,10 +208,8 @@ impl<E: Environment> Runner<E> {
     /// The run's full state: parameters, optimizer moments, normalizers, the environment.
     pub fn checkpoint(&self) -> Result<Checkpoint, RlError> {
         let mut c = Checkpoint::default();
-        for (k, (name, var)) in self.ppo.policy.named_vars().iter().enumerate() {
-            let shape = var.shape().dims().to_vec();
-            c.arrays
-                .insert(format!("policy.{name}"), Array::F32(shape.clone(), var.as_tensor().flatten_all()?.to_vec1()?));
+        for (k, (name, shape, data)) in self.ppo.policy.named_params().into_iter().enumerate() {
+            c.arrays.insert(format!("policy.{name}"), Array::F32(shape.clone(), data.to_vec()));
             if let (Some(m), Some(v)) = (self.ppo.adam.m.get(k), self.ppo.adam.v.get(k)) {
                 c.arrays.insert(format!("adam.m.{name}"), Array::F32(shape.clone(), m.clone()));
                 c.arrays.insert(format!("adam.v.{name}"), Array::F32(shape, v.clone()));
@@ -249,10 +240,10 @@ impl<E: Environment> Runner<E> {
         let config: TrainConfig = serde_json::from_str(checkpoint.meta("config")?)
             .map_err(|e| CheckpointError::Mismatch(format!("bad config in checkpoint: {e}")))?;
         let mut runner = Self::new(env, config)?;
-        crate::load_policy_params(&runner.ppo.policy, checkpoint)?;
-        let vars = runner.ppo.policy.named_vars();
+        crate::load_policy_params(&mut runner.ppo.policy, checkpoint)?;
+        let names: Vec<String> = runner.ppo.policy.named_params().into_iter().map(|(name, _, _)| name).collect();
         let moments = |kind: &str| -> Result<Vec<Vec<f32>>, CheckpointError> {
-            vars.iter().map(|(name, _)| checkpoint.f32(&format!("adam.{kind}.{name}")).map(<[f32]>::to_vec)).collect()
+            names.iter().map(|name| checkpoint.f32(&format!("adam.{kind}.{name}")).map(<[f32]>::to_vec)).collect()
         };
         let parse = |key: &str| -> Result<f64, CheckpointError> {
             checkpoint.meta(key)?.parse::<f64>().map_err(|e| CheckpointError::Mismatch(format!("bad {key}: {e}")))
@@ -275,8 +266,8 @@ impl<E: Environment> Runner<E> {
     pub fn init_from(env: E, config: TrainConfig, checkpoint: &Checkpoint) -> Result<Self, RlError> {
         crate::check_layout(checkpoint, &env.layout())?;
         let mut runner = Self::new(env, config)?;
-        crate::load_policy_params(&runner.ppo.policy, checkpoint)?;
-        runner.ppo.policy.set_std(runner.config.network.init_std)?;
+        crate::load_policy_params(&mut runner.ppo.policy, checkpoint)?;
+        runner.ppo.policy.set_std(runner.config.network.init_std);
         runner.load_normalizers(checkpoint)?;
         Ok(runner)
     }

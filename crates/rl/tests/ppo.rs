@@ -1,69 +1,141 @@
 //! PPO against hand computations, a tiny task it must learn, checkpoints and exact resume.
 
-use candle_core::{Device, Tensor};
 use quadnav_rl::networks::{ActorCritic, NetworkConfig};
+use quadnav_rl::ppo::Minibatch;
 use quadnav_rl::{Environment, Policy, PpoConfig, Runner, TrainConfig};
 use quadnav_training_tools::Checkpoint;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-fn t(v: &[f32], shape: (usize, usize)) -> Tensor {
-    Tensor::from_slice(v, shape, &Device::Cpu).unwrap()
+/// A three-row minibatch on a network with one hidden layer, and the PPO that scores it.
+struct Case {
+    ppo: quadnav_rl::Ppo,
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    old_log_probs: Vec<f32>,
+    old_values: Vec<f32>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+    old_means: Vec<f32>,
+    old_std: Vec<f32>,
+}
+
+impl Case {
+    fn new() -> Self {
+        let net = NetworkConfig { actor_hidden: vec![4], critic_hidden: vec![4], init_std: 0.7 };
+        Self {
+            ppo: quadnav_rl::Ppo::new(PpoConfig::default(), ActorCritic::new(&net, 2, 2, 1, 3)),
+            obs: vec![0.5, -1.0, 0.2, 0.3, -0.7, 0.9],
+            // The second row's ratio lands outside the clip band, so both branches are checked.
+            actions: vec![0.3, -1.4, 1.1],
+            old_log_probs: vec![-1.0, -0.5, -2.0],
+            old_values: vec![0.1, 0.5, -0.2],
+            advantages: vec![1.0, -0.5, 2.0],
+            returns: vec![0.4, 0.2, 1.5],
+            old_means: vec![0.0, 0.1, 0.2],
+            old_std: vec![0.8],
+        }
+    }
+
+    /// The three rows tiled `times` over, each copy's observations and actions shifted a little,
+    /// so that the minibatch spans several blocks of rows.
+    fn tiled(times: usize) -> Self {
+        let mut case = Self::new();
+        let tile = |v: &[f32], shift: f32| -> Vec<f32> {
+            (0..times).flat_map(|t| v.iter().map(move |x| x + shift * t as f32 / times as f32)).collect()
+        };
+        case.obs = tile(&case.obs, 0.5);
+        case.actions = tile(&case.actions, -0.3);
+        for v in [
+            &mut case.old_log_probs,
+            &mut case.old_values,
+            &mut case.advantages,
+            &mut case.returns,
+            &mut case.old_means,
+        ] {
+            *v = tile(v, 0.0);
+        }
+        case
+    }
+
+    fn loss(&mut self, grads: &mut ActorCritic) -> quadnav_rl::ppo::Loss {
+        let mb = Minibatch {
+            actor_obs: &self.obs,
+            critic_obs: &self.obs,
+            actions: &self.actions,
+            old_log_probs: &self.old_log_probs,
+            old_values: &self.old_values,
+            advantages: &self.advantages,
+            returns: &self.returns,
+            old_means: &self.old_means,
+            old_std: &self.old_std,
+        };
+        self.ppo.loss_and_gradient(&mb, grads)
+    }
 }
 
 #[test]
 fn the_ppo_loss_matches_a_hand_computation() {
-    let net = NetworkConfig { actor_hidden: vec![4], critic_hidden: vec![4], init_std: 0.7 };
-    let policy = ActorCritic::new(&net, 2, 2, 1, 3).unwrap();
-    let obs = [0.5f32, -1.0, 0.2, 0.3, -0.7, 0.9];
-    let actions = [0.3f32, -0.2, 1.1];
-    let old_log_probs = [-1.0f32, -0.5, -2.0];
-    let old_values = [0.1f32, 0.5, -0.2];
-    let advantages = [1.0f32, -0.5, 2.0];
-    let returns = [0.4f32, 0.2, 1.5];
-    let old_means = [0.0f32, 0.1, 0.2];
-    let old_std = [0.8f32];
-    let ppo = quadnav_rl::Ppo::new(PpoConfig::default(), policy);
-    let vec = |v: &[f32]| Tensor::from_slice(v, v.len(), &Device::Cpu).unwrap();
-    let (loss, [surrogate, value, entropy, kl]) = ppo
-        .minibatch_loss(
-            &t(&obs, (3, 2)),
-            &t(&obs, (3, 2)),
-            &t(&actions, (3, 1)),
-            &vec(&old_log_probs),
-            &vec(&old_values),
-            &vec(&advantages),
-            &vec(&returns),
-            &t(&old_means, (3, 1)),
-            &vec(&old_std),
-        )
-        .unwrap();
+    let mut case = Case::new();
+    let mut grads = case.ppo.policy.zeros_like();
+    let loss = case.loss(&mut grads);
     // The same by hand, from the network's own outputs.
-    let mean: Vec<f32> = ppo.policy.action_mean(&t(&obs, (3, 2))).unwrap().flatten_all().unwrap().to_vec1().unwrap();
-    let values: Vec<f32> = ppo.policy.value(&t(&obs, (3, 2))).unwrap().to_vec1().unwrap();
-    let std = f64::from(ppo.policy.std().unwrap().to_vec1::<f32>().unwrap()[0]);
+    let mean = case.ppo.policy.action_mean(&case.obs, 3);
+    let values = case.ppo.policy.value(&case.obs, 3);
+    let std = f64::from(case.ppo.policy.std()[0]);
     assert!((std - 0.7).abs() < 1e-6, "σ starts at init_std: {std}");
     let (mut surr, mut vloss, mut kl_hand) = (0.0, 0.0, 0.0);
     for i in 0..3 {
-        let (a, m) = (f64::from(actions[i]), f64::from(mean[i]));
+        let (a, m) = (f64::from(case.actions[i]), f64::from(mean[i]));
         let logp = -0.5 * ((a - m) / std).powi(2) - std.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
-        let ratio = (logp - f64::from(old_log_probs[i])).exp();
-        let adv = f64::from(advantages[i]);
+        let ratio = (logp - f64::from(case.old_log_probs[i])).exp();
+        let adv = f64::from(case.advantages[i]);
         surr += (-adv * ratio).max(-adv * ratio.clamp(0.8, 1.2)) / 3.0;
-        let (v, v_old, r) = (f64::from(values[i]), f64::from(old_values[i]), f64::from(returns[i]));
+        let (v, v_old, r) = (f64::from(values[i]), f64::from(case.old_values[i]), f64::from(case.returns[i]));
         let v_clipped = v_old + (v - v_old).clamp(-0.2, 0.2);
         vloss += (v - r).powi(2).max((v_clipped - r).powi(2)) / 3.0;
-        let (s_old, m_old) = (0.8f64, f64::from(old_means[i]));
+        let (s_old, m_old) = (0.8f64, f64::from(case.old_means[i]));
         kl_hand += ((std / s_old).ln() + (s_old * s_old + (m_old - m).powi(2)) / (2.0 * std * std) - 0.5) / 3.0;
     }
     let ent = 0.5 + 0.5 * (2.0 * std::f64::consts::PI).ln() + std.ln();
     let expected = surr + 1.0 * vloss - 0.01 * ent;
-    assert!((surrogate - surr).abs() < 1e-5, "{surrogate} vs {surr}");
-    assert!((value - vloss).abs() < 1e-5, "{value} vs {vloss}");
-    assert!((entropy - ent).abs() < 1e-5);
-    assert!((kl - kl_hand).abs() < 1e-5, "{kl} vs {kl_hand}");
-    assert!((f64::from(loss.to_scalar::<f32>().unwrap()) - expected).abs() < 1e-5);
+    assert!((loss.surrogate - surr).abs() < 1e-5, "{} vs {surr}", loss.surrogate);
+    assert!((loss.value - vloss).abs() < 1e-5, "{} vs {vloss}", loss.value);
+    assert!((loss.entropy - ent).abs() < 1e-5);
+    assert!((loss.kl - kl_hand).abs() < 1e-5, "{} vs {kl_hand}", loss.kl);
+    assert!((loss.total - expected).abs() < 1e-5);
+}
+
+#[test]
+fn the_ppo_gradient_matches_finite_differences_of_the_loss() {
+    // 900 rows: four blocks, the last one short.
+    let mut case = Case::tiled(300);
+    let mut grads = case.ppo.policy.zeros_like();
+    case.loss(&mut grads);
+    let analytic: Vec<(String, Vec<f32>)> =
+        grads.named_params().into_iter().map(|(name, _, g)| (name, g.to_vec())).collect();
+    let mut scratch = case.ppo.policy.zeros_like();
+    let h = 1e-3f32;
+    let mut checked = 0;
+    for (k, (name, g)) in analytic.iter().enumerate() {
+        for (idx, &analytic) in g.iter().enumerate() {
+            let mut at = |delta: f32| {
+                case.ppo.policy.named_params_mut()[k].1[idx] += delta;
+                let total = case.loss(&mut scratch).total;
+                case.ppo.policy.named_params_mut()[k].1[idx] -= delta;
+                total
+            };
+            let numeric = (at(h) - at(-h)) / (2.0 * f64::from(h));
+            let analytic = f64::from(analytic);
+            assert!(
+                (numeric - analytic).abs() < 2e-3 * (1.0 + numeric.abs()),
+                "{name}[{idx}]: {numeric} vs {analytic}"
+            );
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 2 * (4 * 2 + 4 + 4 + 1) + 1);
 }
 
 /// A point mass on a line that must be brought to the origin: x' = x + v dt, v' = v + a dt.
@@ -229,10 +301,10 @@ fn params_except(runner: &Runner<PointMass>, skip: &str) -> Vec<f32> {
     runner
         .ppo
         .policy
-        .named_vars()
-        .iter()
-        .filter(|(name, _)| name != skip)
-        .flat_map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap())
+        .named_params()
+        .into_iter()
+        .filter(|(name, _, _)| name != skip)
+        .flat_map(|(_, _, v)| v.to_vec())
         .collect()
 }
 
@@ -270,7 +342,7 @@ fn a_fine_tune_starts_from_the_policy_with_its_noise_reset() {
     let tuned = Runner::init_from(PointMass::new(16, 6), config, &Checkpoint::load(&path).unwrap()).unwrap();
     assert_eq!(tuned.iteration, 0);
     assert_eq!(tuned.actor_norm, source.actor_norm);
-    let std: Vec<f32> = tuned.ppo.policy.std().unwrap().to_vec1().unwrap();
+    let std = tuned.ppo.policy.std();
     assert!(std.iter().all(|s| (s - 0.4).abs() < 1e-5), "{std:?}");
     assert_eq!(params_except(&source, "std_param"), params_except(&tuned, "std_param"));
     std::fs::remove_dir_all(&dir).ok();
@@ -288,9 +360,8 @@ fn a_checkpoint_round_trips_into_a_policy_and_a_mismatched_layout_is_refused() {
     let obs = [0.3f32, -0.1, -0.8, 0.2];
     let mut normalized = obs.to_vec();
     runner.actor_norm.apply(&mut normalized);
-    let expected: Vec<f32> =
-        runner.ppo.policy.action_mean(&t(&normalized, (2, 2))).unwrap().flatten_all().unwrap().to_vec1().unwrap();
-    assert_eq!(policy.act(&obs).unwrap(), expected, "the loaded policy acts like the trained one");
+    let expected = runner.ppo.policy.action_mean(&normalized, 2);
+    assert_eq!(policy.act(&obs), expected, "the loaded policy acts like the trained one");
     let mut other = layout.clone();
     other["actor_size"] = serde_json::json!(3);
     let err = Policy::load(&path, Some(&other)).err().unwrap().to_string();
