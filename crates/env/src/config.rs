@@ -187,6 +187,12 @@ pub struct DomainConfig {
     pub joint_damping: [f64; 2],
     /// Joint friction loss added, as a fraction of the motor's torque limit (Go2: 0.0085).
     pub joint_friction: [f64; 2],
+    /// Soft feet, drawn per episode: 0 is MuJoCo's default contact (solimp 0.9 0.95 0.001), 1 a
+    /// rubber foot like the Menagerie Go2's and A1's, whose contact starts at 1.5 % of full
+    /// stiffness and reaches it 3.1 cm deep (solimp 0.015 1 0.031). [0, 0] keeps the body's
+    /// own feet. The Menagerie Go2 walks flat ground 3 times in 10 with a foot of 0.3 instead
+    /// of 0.015 and every time with the default (docs/robots.md).
+    pub foot_softness: [f64; 2],
 }
 
 impl Default for DomainConfig {
@@ -200,6 +206,7 @@ impl Default for DomainConfig {
             action_noise: 0.01,
             joint_damping: [0.0, 0.0],
             joint_friction: [0.0, 0.0],
+            foot_softness: [0.0, 0.0],
         }
     }
 }
@@ -294,6 +301,7 @@ impl EnvConfig {
             ("push_interval", d.push_interval),
             ("joint_damping", d.joint_damping),
             ("joint_friction", d.joint_friction),
+            ("foot_softness", d.foot_softness),
         ] {
             check(lo <= hi, &format!("domain.{name}"), "must be a range [low, high] with low <= high")?;
         }
@@ -302,6 +310,11 @@ impl EnvConfig {
         check(d.push_interval[0] > 0.0, "domain.push_interval", "must be positive")?;
         check(d.joint_damping[0] >= 0.0, "domain.joint_damping", "must not be negative")?;
         check(d.joint_friction[0] >= 0.0, "domain.joint_friction", "must not be negative")?;
+        check(
+            d.foot_softness[0] >= 0.0 && d.foot_softness[1] <= 1.0,
+            "domain.foot_softness",
+            "must lie in [0, 1]",
+        )?;
         check(d.push_velocity >= 0.0, "domain.push_velocity", "must not be negative")?;
         check(d.action_noise >= 0.0, "domain.action_noise", "must not be negative")?;
         let o = &self.observation;

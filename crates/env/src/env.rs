@@ -156,6 +156,9 @@ struct Episode {
     /// Added joint damping (× Kd) and friction loss (× torque limit).
     #[serde(default)]
     joint_losses: (f64, f64),
+    /// Foot softness in [0, 1]; `None` keeps the body's own feet.
+    #[serde(default)]
+    foot_softness: Option<f64>,
     next_push: usize,
     next_command: usize,
     start_xy: [f64; 2],
@@ -385,6 +388,15 @@ impl LocoEnv {
             self.sim.kd[i] = self.robot.kd[i] * self.ep.gain_factors.1;
         }
         self.sim.set_joint_losses(&self.robot, self.ep.joint_losses.0, self.ep.joint_losses.1);
+        if let Some(s) = self.ep.foot_softness {
+            // From MuJoCo's default impedance to the rubber foot's; the foot's weight in the mix
+            // makes its own impedance, not the ground's, count (a file's foot priority does the
+            // same for its own feet).
+            let solimp = [0.9 - 0.885 * s, 0.95 + 0.05 * s, 0.001 + 0.03 * s, 0.5, 2.0];
+            for &foot in &self.geoms.feet {
+                self.sim.sim_mut().set_geom_impedance(foot, solimp, 1e3);
+            }
+        }
     }
 
     /// Everything the next steps depend on, for exact resume.
@@ -469,6 +481,8 @@ impl LocoEnv {
         self.ep.payload = uniform(&mut self.rng, d.payload);
         self.ep.gain_factors = (uniform(&mut self.rng, d.gain_factor), uniform(&mut self.rng, d.gain_factor));
         self.ep.joint_losses = (uniform(&mut self.rng, d.joint_damping), uniform(&mut self.rng, d.joint_friction));
+        // Drawn only where enabled, so that runs without it draw what they always drew.
+        self.ep.foot_softness = (d.foot_softness[1] > 0.0).then(|| uniform(&mut self.rng, d.foot_softness));
         self.apply_domain();
 
         let (xy, yaw) = match shared.terrain {

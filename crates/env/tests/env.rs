@@ -93,6 +93,11 @@ fn a_diverged_simulation_resets_that_environment_alone_and_is_counted() {
 
 /// A quiet Go2 on flat ground: no noise, no pushes, no randomization.
 fn quiet_go2(episode_seconds: f64) -> VecEnv {
+    quiet_go2_with(episode_seconds, |_| {})
+}
+
+/// [`quiet_go2`] with one more change to its config.
+fn quiet_go2_with(episode_seconds: f64, change: impl FnOnce(&mut EnvConfig)) -> VecEnv {
     let mut c = small(1);
     c.robots = "go2".into();
     c.terrain = "flat".into();
@@ -105,6 +110,7 @@ fn quiet_go2(episode_seconds: f64) -> VecEnv {
     c.domain.gain_factor = [1.0, 1.0];
     c.domain.friction = [1.0, 1.0];
     c.observation.level = 0.0;
+    change(&mut c);
     VecEnv::new(c).unwrap()
 }
 
@@ -281,4 +287,25 @@ fn a_restored_snapshot_continues_bit_identically() {
         assert_eq!(a.actor_obs, b.actor_obs);
     }
     assert!(b.restore(b"{}").is_err());
+}
+
+/// The base's height over the terrain (the critic's last input) after 2 s of standing on the
+/// default pose.
+fn standing_height(foot_softness: f64) -> f64 {
+    let mut env = quiet_go2_with(10.0, |c| c.domain.foot_softness = [foot_softness, foot_softness]);
+    env.envs_mut()[0].set_command([0.0; 3]);
+    for _ in 0..100 {
+        env.step(&[0.0; 12]).unwrap();
+    }
+    f64::from(env.critic_obs[env.critic_obs.len() - 1])
+}
+
+#[test]
+fn soft_feet_sink_into_the_ground_and_hard_ones_do_not() {
+    let (hard, soft) = (standing_height(0.0), standing_height(1.0));
+    println!("standing {hard:.4} m on hard feet, {soft:.4} m on soft ones");
+    // The rubber foot reaches full stiffness 3.1 cm deep; under a 15 kg robot it gives way by
+    // millimetres where MuJoCo's default contact gives way by a fraction of one.
+    assert!(hard - soft > 0.003, "standing {hard:.4} on hard feet, {soft:.4} on soft ones");
+    assert!(hard - soft < 0.04, "standing {hard:.4} on hard feet, {soft:.4} on soft ones");
 }

@@ -42,8 +42,7 @@ pub struct EvalResult {
 /// The environment a policy was trained with, turned into an evaluation setting: the named
 /// robot (`random`: bodies drawn from the paper's ranges with `seed`, which training never
 /// uses), the named terrain, no pushes, no payload, nominal gains and friction, the body's own
-/// joint damping and friction loss; observation and
-/// action noise as in training.
+/// joint damping, friction loss and feet; observation and action noise as in training.
 pub fn eval_config(policy_env: &EnvConfig, robot: &str, terrain: &str, seed: u64, envs: usize) -> EnvConfig {
     let mut c = policy_env.clone();
     c.num_envs = envs;
@@ -57,6 +56,7 @@ pub fn eval_config(policy_env: &EnvConfig, robot: &str, terrain: &str, seed: u64
     c.domain.friction = [1.0, 1.0];
     c.domain.joint_damping = [0.0, 0.0];
     c.domain.joint_friction = [0.0, 0.0];
+    c.domain.foot_softness = [0.0, 0.0];
     c
 }
 

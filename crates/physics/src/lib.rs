@@ -159,6 +159,15 @@ impl Sim {
         model.geom_friction_mut()[geom][0] = sliding;
     }
 
+    /// A geom's contact impedance (MuJoCo's solimp: dmin, dmax, width, midpoint, power) and its
+    /// weight when two geoms' parameters are mixed (solmix).
+    pub fn set_geom_impedance(&mut self, geom: usize, solimp: [f64; 5], solmix: f64) {
+        // SAFETY: only values change, no counts or addresses.
+        let model = unsafe { self.data.model_mut() };
+        model.geom_solimp_mut()[geom] = solimp;
+        model.geom_solmix_mut()[geom] = solmix;
+    }
+
     pub fn set_body_mass(&mut self, body: usize, mass: f64) {
         // SAFETY: only a value changes, no counts or addresses.
         let model = unsafe { self.data.model_mut() };
