@@ -161,6 +161,9 @@ pub enum PlannerCommand {
         /// The first building's seed (keep it apart from the training buildings')
         #[arg(long, default_value_t = 1000)]
         seed: u64,
+        /// The held-out buildings' layout family (`quadnav world families` lists them)
+        #[arg(long, default_value_t = quadnav_world::Family::Corridor)]
+        family: quadnav_world::Family,
         /// Point-robot episodes per building
         #[arg(long, default_value_t = 4, value_parser = crate::args::count(1, 1000))]
         episodes_per_building: usize,
@@ -294,6 +297,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             weights,
             buildings,
             seed,
+            family,
             episodes_per_building,
             offline_batches,
             localization_frames,
@@ -314,7 +318,8 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 frames_per_plan: frames_per_plan.unwrap_or(defaults.frames_per_plan),
                 ..defaults
             };
-            let heldout = HeldOut { buildings, seed, episodes_per_building, offline_batches, localization_frames };
+            let heldout =
+                HeldOut { buildings, seed, family, episodes_per_building, offline_batches, localization_frames };
             evaluate(&weights, &heldout, point_robot, &cache, &json, maps.as_deref())
         }
         PlannerCommand::Topomap(args) => crate::recorded::topomap(args),
@@ -396,6 +401,7 @@ struct HeldOut {
     buildings: usize,
     /// The first building's seed.
     seed: u64,
+    family: quadnav_world::Family,
     episodes_per_building: usize,
     offline_batches: usize,
     localization_frames: usize,
@@ -418,8 +424,8 @@ fn evaluate(
     }
     point_robot.validate()?;
     let model = Nomad::load(weights)?;
-    let HeldOut { buildings, seed, episodes_per_building, offline_batches, localization_frames } = *heldout;
-    let data = heldout_traversals(&model, buildings, seed, cache)?;
+    let HeldOut { buildings, seed, family, episodes_per_building, offline_batches, localization_frames } = *heldout;
+    let data = heldout_traversals(&model, buildings, seed, family, cache)?;
     let offline = quadnav_planner::evaluate::offline(&model, &data, offline_batches, 32, 8, seed)?;
     point_robot.spacing = data.spacing;
     let localize = |graph| {
@@ -435,9 +441,10 @@ fn evaluate(
     };
     let offline_localization = localize(quadnav_planner::evaluate::LocalizationGraph::OwnWalk)?;
     let crossed_localization = localize(quadnav_planner::evaluate::LocalizationGraph::OtherWalk)?;
-    let point = quadnav_nav::point_robot::evaluate(&model, buildings, seed, episodes_per_building, &point_robot, true)?;
+    let point =
+        quadnav_nav::point_robot::evaluate(&model, buildings, seed, family, episodes_per_building, &point_robot, true)?;
     if let Some(dir) = maps {
-        draw_point_robot_maps(&point, dir)?;
+        draw_point_robot_maps(&point, family, dir)?;
     }
     let report = serde_json::json!({
         "waypoint_error_m": offline.waypoint_error_m,
@@ -446,6 +453,7 @@ fn evaluate(
         "weights": weights.display().to_string(),
         "buildings": buildings,
         "seed": seed,
+        "family": family,
         "offline": offline,
         "offline_localization": offline_localization,
         "crossed_localization": crossed_localization,
@@ -461,17 +469,21 @@ fn heldout_traversals(
     model: &Nomad,
     buildings: usize,
     seed: u64,
+    family: quadnav_world::Family,
     cache: &Path,
 ) -> Result<quadnav_planner::data::Dataset> {
     let collect = quadnav_nav::dataset::CollectConfig {
         buildings,
         seed,
+        family,
         trajectories_per_building: 4,
         drift: 0.0,
         dataset: "quadnav_sim_heldout".into(),
         ..Default::default()
     };
-    let data_dir = cache.join(format!("seed{seed}-buildings{buildings}"));
+    // The corridor plan's traversals under the plain name, other families' under one naming them.
+    let family_part = if family == quadnav_world::Family::Corridor { String::new() } else { format!("{family}-") };
+    let data_dir = cache.join(format!("{family_part}seed{seed}-buildings{buildings}"));
     quadnav_nav::dataset::collect(&collect, &data_dir, true)?;
     Ok(quadnav_planner::data::Dataset::open(
         &[&data_dir],
@@ -494,11 +506,15 @@ fn convert(input: &Path, output: &Path, f16: bool) -> Result<()> {
 
 /// One top-down map per point-robot episode: the prior traversal (red, from its start disc) and
 /// the robot's path (green), `b<building>_e<episode>.png` in `dir`.
-fn draw_point_robot_maps(summary: &quadnav_nav::point_robot::PointSummary, dir: &Path) -> Result<()> {
+fn draw_point_robot_maps(
+    summary: &quadnav_nav::point_robot::PointSummary,
+    family: quadnav_world::Family,
+    dir: &Path,
+) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     for (i, run) in summary.runs.iter().enumerate() {
         let episode_in_building = summary.runs[..i].iter().filter(|r| r.building_seed == run.building_seed).count();
-        let building = quadnav_world::Building::generate(run.building_seed, quadnav_world::BuildingConfig::default());
+        let building = quadnav_world::Building::generate(run.building_seed, quadnav_world::BuildingConfig::new(family));
         let mut map = quadnav_world::map::Map::new(&building, &quadnav_world::OccupancyGrid::new(&building, 0.1));
         map.draw_path(&run.route, 0);
         map.draw_path(&run.path, 1);
