@@ -232,9 +232,8 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
             "random",
             Planner::Nomad(model, NomadSettings::new(DEMO_LOCALIZATION, DEMO_SAMPLE_CHOICE)),
             0..DEMO_EPISODES,
-            DEMO_EPISODES,
+            &quadnav_nav::evaluate::generated_buildings(1000, DEMO_EPISODES, quadnav_world::layout::Family::Corridor),
             1000,
-            quadnav_world::layout::Family::Corridor,
             EpisodeEnd::evaluation(StuckTest::NoProgress),
             None,
         )?;

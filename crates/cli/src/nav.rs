@@ -5,13 +5,15 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use quadnav_nav::episode::{EpisodeEnd, videos_in};
-use quadnav_nav::evaluate::{NomadSettings, Planner, evaluate, markdown};
+use quadnav_nav::evaluate::{NomadSettings, Planner, evaluate, generated_buildings, markdown, world_for_episode};
 
 #[derive(Subcommand)]
 pub enum NavCommand {
-    /// The paper's navigation protocol (Table 4): success within 5 m and 1 m, collisions per
-    /// episode, falls, stuck; with NoMaD over a topological graph (the default) or the expert
-    /// planner (the shortest route on the occupancy grid, `--planner expert`).
+    /// The paper's navigation protocol (Table 4): success within 5 m and 1 m, SPL (success
+    /// weighted by path length), collisions per episode, falls, stuck; with NoMaD over a
+    /// topological graph (the default) or the expert planner (the shortest route on the
+    /// occupancy grid, `--planner expert`); in generated buildings or a scene of your own
+    /// (`--world`, `--goals`).
     Eval {
         /// The locomotion policy
         #[arg(long, default_value = "assets/policies/loco.safetensors")]
@@ -52,15 +54,18 @@ pub enum NavCommand {
         /// half of a 100-episode evaluation, episode for episode
         #[arg(long, default_value_t = 0, value_parser = crate::args::count(0, 1_000_000))]
         first_episode: usize,
-        /// Buildings seed, seed + 1, …
+        /// Buildings seed, seed + 1, …; the episodes' starts, goals and bodies are drawn from it
+        /// too (with --world, from it alone)
         #[arg(long, default_value_t = 1000)]
         seed: u64,
         /// Buildings the episodes are spread over
-        #[arg(long, default_value_t = 5, value_parser = crate::args::count(1, 1000))]
+        #[arg(long, default_value_t = 5, value_parser = crate::args::count(1, 1000), conflicts_with = "world")]
         buildings: usize,
         /// The buildings' layout family (`quadnav world families` lists them)
-        #[arg(long, default_value_t = quadnav_world::layout::Family::Corridor)]
+        #[arg(long, default_value_t = quadnav_world::layout::Family::Corridor, conflicts_with = "world")]
         family: quadnav_world::layout::Family,
+        #[command(flatten)]
+        scene: crate::world::SceneArgs,
         /// When an episode ends as stuck: `no-progress` (under 0.5 m of progress along the
         /// shortest route in 20 s, a robot walking the wrong way included: stricter than the
         /// paper) or `stalled` (the base stays within 0.5 m for 20 s: the paper's "irrecoverably
@@ -106,6 +111,7 @@ pub fn run(command: NavCommand) -> Result<()> {
             seed,
             buildings,
             family,
+            scene,
             stuck,
             stop_within,
             json,
@@ -125,6 +131,10 @@ pub fn run(command: NavCommand) -> Result<()> {
                 crate::args::check_dir(dir)?;
             }
             let end = EpisodeEnd { within_m: stop_within, ..EpisodeEnd::evaluation(stuck.parse()?) };
+            let worlds = match scene.building()? {
+                Some(building) => vec![building],
+                None => generated_buildings(seed, buildings, family),
+            };
             let model;
             let planner = match planner.as_str() {
                 "expert" => Planner::Expert,
@@ -154,15 +164,16 @@ pub fn run(command: NavCommand) -> Result<()> {
                 None => None,
             };
             let episodes = first_episode..first_episode + episodes;
-            let result = evaluate(&policy, &robot, planner, episodes, buildings, seed, family, end, videos.as_ref())?;
+            let result = evaluate(&policy, &robot, planner, episodes, &worlds, seed, end, videos.as_ref())?;
             // With `--json -` standard output carries the JSON alone; the summary goes to stderr.
             let to_stdout = json.as_deref() != Some("-");
             let summary = format!(
-                "{} planner, {}: success {:.1} % (1 m: {:.1} %), {:.2} collisions per episode ({:.2} before 5 m), {} falls, {} stuck, {} episodes in {:.0} s",
+                "{} planner, {}: success {:.1} % (1 m: {:.1} %), SPL {:.2}, {:.2} collisions per episode ({:.2} before 5 m), {} falls, {} stuck, {} episodes in {:.0} s",
                 result.planner,
                 result.robot,
                 100.0 * result.success_rate,
                 100.0 * result.success_rate_1m,
+                result.spl,
                 result.collision_rate,
                 result.collision_rate_to_5m,
                 result.falls,
@@ -186,7 +197,10 @@ pub fn run(command: NavCommand) -> Result<()> {
                 std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
                 for record in &result.records {
                     let path = dir.join(format!("episode_{:03}.png", record.episode));
-                    record.map().save(&path).with_context(|| format!("cannot write {}", path.display()))?;
+                    record
+                        .map(world_for_episode(&worlds, record.episode))
+                        .save(&path)
+                        .with_context(|| format!("cannot write {}", path.display()))?;
                 }
             }
             Ok(())

@@ -492,6 +492,102 @@ fn messages_say_what_is_wrong() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// A user's scene that is no scene, or whose goals cannot be used, is refused naming what is
+/// wrong, by `nav eval` and `world render` alike, before anything is written.
+#[test]
+fn scenes_and_goals_that_cannot_be_used() {
+    let dir = scratch("scenes");
+    let write = |name: &str, text: &str| {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        path.display().to_string()
+    };
+    let fixture = |name: &str| format!("{}/tests/fixtures/{name}", env!("CARGO_MANIFEST_DIR"));
+    let (two_rooms, two_rooms_goals) = (fixture("two_rooms.xml"), fixture("two_rooms_goals.json"));
+    let goal_at = |x: f64, y: f64| format!(r#"[{{"name": "a", "pos": [{x}, {y}], "yaw": 0}}]"#);
+    let no_floor = write(
+        "no_floor.xml",
+        "<mujoco><worldbody><geom type='box' pos='1 1 0.5' size='0.5 0.5 0.5'/></worldbody></mujoco>",
+    );
+    let tiny_floor = write(
+        "tiny_floor.xml",
+        "<mujoco><worldbody><geom type='box' pos='0 0 -0.05' size='0.3 0.3 0.05'/></worldbody></mujoco>",
+    );
+    // A closed square of walls on an unbounded floor: inside it is out of reach from outside.
+    let walled = write(
+        "walled.xml",
+        "<mujoco><worldbody><geom type='plane' size='0 0 1'/>\
+         <geom type='box' pos='0 1.5 0.5' size='1.6 0.1 0.5'/><geom type='box' pos='0 -1.5 0.5' size='1.6 0.1 0.5'/>\
+         <geom type='box' pos='1.5 0 0.5' size='0.1 1.6 0.5'/><geom type='box' pos='-1.5 0 0.5' size='0.1 1.6 0.5'/>\
+         </worldbody></mujoco>",
+    );
+    let inside_and_out = write(
+        "inside_and_out.json",
+        r#"[{"name": "outside", "pos": [-3, 0], "yaw": 0}, {"name": "inside", "pos": [0, 0], "yaw": 0}]"#,
+    );
+    let urdf = write("robot.urdf", "<?xml version='1.0'?><robot name='r'><link name='base'/></robot>");
+    let text = write("notes.xml", "a scene, somewhere");
+    let malformed = write("malformed.json", r#"{"name": "a", "pos": [1, 2]}"#);
+    let truncated = write("truncated.json", r#"[{"name": "a", "pos": [1, "#);
+    let centre = write("centre.json", &goal_at(0.0, 0.0));
+    let far = write("far.json", &goal_at(20.0, 20.0));
+    let in_crate = write("in_crate.json", &goal_at(2.5, 1.2));
+    let bad: [(&str, &str, &str); 10] = [
+        (&no_floor, &centre, "no floor"),
+        (&tiny_floor, &centre, "no free space"),
+        (&two_rooms, &far, "goal 'a' at (20, 20) is not in the free space"),
+        (&two_rooms, &in_crate, "goal 'a' at (2.5, 1.2) is not in the free space"),
+        (&walled, &inside_and_out, "goal 'inside' cannot be reached from goal 'outside'"),
+        (&two_rooms, &malformed, "not a list of goals"),
+        (&two_rooms, &truncated, "not a list of goals"),
+        (&urdf, &two_rooms_goals, "is not an MJCF file"),
+        (&text, &two_rooms_goals, "is not an MJCF file"),
+        ("/no/such/scene.xml", &two_rooms_goals, "cannot read /no/such/scene.xml"),
+    ];
+    let mut cases = Vec::new();
+    for (scene, goals, expected) in bad {
+        cases.push(
+            case(
+                &[
+                    "nav",
+                    "eval",
+                    "--world",
+                    scene,
+                    "--goals",
+                    goals,
+                    "--episodes",
+                    "1",
+                    "--json",
+                    "nav.json",
+                    "--maps",
+                    "maps",
+                ],
+                expected,
+            )
+            .leaving_no("nav.json")
+            .leaving_no("maps"),
+        );
+        cases.push(
+            case(&["world", "render", "--world", scene, "--goals", goals, "--out", "world"], expected)
+                .leaving_no("world"),
+        );
+    }
+    cases.push(case(&["nav", "eval", "--family", "castle", "--episodes", "1"], "unknown building family 'castle'"));
+    cases.push(
+        case(&["world", "render", "--family", "castle", "--out", "world"], "unknown building family 'castle'")
+            .leaving_no("world"),
+    );
+    cases.push(case(&["planner", "eval", "--weights", "w", "--family", "castle"], "unknown building family 'castle'"));
+    cases.push(case(&["nav", "eval", "--world", &two_rooms, "--episodes", "1"], "--goals"));
+    cases.push(case(
+        &["nav", "eval", "--world", &two_rooms, "--goals", &two_rooms_goals, "--family", "ring"],
+        "--family",
+    ));
+    cases.push(case(&["world", "render", "--world", &two_rooms, "--goals", &two_rooms_goals, "--seed", "3"], "--seed"));
+    check_cases("scenes", &cases);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// A hand-written URDF quadruped of `legs` legs (three hinges each) whose trunk weighs `mass`.
 fn urdf(legs: usize, mass: &str) -> String {
     let mut s = format!(

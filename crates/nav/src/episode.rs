@@ -189,6 +189,10 @@ pub struct EpisodeResult {
     pub planner_at_goal: bool,
     /// The base's track (m), one point per planner step.
     pub path: Vec<[f64; 2]>,
+    /// The length of the planar path the base walked (m): along `path` and on to where the
+    /// episode ended (to the last plan for a fall, which puts the robot back at its start).
+    /// Sampled at the planner's rate, so the trunk's sway within a stride does not count.
+    pub path_m: f64,
     /// NoMaD's localization at each plan, as the node localized at and the node taken nearest
     /// the true position (empty for the expert).
     pub localized: Vec<[usize; 2]>,
@@ -210,6 +214,7 @@ impl EpisodeResult {
             no_progress_s: None,
             planner_at_goal: false,
             path: Vec::new(),
+            path_m: 0.0,
             localized: Vec::new(),
         }
     }
@@ -375,6 +380,11 @@ pub fn episode(
         }
     }
     result.close(collisions.count);
+    let end_point = (!result.fell).then(|| {
+        let (p, _) = walker.pose();
+        [p[0], p[1]]
+    });
+    result.path_m = path_length(result.path.iter().copied().chain(end_point));
     if let Guide::Nomad(nomad) = guide {
         result.localized = std::mem::take(&mut nomad.navigator.trace);
     }
@@ -382,6 +392,19 @@ pub fn episode(
         r.finish()?;
     }
     Ok(result)
+}
+
+/// The length of a polyline (m).
+fn path_length(points: impl IntoIterator<Item = [f64; 2]>) -> f64 {
+    let mut points = points.into_iter();
+    let Some(mut last) = points.next() else { return 0.0 };
+    points
+        .map(|p| {
+            let step = (p[0] - last[0]).hypot(p[1] - last[1]);
+            last = p;
+            step
+        })
+        .fold(0.0, |total, step| total + step)
 }
 
 struct Recording {

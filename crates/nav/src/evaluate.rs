@@ -1,10 +1,13 @@
 //! The paper's navigation protocol (Table 4): a body drawn from the training distribution, a
 //! start drawn on the building's grid, a goal from the six locations, success within 5 m
-//! (and 1 m), failure after 5 simulated minutes, a fall or being stuck, collisions per episode.
+//! (and 1 m), failure after 5 simulated minutes, a fall or being stuck, collisions per episode;
+//! and Habitat's SPL (success weighted by path length). The buildings are generated or a user's
+//! own scene (`Building::from_scene`).
 
 use std::path::Path;
 
 use quadnav_world::layout::{Family, Goal};
+use quadnav_world::occupancy::ROBOT_CLEARANCE_M;
 use quadnav_world::{Building, BuildingConfig, OccupancyGrid};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -43,8 +46,14 @@ impl EpisodeEnd {
 pub struct EpisodeRecord {
     /// The episode's number (what `--first-episode` counts).
     pub episode: usize,
-    pub building_seed: u64,
-    pub family: Family,
+    /// The generated building's seed and family; absent for a user's scene.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub building_seed: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub family: Option<Family>,
+    /// A user's scene file the episode ran in.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scene: Option<String>,
     pub robot: String,
     pub goal: String,
     pub start: [f64; 2],
@@ -57,11 +66,11 @@ pub struct EpisodeRecord {
 }
 
 impl EpisodeRecord {
-    /// The building's map with the recorded route (red), the robot's path (green) and its
-    /// collisions (orange), as `planner eval --maps` draws the point robot's.
-    pub fn map(&self) -> image::RgbImage {
-        let building = Building::generate(self.building_seed, BuildingConfig::new(self.family));
-        let mut map = quadnav_world::map::Map::new(&building, &OccupancyGrid::new(&building, 0.1));
+    /// The map of `building` (the one the episode ran in, `world_for_episode`) with the
+    /// recorded route (red), the robot's path (green) and its collisions (orange), as `planner
+    /// eval --maps` draws the point robot's.
+    pub fn map(&self, building: &Building) -> image::RgbImage {
+        let mut map = quadnav_world::map::Map::new(building, &OccupancyGrid::new(building, 0.1));
         map.draw_path(&self.route, 0);
         self.result.draw(&mut map);
         map.image
@@ -75,6 +84,9 @@ pub struct NavEvaluation {
     pub episodes: usize,
     pub success_rate: f64,
     pub success_rate_1m: f64,
+    /// Habitat's success weighted by path length over the episodes, success as in
+    /// `success_rate` (`spl`).
+    pub spl: f64,
     /// Collisions per episode, counted to the end of the episode.
     pub collision_rate: f64,
     /// Collisions per episode before the robot first came within 5 m: the paper's episode
@@ -115,6 +127,35 @@ impl NomadSettings {
     }
 }
 
+/// Habitat's SPL (Anderson et al. 2018) over episodes given as (success, shortest route l,
+/// path walked p): the mean of S · l / max(p, l). A detour lowers an episode's share; a path
+/// shorter than the route (success is declared short of the goal) does not raise it above 1.
+pub fn spl(episodes: impl IntoIterator<Item = (bool, f64, f64)>) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (success, route_m, path_m) in episodes {
+        let longest = path_m.max(route_m);
+        // A start on the goal: nothing to walk, the episode's share is its success.
+        sum += match (success, longest > 0.0) {
+            (false, _) => 0.0,
+            (true, true) => route_m / longest,
+            (true, false) => 1.0,
+        };
+        n += 1;
+    }
+    if n == 0 { 0.0 } else { sum / n as f64 }
+}
+
+/// Buildings `seed`, `seed + 1`, … (`count` of them, of `family`): the held-out buildings an
+/// evaluation spreads its episodes over.
+pub fn generated_buildings(seed: u64, count: usize, family: Family) -> Vec<Building> {
+    (0..count.max(1)).map(|i| Building::generate(seed + i as u64, BuildingConfig::new(family))).collect()
+}
+
+/// The building episode `episode` of an evaluation over `worlds` runs in.
+pub fn world_for_episode(worlds: &[Building], episode: usize) -> &Building {
+    &worlds[episode % worlds.len()]
+}
+
 /// Metres per frame of the planner's training data (`CollectConfig`'s 0.5 m/s at 4 Hz).
 pub const NOMAD_SPACING_M: f64 = 0.125;
 
@@ -129,7 +170,7 @@ pub fn goal_graph(
     goal: &Goal,
 ) -> Result<TopologicalGraph, NavError> {
     let mut traversal = route(grid, start, goal.pos, NOMAD_SPACING_M, 0.0, &mut ChaCha8Rng::seed_from_u64(0))
-        .ok_or_else(|| NavError::Invalid(format!("no route to {} in building {}", goal.name, building.seed)))?;
+        .ok_or_else(|| NavError::Invalid(format!("no route to {} in {}", goal.name, building.label())))?;
     traversal.positions.push(goal.pos);
     traversal.yaws.push(goal.yaw);
     // In a scene of its own, so that the robot that will navigate is not in view.
@@ -165,8 +206,8 @@ pub fn nomad_guide<'a>(
 }
 
 /// The episodes numbered `episodes` (each drawn from its number and `seed`, so a range is a
-/// shard of a longer evaluation) in buildings `seed`, `seed + 1`, … (`buildings` of them, of
-/// `family`), in parallel. `robot`: `random` (a body drawn per episode) or a robot name or file.
+/// shard of a longer evaluation) spread over `worlds` (`generated_buildings`, or one user's
+/// scene), in parallel. `robot`: `random` (a body drawn per episode) or a robot name or file.
 /// With `videos`, the one episode of a one-episode range is recorded.
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate(
@@ -174,23 +215,20 @@ pub fn evaluate(
     robot: &str,
     planner: Planner,
     episodes: std::ops::Range<usize>,
-    buildings: usize,
+    worlds: &[Building],
     seed: u64,
-    family: Family,
     end: EpisodeEnd,
     videos: Option<&Videos>,
 ) -> Result<NavEvaluation, NavError> {
     if videos.is_some() && episodes.len() != 1 {
         return Err(NavError::Invalid(format!("videos record one episode, not {}", episodes.len())));
     }
+    if worlds.is_empty() {
+        return Err(NavError::Invalid("an evaluation needs a building".into()));
+    }
     let started = std::time::Instant::now();
-    let worlds: Vec<(Building, OccupancyGrid)> = (0..buildings.max(1))
-        .map(|i| {
-            let building = Building::generate(seed + i as u64, BuildingConfig::new(family));
-            let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
-            (building, grid)
-        })
-        .collect();
+    let grids: Vec<OccupancyGrid> =
+        worlds.iter().map(|b| OccupancyGrid::new(b, 0.1).inflated(ROBOT_CLEARANCE_M)).collect();
     // Drawn on a terminal only (indicatif hides it elsewhere), so pipes and tests see nothing.
     let bar = indicatif::ProgressBar::new(episodes.len() as u64);
     bar.set_style(
@@ -201,7 +239,7 @@ pub fn evaluate(
         .into_par_iter()
         .map(|e| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (e as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-            let (building, grid) = &worlds[e % worlds.len()];
+            let (building, grid) = (world_for_episode(worlds, e), &grids[e % grids.len()]);
             let name = if robot == "random" { format!("seed:{}", rng.random::<u64>()) } else { robot.to_string() };
             let goal = &building.goals[rng.random_range(0..building.goals.len())];
             let starts = grid.connected_cells(goal.pos);
@@ -225,8 +263,9 @@ pub fn evaluate(
             bar.inc(1);
             Ok(EpisodeRecord {
                 episode: e,
-                building_seed: building.seed,
-                family,
+                building_seed: building.generated_seed(),
+                family: building.family(),
+                scene: building.scene.as_ref().map(|s| s.path.clone()),
                 robot: name,
                 goal,
                 start,
@@ -259,6 +298,7 @@ pub fn evaluate(
         episodes: records.len(),
         success_rate: count(&|r| r.reached_5m) as f64 / n,
         success_rate_1m: count(&|r| r.reached_1m) as f64 / n,
+        spl: spl(records.iter().map(|r| (r.result.reached_5m, r.route_m, r.result.path_m))),
         collision_rate: records.iter().map(|r| r.result.collisions as f64).sum::<f64>() / n,
         collision_rate_to_5m: records.iter().map(|r| r.result.collisions_to_5m as f64).sum::<f64>() / n,
         falls: count(&|r| r.fell),
@@ -273,8 +313,8 @@ pub fn evaluate(
 /// The paper's row beside ours.
 pub fn markdown(results: &[NavEvaluation]) -> String {
     let mut md = String::from(
-        "| planner | robot | stuck test | episodes | SR (5 m) | SR (1 m) | CR to 5 m | CR to the end | falls | stuck | mean time (s) |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| planner | robot | stuck test | episodes | SR (5 m) | SR (1 m) | SPL | CR to 5 m | CR to the end | falls | stuck | mean time (s) |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in results {
         let stuck_test = match r.end.stuck {
@@ -284,11 +324,12 @@ pub fn markdown(results: &[NavEvaluation]) -> String {
         // An episode that ends within more than 1 m of the goal says nothing of 1 m.
         let sr_1m = if r.end.within_m <= 1.0 { format!("{:.1} %", 100.0 * r.success_rate_1m) } else { "–".into() };
         md += &format!(
-            "| {} | {} | {stuck_test} | {} | {:.1} % | {sr_1m} | {:.2} | {:.2} | {} | {} | {:.0} |\n",
+            "| {} | {} | {stuck_test} | {} | {:.1} % | {sr_1m} | {:.2} | {:.2} | {:.2} | {} | {} | {:.0} |\n",
             r.planner,
             r.robot,
             r.episodes,
             100.0 * r.success_rate,
+            r.spl,
             r.collision_rate_to_5m,
             r.collision_rate,
             r.falls,
@@ -297,9 +338,29 @@ pub fn markdown(results: &[NavEvaluation]) -> String {
         );
     }
     md += &format!(
-        "| paper (NoMaD) | random | irrecoverably stuck | 100 | {:.1} % | – | {:.2} | – | – | – | – |\n",
+        "| paper (NoMaD) | random | irrecoverably stuck | 100 | {:.1} % | – | – | {:.2} | – | – | – | – |\n",
         100.0 * PAPER.0,
         PAPER.1
     );
     md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::spl;
+
+    #[test]
+    fn spl_weighs_each_success_by_its_route_over_its_path() {
+        // A success with a detour: 10 m of route walked as 15 m.
+        assert!((spl([(true, 10.0, 15.0)]) - 2.0 / 3.0).abs() < 1e-12);
+        // A failure counts nothing, however short its path.
+        assert_eq!(spl([(false, 10.0, 4.0)]), 0.0);
+        // Success declared 5 m short of the goal: 8 m walked of a 10 m route is no better than 1.
+        assert_eq!(spl([(true, 10.0, 8.0)]), 1.0);
+        let mean = spl([(true, 10.0, 15.0), (false, 10.0, 4.0), (true, 10.0, 8.0)]);
+        assert!((mean - (2.0 / 3.0 + 0.0 + 1.0) / 3.0).abs() < 1e-12, "{mean}");
+        // A start on the goal: its success alone.
+        assert_eq!(spl([(true, 0.0, 0.0)]), 1.0);
+        assert_eq!(spl(std::iter::empty()), 0.0);
+    }
 }

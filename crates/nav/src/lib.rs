@@ -35,6 +35,7 @@ pub enum NavError {
 pub(crate) fn walled_grid(cells: usize, wall: usize, rows: std::ops::Range<usize>) -> quadnav_world::OccupancyGrid {
     let mut grid = quadnav_world::OccupancyGrid {
         resolution: 0.1,
+        origin: [0.0, 0.0],
         cols: cells,
         rows: cells,
         occupied: vec![false; cells * cells],

@@ -156,7 +156,8 @@ fn the_navigation_protocol_reports_the_papers_measures() {
     let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
     let family = quadnav_world::layout::Family::Corridor;
     let planner = quadnav_nav::evaluate::Planner::Expert;
-    let result = quadnav_nav::evaluate::evaluate(&policy, "go2", planner, 0..2, 1, 1000, family, end, None).unwrap();
+    let worlds = quadnav_nav::evaluate::generated_buildings(1000, 1, family);
+    let result = quadnav_nav::evaluate::evaluate(&policy, "go2", planner, 0..2, &worlds, 1000, end, None).unwrap();
     assert_eq!(result.episodes, 2);
     // Each start is reached by a route on the grid, never shorter than the straight line.
     let building = Building::generate(1000, BuildingConfig::default());
@@ -176,12 +177,22 @@ fn the_navigation_protocol_reports_the_papers_measures() {
     let record = &result.records[0];
     assert!(record.route.is_empty());
     let green = |image: &image::RgbImage| image.pixels().filter(|p| p.0 == [60, 180, 75]).count();
-    let building = Building::generate(record.building_seed, BuildingConfig::default());
-    let plain = quadnav_world::map::Map::new(&building, &OccupancyGrid::new(&building, 0.1));
+    assert_eq!(record.building_seed, Some(1000));
+    let building = quadnav_nav::evaluate::world_for_episode(&worlds, record.episode);
+    let plain = quadnav_world::map::Map::new(building, &OccupancyGrid::new(building, 0.1));
     let walked = record.result.path.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum::<f64>();
-    let drawn = green(&record.map()) as f64 - green(&plain.image) as f64;
+    let drawn = green(&record.map(building)) as f64 - green(&plain.image) as f64;
     assert!(drawn > walked * quadnav_world::map::SCALE, "{drawn} green pixels along {walked:.1} m");
     assert!(result.success_rate >= result.success_rate_1m && (0.0..=1.0).contains(&result.success_rate));
+    // SPL: no more than the success rate, each episode's path at least as long as it walked
+    // between plans.
+    assert!((0.0..=result.success_rate + 1e-12).contains(&result.spl), "SPL {}", result.spl);
+    for r in &result.records {
+        assert!(
+            r.result.path_m + 1e-9
+                >= r.result.path.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum::<f64>()
+        );
+    }
     let md = quadnav_nav::evaluate::markdown(&[result]);
     assert!(md.contains("55.4 %") && md.contains("1.46"), "the paper's row: {md}");
 }

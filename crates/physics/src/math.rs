@@ -12,6 +12,19 @@ pub fn rotate(q: Quat, v: Vec3) -> Vec3 {
     add(add(v, scale(t, w)), cross(u, t))
 }
 
+/// The rotation `b` followed by `a`'s (Hamilton product `a b`): a child frame's orientation
+/// in the world from its parent's (`a`) and its own relative to the parent (`b`).
+pub fn quat_mul(a: Quat, b: Quat) -> Quat {
+    let [aw, ax, ay, az] = a;
+    let [bw, bx, by, bz] = b;
+    [
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ]
+}
+
 /// Rotates `v` from the world frame into the body frame of `q`.
 pub fn rotate_inverse(q: Quat, v: Vec3) -> Vec3 {
     rotate([q[0], -q[1], -q[2], -q[3]], v)

@@ -1,5 +1,6 @@
 //! The indoor world the navigation stack runs in: a procedural hospital-like building, its
-//! occupancy grid and map, and the robot's camera, depth scan and collision accounting in it.
+//! occupancy grid and map, and the robot's camera, depth scan and collision accounting in it;
+//! or a user's own scene read into the same building.
 
 pub mod layout;
 pub mod map;
@@ -7,6 +8,7 @@ pub mod mjcf;
 pub mod occupancy;
 pub mod scene;
 pub mod sensors;
+pub mod user_scene;
 
 pub use layout::{Building, BuildingConfig, Family};
 pub use occupancy::OccupancyGrid;

@@ -3,7 +3,7 @@
 
 use std::fmt::Write;
 
-use crate::layout::{AreaKind, Building, Rect, Shape, WALL_HEIGHT};
+use crate::layout::{AreaKind, Building, Mesh, Rect, Shape, Solid, WALL_HEIGHT};
 
 /// MuJoCo's geom group of every building geom: visible by default and the only group the depth
 /// scan sees (robot geoms are in groups 0 and 3).
@@ -49,10 +49,109 @@ pub fn world_mjcf(building: &Building, render: RenderSettings) -> String {
     <map znear="0.0005"/>
     <headlight ambient="0.5 0.5 0.5" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
   </visual>
-  <worldbody>
-    <geom name="{PREFIX}floor" type="plane" pos="{} {} 0" size="{} {} 0.05" rgba="0.5 0.5 0.5 1" group="{BUILDING_GROUP}"/>
-    <geom name="{PREFIX}ceiling" type="box" pos="{} {} {}" size="{} {} 0.05" rgba="0.92 0.92 0.9 1" contype="0" conaffinity="0" group="{BUILDING_GROUP}"/>"#,
+  <worldbody>"#,
         render.antialias,
+    )
+    .unwrap();
+    if let Some(scene) = &building.scene {
+        // A user's scene brings its own floor, and the geoms that collide with nothing.
+        for (i, floor) in scene.floors.iter().enumerate() {
+            write_geom(&mut s, &format!("{PREFIX}floor_{i}"), floor, floor.rgb, true);
+        }
+        for (i, visual) in scene.visuals.iter().enumerate() {
+            write_geom(&mut s, &format!("{PREFIX}visual_{i}"), visual, visual.rgb, false);
+        }
+    } else {
+        generated_floor(&mut s, building, render, w, d);
+    }
+    for (i, solid) in building.solids.iter().enumerate() {
+        let [x, y, _] = solid.pos;
+        // Walls take the colour of the area they bound where they have one.
+        let colour = if solid.is_wall {
+            building.area_at(x, y).map(|a| a.wall_rgb).filter(|_| !solid.name.starts_with("outer")).unwrap_or(solid.rgb)
+        } else {
+            solid.rgb
+        };
+        let name = match building.scene {
+            Some(_) => format!("{PREFIX}solid_{i}"),
+            None => format!("{PREFIX}{}", solid.name),
+        };
+        write_geom(&mut s, &name, solid, colour, true);
+    }
+    s += "  </worldbody>\n";
+    let meshes: Vec<String> = scene_solids(building)
+        .filter_map(|(name, solid)| match &solid.shape {
+            Shape::Mesh(mesh) => Some(mesh_asset(&name, mesh)),
+            _ => None,
+        })
+        .collect();
+    if !meshes.is_empty() {
+        s += &format!("  <asset>\n{}  </asset>\n", meshes.concat());
+    }
+    s
+}
+
+/// Every solid of a user's scene with the name its geom gets (none for a generated building).
+fn scene_solids(building: &Building) -> impl Iterator<Item = (String, &Solid)> {
+    let scene = building.scene.as_ref();
+    let floors =
+        scene.into_iter().flat_map(|s| s.floors.iter().enumerate().map(|(i, f)| (format!("{PREFIX}floor_{i}"), f)));
+    let visuals =
+        scene.into_iter().flat_map(|s| s.visuals.iter().enumerate().map(|(i, v)| (format!("{PREFIX}visual_{i}"), v)));
+    let solids = building
+        .solids
+        .iter()
+        .enumerate()
+        .filter(move |_| scene.is_some())
+        .map(|(i, solid)| (format!("{PREFIX}solid_{i}"), solid));
+    floors.chain(visuals).chain(solids)
+}
+
+/// A mesh asset named after the geom that uses it, its vertices and faces written out.
+fn mesh_asset(geom: &str, mesh: &Mesh) -> String {
+    let vertices: Vec<String> = mesh.vertices.iter().map(|v| format!("{:.5} {:.5} {:.5}", v[0], v[1], v[2])).collect();
+    let faces: Vec<String> = mesh.faces.iter().map(|f| format!("{} {} {}", f[0], f[1], f[2])).collect();
+    format!("    <mesh name=\"{geom}_mesh\" vertex=\"{}\" face=\"{}\"/>\n", vertices.join(" "), faces.join(" "))
+}
+
+/// One geom for `solid`. A quaternion rather than Euler angles: the robot's file decides whether
+/// angles are in degrees or radians.
+fn write_geom(s: &mut String, name: &str, solid: &Solid, colour: [f32; 3], collides: bool) {
+    let [x, y, z] = solid.pos;
+    let (kind, size) = match &solid.shape {
+        Shape::Box([hx, hy, hz]) => ("box", format!("{hx:.3} {hy:.3} {hz:.3}")),
+        Shape::Cylinder(r, hz) => ("cylinder", format!("{r:.3} {hz:.3}")),
+        Shape::Sphere(r) => ("sphere", format!("{r:.3}")),
+        Shape::Capsule(r, hz) => ("capsule", format!("{r:.3} {hz:.3}")),
+        Shape::Ellipsoid([a, b, c]) => ("ellipsoid", format!("{a:.3} {b:.3} {c:.3}")),
+        // Half sizes of zero: without bounds.
+        Shape::Plane([hx, hy]) => ("plane", format!("{hx:.3} {hy:.3} 0.05")),
+        Shape::Mesh(_) => ("mesh", String::new()),
+    };
+    let size = match &solid.shape {
+        Shape::Mesh(_) => format!(r#"mesh="{name}_mesh""#),
+        _ => format!(r#"size="{size}""#),
+    };
+    let quat = match solid.orientation {
+        None => format!("{:.6} 0 0 {:.6}", (solid.yaw / 2.0).cos(), (solid.yaw / 2.0).sin()),
+        Some(q) => format!("{:.6} {:.6} {:.6} {:.6}", q[0], q[1], q[2], q[3]),
+    };
+    let contact = if collides { "" } else { r#" contype="0" conaffinity="0""# };
+    writeln!(
+        s,
+        r#"    <geom name="{name}" type="{kind}" pos="{x:.3} {y:.3} {z:.3}" quat="{quat}" {size} rgba="{}"{contact} group="{BUILDING_GROUP}"/>"#,
+        rgba(colour)
+    )
+    .unwrap();
+}
+
+/// A generated building's floor (a collision plane under each area's colour), ceiling and
+/// ceiling lights.
+fn generated_floor(s: &mut String, building: &Building, render: RenderSettings, w: f64, d: f64) {
+    writeln!(
+        s,
+        r#"    <geom name="{PREFIX}floor" type="plane" pos="{} {} 0" size="{} {} 0.05" rgba="0.5 0.5 0.5 1" group="{BUILDING_GROUP}"/>
+    <geom name="{PREFIX}ceiling" type="box" pos="{} {} {}" size="{} {} 0.05" rgba="0.92 0.92 0.9 1" contype="0" conaffinity="0" group="{BUILDING_GROUP}"/>"#,
         w / 2.0,
         d / 2.0,
         w / 2.0 + 1.0,
@@ -100,29 +199,4 @@ pub fn world_mjcf(building: &Building, render: RenderSettings) -> String {
         )
         .unwrap();
     }
-    for solid in &building.solids {
-        let [x, y, z] = solid.pos;
-        let (kind, size) = match solid.shape {
-            Shape::Box([hx, hy, hz]) => ("box", format!("{hx:.3} {hy:.3} {hz:.3}")),
-            Shape::Cylinder(r, hz) => ("cylinder", format!("{r:.3} {hz:.3}")),
-        };
-        // A quaternion rather than Euler angles: the robot's file decides whether angles are in
-        // degrees or radians. Walls take the colour of the area they bound where they have one.
-        let colour = if solid.is_wall {
-            building.area_at(x, y).map(|a| a.wall_rgb).filter(|_| !solid.name.starts_with("outer")).unwrap_or(solid.rgb)
-        } else {
-            solid.rgb
-        };
-        writeln!(
-            s,
-            r#"    <geom name="{PREFIX}{}" type="{kind}" pos="{x:.3} {y:.3} {z:.3}" quat="{:.6} 0 0 {:.6}" size="{size}" rgba="{}" group="{BUILDING_GROUP}"/>"#,
-            solid.name,
-            (solid.yaw / 2.0).cos(),
-            (solid.yaw / 2.0).sin(),
-            rgba(colour)
-        )
-        .unwrap();
-    }
-    s += "  </worldbody>\n";
-    s
 }

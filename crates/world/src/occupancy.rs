@@ -9,11 +9,22 @@ use crate::layout::Building;
 pub struct OccupancyGrid {
     /// Cell size (m).
     pub resolution: f64,
+    /// The corner of cell 0 (m): the building's lowest x and y.
+    pub origin: [f64; 2],
     pub cols: usize,
     pub rows: usize,
-    /// Row-major, row 0 at y = 0.
+    /// Row-major, row 0 at the origin's y.
     pub occupied: Vec<bool>,
 }
+
+/// The heights (m) where geometry stands in the robot's way: from just above the floor (a
+/// threshold or a floor's visual layer is walked over) to above the tallest body the morphology
+/// ranges allow (legs of 0.85 m at most). A ceiling, a beam or a lamp above it is no obstacle.
+pub const OBSTACLE_SLAB_M: [f64; 2] = [0.05, 1.0];
+
+/// The clearance (m) evaluations plan with and keep starts and goals by: the obstacles grown by
+/// it leave the free space a body of the sampled ranges fits in.
+pub const ROBOT_CLEARANCE_M: f64 = 0.4;
 
 /// 8-connected moves and their lengths in cells.
 const MOVES: [(isize, isize, f64); 8] = [
@@ -28,31 +39,42 @@ const MOVES: [(isize, isize, f64); 8] = [
 ];
 
 impl OccupancyGrid {
-    /// Every cell whose centre lies inside a wall or a piece of furniture's footprint.
+    /// Every cell whose centre lies inside the footprint of a solid reaching into
+    /// `OBSTACLE_SLAB_M` (a wall, a piece of furniture) or off the floor.
     pub fn new(building: &Building, resolution: f64) -> Self {
-        let cols = (building.config.width / resolution).ceil() as usize;
-        let rows = (building.config.depth / resolution).ceil() as usize;
-        let mut occupied = vec![false; cols * rows];
-        // The cells whose centres ((i + ½) · resolution) lie inside [lo, hi].
+        let [ox, oy, x1, y1] = building.extent();
+        let cols = ((x1 - ox) / resolution).ceil() as usize;
+        let rows = ((y1 - oy) / resolution).ceil() as usize;
+        let mut grid = Self { resolution, origin: [ox, oy], cols, rows, occupied: vec![false; cols * rows] };
+        for cell in 0..grid.occupied.len() {
+            let [x, y] = grid.centre(cell);
+            grid.occupied[cell] = !building.on_floor(x, y);
+        }
+        // The cells whose centres ((i + ½) · resolution past the origin) lie inside [lo, hi].
         let span = |lo: f64, hi: f64, n: usize| {
             let first = (lo / resolution - 0.5).ceil().max(0.0) as usize;
             let last = ((hi / resolution - 0.5).floor() + 1.0).clamp(0.0, n as f64) as usize;
             first..last.max(first)
         };
+        let [bottom, top] = OBSTACLE_SLAB_M;
         for solid in &building.solids {
-            let [x0, y0, x1, y1] = solid.footprint();
-            for r in span(y0, y1, rows) {
-                for c in span(x0, x1, cols) {
-                    occupied[r * cols + c] = true;
+            let [x0, y0, z0, x1, y1, z1] = solid.bounds();
+            if z1 <= bottom || z0 >= top {
+                continue;
+            }
+            for r in span(y0 - oy, y1 - oy, rows) {
+                for c in span(x0 - ox, x1 - ox, cols) {
+                    grid.occupied[r * cols + c] = true;
                 }
             }
         }
-        Self { resolution, cols, rows, occupied }
+        grid
     }
 
     /// The cell holding a point, if it is inside the grid.
     pub fn cell(&self, x: f64, y: f64) -> Option<usize> {
-        let (c, r) = ((x / self.resolution).floor(), (y / self.resolution).floor());
+        let (c, r) =
+            (((x - self.origin[0]) / self.resolution).floor(), ((y - self.origin[1]) / self.resolution).floor());
         if c < 0.0 || r < 0.0 || c as usize >= self.cols || r as usize >= self.rows {
             return None;
         }
@@ -60,7 +82,10 @@ impl OccupancyGrid {
     }
 
     pub fn centre(&self, cell: usize) -> [f64; 2] {
-        [((cell % self.cols) as f64 + 0.5) * self.resolution, ((cell / self.cols) as f64 + 0.5) * self.resolution]
+        [
+            self.origin[0] + ((cell % self.cols) as f64 + 0.5) * self.resolution,
+            self.origin[1] + ((cell / self.cols) as f64 + 0.5) * self.resolution,
+        ]
     }
 
     pub fn is_free(&self, x: f64, y: f64) -> bool {
@@ -155,15 +180,16 @@ impl OccupancyGrid {
     /// What a body sliding along an obstacle pushes against.
     pub fn nearest_occupied_point(&self, point: [f64; 2], reach: f64) -> Option<[f64; 2]> {
         let res = self.resolution;
+        let [ox, oy] = self.origin;
         let window = |centre: f64, n: usize| {
             let lo = ((centre - reach) / res).floor().max(0.0) as usize;
             let hi = (((centre + reach) / res).ceil().max(0.0) as usize).min(n);
             lo..hi
         };
         let mut nearest: Option<(f64, [f64; 2])> = None;
-        for r in window(point[1], self.rows) {
-            for c in window(point[0], self.cols).filter(|&c| self.occupied[r * self.cols + c]) {
-                let (x0, y0) = (c as f64 * res, r as f64 * res);
+        for r in window(point[1] - oy, self.rows) {
+            for c in window(point[0] - ox, self.cols).filter(|&c| self.occupied[r * self.cols + c]) {
+                let (x0, y0) = (ox + c as f64 * res, oy + r as f64 * res);
                 let on_square = [point[0].clamp(x0, x0 + res), point[1].clamp(y0, y0 + res)];
                 let distance = (point[0] - on_square[0]).hypot(point[1] - on_square[1]);
                 if distance <= reach && nearest.is_none_or(|(d, _)| distance < d) {

@@ -21,6 +21,8 @@ pub enum WorldError {
     Physics(#[from] quadnav_physics::PhysicsError),
     #[error("{0}")]
     Io(String),
+    #[error("{0}")]
+    Invalid(String),
 }
 
 pub struct Scene {
@@ -117,13 +119,20 @@ pub fn render_goals(building: &Building, robot: &Robot, dir: &Path) -> Result<()
         let image = scene.view(&mut camera, goal.pos, goal.yaw)?;
         image.save(dir.join(format!("goal_{i}.png"))).map_err(|e| io(&e))?;
     }
-    let goals = serde_json::json!({
-        "seed": building.seed,
-        "family": building.config.family,
-        "size_m": [building.config.width, building.config.depth],
-        "rooms": building.rooms(),
-        "goals": building.goals,
-    });
+    let goals = match &building.scene {
+        Some(scene) => serde_json::json!({
+            "scene": scene.path,
+            "extent_m": scene.extent,
+            "goals": building.goals,
+        }),
+        None => serde_json::json!({
+            "seed": building.seed,
+            "family": building.config.family,
+            "size_m": [building.config.width, building.config.depth],
+            "rooms": building.rooms(),
+            "goals": building.goals,
+        }),
+    };
     std::fs::write(dir.join("goals.json"), serde_json::to_string_pretty(&goals).expect("JSON")).map_err(|e| io(&e))?;
     Ok(())
 }

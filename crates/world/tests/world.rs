@@ -171,7 +171,8 @@ fn any_robot_joins_the_building_with_its_camera_at_its_own_height() {
 #[test]
 fn the_nearest_occupied_point_is_across_a_face_or_on_a_corner() {
     // 2 m × 2 m at 0.1 m; one wall cell column at x = 1.0–1.1 m for y = 0–1.0 m.
-    let mut grid = OccupancyGrid { resolution: 0.1, cols: 20, rows: 20, occupied: vec![false; 400] };
+    let mut grid =
+        OccupancyGrid { resolution: 0.1, origin: [0.0, 0.0], cols: 20, rows: 20, occupied: vec![false; 400] };
     for r in 0..10 {
         grid.occupied[r * 20 + 10] = true;
     }
@@ -208,4 +209,41 @@ fn the_corridor_plan_is_the_one_the_shipped_planner_was_trained_in() {
         (0x48a2_ff7f_27fc_1741, 0x8083_5ac8_76e6_4e38),
     ];
     assert_eq!(hashes, recorded);
+}
+
+/// The CLI's two-room fixture: a box floor, walls with a doorway, a crate, a column, a box turned
+/// by 30°, a mesh pyramid, a beam overhead and a rug that collides with nothing.
+fn two_rooms() -> Building {
+    let fixtures = concat!(env!("CARGO_MANIFEST_DIR"), "/../cli/tests/fixtures");
+    let (scene, goals) = (format!("{fixtures}/two_rooms.xml"), format!("{fixtures}/two_rooms_goals.json"));
+    Building::from_scene(std::path::Path::new(&scene), std::path::Path::new(&goals)).unwrap()
+}
+
+#[test]
+fn a_scene_of_ones_own_is_a_building_with_its_grid_at_body_height() {
+    let b = two_rooms();
+    assert_eq!((b.family(), b.generated_seed(), b.goals.len()), (None, None, 3));
+    assert_eq!(b.extent(), [-0.5, -0.5, 10.5, 5.5]);
+    let grid = OccupancyGrid::new(&b, 0.1);
+    assert_eq!(grid.origin, [-0.5, -0.5]);
+    for (what, x, y) in [
+        ("the crate", 2.5, 1.2),
+        ("the column", 7.5, 3.6),
+        ("the turned box's corner", 8.3 + 0.4 * 0.866 - 0.05, 1.3 + 0.4 * 0.5 - 0.05),
+        ("the pyramid", 6.5, 1.2),
+        ("the dividing wall", 5.0, 1.0),
+        ("off the floor", -0.3, 2.0),
+    ] {
+        assert!(!grid.is_free(x, y), "{what} at ({x}, {y})");
+    }
+    for (what, x, y) in [("under the beam", 2.5, 2.5), ("on the rug", 2.5, 3.6), ("in the doorway", 5.0, 2.5)] {
+        assert!(grid.is_free(x, y), "{what} at ({x}, {y})");
+    }
+    // The robot's model compiles with it, the floor counted as floor, and sees the crate.
+    let mut scene = Scene::new(b, &resolve("go2").unwrap(), RenderSettings::default()).unwrap();
+    assert_eq!(scene.floor_geoms.len(), 1);
+    let mut camera = Fisheye::paper(scene.robot.sim()).unwrap();
+    let facing_crate = scene.view(&mut camera, [1.2, 1.2], 0.0).unwrap();
+    let facing_wall = scene.view(&mut camera, [1.2, 1.2], std::f64::consts::PI).unwrap();
+    assert_ne!(facing_crate.as_raw(), facing_wall.as_raw());
 }

@@ -114,10 +114,7 @@ impl Piece {
         };
         let mut half = [0f64; 2];
         for (shape, [x, y, _]) in &parts {
-            let (hx, hy) = match shape {
-                Shape::Box([hx, hy, _]) => (*hx, *hy),
-                Shape::Cylinder(r, _) => (*r, *r),
-            };
+            let [_, [hx, hy, _]] = shape.local_bounds();
             half = [half[0].max(x.abs() + hx), half[1].max(y.abs() + hy)];
         }
         Self { kind, parts, half, rgb: colour(rng, [0.2, 0.8]) }
@@ -131,9 +128,10 @@ impl Piece {
             .enumerate()
             .map(|(i, (shape, [x, y, z]))| Solid {
                 name: format!("{name}_{}_{i}", self.kind.name()),
-                shape: *shape,
+                shape: shape.clone(),
                 pos: [xy[0] + c * x - s * y, xy[1] + s * x + c * y, *z],
                 yaw,
+                orientation: None,
                 rgb: self.rgb,
                 is_wall: false,
             })

@@ -116,12 +116,51 @@ pub struct Area {
     pub wall_rgb: [f32; 3],
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub enum Shape {
     /// Half sizes (x, y, z).
     Box([f64; 3]),
     /// Radius and half height.
     Cylinder(f64, f64),
+    /// The shapes a user's scene may hold besides: radius; radius and half height of the
+    /// cylinder part; semi-axes; a triangle mesh in the solid's own frame.
+    Sphere(f64),
+    Capsule(f64, f64),
+    Ellipsoid([f64; 3]),
+    Mesh(Box<Mesh>),
+    /// A floor plane's half sizes (zero: without bounds).
+    Plane([f64; 2]),
+}
+
+/// A triangle mesh: vertices (m) and faces (vertex indices).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Mesh {
+    pub vertices: Vec<[f32; 3]>,
+    pub faces: Vec<[i32; 3]>,
+}
+
+impl Shape {
+    /// The bounding box in the shape's own frame, as its lowest and highest corners.
+    pub(crate) fn local_bounds(&self) -> [[f64; 3]; 2] {
+        let half = match self {
+            Shape::Box(h) | Shape::Ellipsoid(h) => *h,
+            Shape::Cylinder(r, hz) => [*r, *r, *hz],
+            Shape::Sphere(r) => [*r; 3],
+            Shape::Plane([hx, hy]) => [*hx, *hy, 0.0],
+            Shape::Capsule(r, hz) => [*r, *r, hz + r],
+            Shape::Mesh(mesh) => {
+                let mut bounds = [[f64::INFINITY; 3], [f64::NEG_INFINITY; 3]];
+                for v in &mesh.vertices {
+                    for k in 0..3 {
+                        bounds[0][k] = bounds[0][k].min(f64::from(v[k]));
+                        bounds[1][k] = bounds[1][k].max(f64::from(v[k]));
+                    }
+                }
+                return bounds;
+            }
+        };
+        [half.map(|h| -h), half]
+    }
 }
 
 /// A static piece of the building: a wall segment or a part of a piece of furniture.
@@ -132,6 +171,10 @@ pub struct Solid {
     /// Centre (m) and rotation about z (rad).
     pub pos: [f64; 3],
     pub yaw: f64,
+    /// The full orientation (w, x, y, z) of a solid that is not merely turned about z (a user's
+    /// scene may hold one); where set it stands in for `yaw`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub orientation: Option<[f64; 4]>,
     pub rgb: [f32; 3],
     pub is_wall: bool,
 }
@@ -139,19 +182,60 @@ pub struct Solid {
 impl Solid {
     /// The footprint's bounding rectangle.
     pub fn footprint(&self) -> Rect {
-        let [x, y, _] = self.pos;
-        let (hx, hy) = match self.shape {
-            Shape::Box([hx, hy, _]) => {
-                let (c, s) = (self.yaw.cos().abs(), self.yaw.sin().abs());
-                (hx * c + hy * s, hx * s + hy * c)
+        let [x0, y0, _, x1, y1, _] = self.bounds();
+        [x0, y0, x1, y1]
+    }
+
+    /// The axis-aligned bounding box [x0, y0, z0, x1, y1, z1] (m).
+    pub fn bounds(&self) -> [f64; 6] {
+        let (centre, half) = match (&self.shape, self.orientation) {
+            // Upright round shapes: turning about their own axis changes nothing.
+            (Shape::Cylinder(r, hz), None) => (self.pos, [*r, *r, *hz]),
+            (Shape::Sphere(r), _) => (self.pos, [*r; 3]),
+            (shape, _) => {
+                let [lo, hi] = shape.local_bounds();
+                let (middle, half): ([f64; 3], [f64; 3]) =
+                    (std::array::from_fn(|k| (lo[k] + hi[k]) / 2.0), std::array::from_fn(|k| (hi[k] - lo[k]) / 2.0));
+                let r = self.rotation();
+                (
+                    std::array::from_fn(|i| self.pos[i] + (0..3).map(|j| r[i][j] * middle[j]).sum::<f64>()),
+                    std::array::from_fn(|i| (0..3).map(|j| r[i][j].abs() * half[j]).sum::<f64>()),
+                )
             }
-            Shape::Cylinder(r, _) => (r, r),
         };
-        [x - hx, y - hy, x + hx, y + hy]
+        [
+            centre[0] - half[0],
+            centre[1] - half[1],
+            centre[2] - half[2],
+            centre[0] + half[0],
+            centre[1] + half[1],
+            centre[2] + half[2],
+        ]
+    }
+
+    /// The rotation matrix from the solid's frame to the world's.
+    fn rotation(&self) -> [[f64; 3]; 3] {
+        match self.orientation {
+            None => {
+                let (c, s) = (self.yaw.cos(), self.yaw.sin());
+                [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+            }
+            Some(q) => {
+                let axis = |v: [f64; 3]| quadnav_physics::math::rotate(q, v);
+                let (ex, ey, ez) = (axis([1.0, 0.0, 0.0]), axis([0.0, 1.0, 0.0]), axis([0.0, 0.0, 1.0]));
+                std::array::from_fn(|i| [ex[i], ey[i], ez[i]])
+            }
+        }
+    }
+
+    /// The orientation as MuJoCo's quaternion (w, x, y, z).
+    pub fn quat(&self) -> [f64; 4] {
+        self.orientation.unwrap_or([(self.yaw / 2.0).cos(), 0.0, 0.0, (self.yaw / 2.0).sin()])
     }
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Goal {
     pub name: String,
     /// Where the robot stands (m) and which way it faces (rad) when the goal image is taken.
@@ -170,6 +254,10 @@ pub struct Building {
     /// Doorways and the openings between open areas, as thin rectangles across the wall line:
     /// furniture keeps clear of them.
     pub openings: Vec<Rect>,
+    /// Where the building was read from a user's own scene (`Building::from_scene`) rather than
+    /// generated; `seed` and `config.family` then mean nothing.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scene: Option<crate::user_scene::UserScene>,
 }
 
 /// The paper's six goal locations, named for a hospital.
@@ -198,6 +286,42 @@ impl Building {
             Family::Ring => plan::realize(seed, config, families::ring::plan, &mut rng),
             Family::Hall => plan::realize(seed, config, families::hall::plan, &mut rng),
             Family::Wings => plan::realize(seed, config, families::wings::plan, &mut rng),
+        }
+    }
+
+    /// The layout family it was generated in; `None` for a user's scene.
+    pub fn family(&self) -> Option<Family> {
+        self.scene.is_none().then_some(self.config.family)
+    }
+
+    /// The seed it was generated from; `None` for a user's scene.
+    pub fn generated_seed(&self) -> Option<u64> {
+        self.scene.is_none().then_some(self.seed)
+    }
+
+    /// The rectangle [x0, y0, x1, y1] (m) the building lies in: from the origin to its outer
+    /// size for a generated one, round the floor and everything on it for a user's scene.
+    pub fn extent(&self) -> Rect {
+        match &self.scene {
+            Some(scene) => scene.extent,
+            None => [0.0, 0.0, self.config.width, self.config.depth],
+        }
+    }
+
+    /// Whether a point lies on a floor the robot can stand on: everywhere inside a generated
+    /// building; on one of a user's scene's floor geoms.
+    pub fn on_floor(&self, x: f64, y: f64) -> bool {
+        match &self.scene {
+            Some(scene) => scene.on_floor(x, y),
+            None => true,
+        }
+    }
+
+    /// What error messages call it: "building 1000", or the scene's file.
+    pub fn label(&self) -> String {
+        match &self.scene {
+            Some(scene) => scene.path.clone(),
+            None => format!("building {}", self.seed),
         }
     }
 

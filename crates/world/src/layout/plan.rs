@@ -283,7 +283,7 @@ pub fn realize(
         wall_line(&name, e.axis, e.at, e.span, &e.doors, WALL_THICKNESS / 2.0, rgb, &mut solids);
         openings.extend(e.doors.iter().map(|&door| across(e.axis, e.at, door)));
     }
-    let mut building = Building { seed, config, areas, solids, goals: Vec::new(), openings };
+    let mut building = Building { seed, config, areas, solids, goals: Vec::new(), openings, scene: None };
     furnish(&mut building, &plan, rng);
     building.solids.extend(plan.fixtures);
     building.goals = goals::place(&building, &plan.spots, rng);

@@ -19,6 +19,7 @@ pub fn wall(name: String, x0: f64, y0: f64, x1: f64, y1: f64, rgb: [f32; 3]) -> 
         shape: super::Shape::Box([hx, hy, WALL_HEIGHT / 2.0]),
         pos: [(x0 + x1) / 2.0, (y0 + y1) / 2.0, WALL_HEIGHT / 2.0],
         yaw: 0.0,
+        orientation: None,
         rgb,
         is_wall: true,
     }

@@ -69,7 +69,7 @@ pub fn generate(seed: u64, config: BuildingConfig, rng: &mut ChaCha8Rng) -> Buil
         wall_line(&name, Axis::X, y_corridor, [LOBBY_WIDTH, w], &doors, 0.0, corridor_wall_rgb, &mut solids);
     }
     let openings = doorways(&solids, corridor);
-    let mut building = Building { seed, config, areas, solids, goals: Vec::new(), openings };
+    let mut building = Building { seed, config, areas, solids, goals: Vec::new(), openings, scene: None };
     furnish(&mut building, rng);
     building.goals = goals(&building);
     building
@@ -131,16 +131,14 @@ fn furnish(building: &mut Building, rng: &mut ChaCha8Rng) {
             let (name, shape) = piece(kind, rng);
             // Against one of the area's walls, facing into the area.
             let side = rng.random_range(0..4);
-            let (hx, hy, hz) = match shape {
-                Shape::Box(h) => (h[0], h[1], h[2]),
-                Shape::Cylinder(r, h) => (r, r, h),
-            };
+            let [_, [hx, hy, hz]] = shape.local_bounds();
             let (pos, yaw) = against_wall(rng, area.rect, side, hx, hy);
             let solid = Solid {
                 name: format!("{}_{}_{n}", area.name, name),
                 shape,
                 pos: [pos[0], pos[1], hz],
                 yaw,
+                orientation: None,
                 rgb: colour(rng, [0.2, 0.8]),
                 is_wall: false,
             };
