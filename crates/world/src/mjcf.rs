@@ -53,18 +53,27 @@ pub fn world_mjcf(building: &Building, render: RenderSettings) -> String {
         render.antialias,
     )
     .unwrap();
-    if let Some(scene) = &building.scene {
-        // A user's scene brings its own floor, and the geoms that collide with nothing.
-        for (i, floor) in scene.floors.iter().enumerate() {
-            write_geom(&mut s, &format!("{PREFIX}floor_{i}"), floor, floor.rgb, true);
+    if building.scene.is_some() {
+        // A user's scene brings its own floor; meshes are assets of their own.
+        let geoms: Vec<(String, &Solid, bool)> = scene_geoms(building).collect();
+        for (name, solid, collides) in &geoms {
+            write_geom(&mut s, name, solid, solid.rgb, *collides);
         }
-        for (i, visual) in scene.visuals.iter().enumerate() {
-            write_geom(&mut s, &format!("{PREFIX}visual_{i}"), visual, visual.rgb, false);
+        s += "  </worldbody>\n";
+        let meshes: Vec<String> = geoms
+            .iter()
+            .filter_map(|(name, solid, _)| match &solid.shape {
+                Shape::Mesh(mesh) => Some(mesh_asset(name, mesh)),
+                _ => None,
+            })
+            .collect();
+        if !meshes.is_empty() {
+            s += &format!("  <asset>\n{}  </asset>\n", meshes.concat());
         }
-    } else {
-        generated_floor(&mut s, building, render, w, d);
+        return s;
     }
-    for (i, solid) in building.solids.iter().enumerate() {
+    generated_floor(&mut s, building, render, w, d);
+    for solid in &building.solids {
         let [x, y, _] = solid.pos;
         // Walls take the colour of the area they bound where they have one.
         let colour = if solid.is_wall {
@@ -72,38 +81,23 @@ pub fn world_mjcf(building: &Building, render: RenderSettings) -> String {
         } else {
             solid.rgb
         };
-        let name = match building.scene {
-            Some(_) => format!("{PREFIX}solid_{i}"),
-            None => format!("{PREFIX}{}", solid.name),
-        };
-        write_geom(&mut s, &name, solid, colour, true);
+        write_geom(&mut s, &format!("{PREFIX}{}", solid.name), solid, colour, true);
     }
     s += "  </worldbody>\n";
-    let meshes: Vec<String> = scene_solids(building)
-        .filter_map(|(name, solid)| match &solid.shape {
-            Shape::Mesh(mesh) => Some(mesh_asset(&name, mesh)),
-            _ => None,
-        })
-        .collect();
-    if !meshes.is_empty() {
-        s += &format!("  <asset>\n{}  </asset>\n", meshes.concat());
-    }
     s
 }
 
-/// Every solid of a user's scene with the name its geom gets (none for a generated building).
-fn scene_solids(building: &Building) -> impl Iterator<Item = (String, &Solid)> {
+/// A user's scene's geoms with their names and whether they collide: the floors (named so that
+/// `scene::floor_geoms` finds them), the geoms that collide with nothing, the obstacles.
+fn scene_geoms(building: &Building) -> impl Iterator<Item = (String, &Solid, bool)> {
     let scene = building.scene.as_ref();
-    let floors =
-        scene.into_iter().flat_map(|s| s.floors.iter().enumerate().map(|(i, f)| (format!("{PREFIX}floor_{i}"), f)));
-    let visuals =
-        scene.into_iter().flat_map(|s| s.visuals.iter().enumerate().map(|(i, v)| (format!("{PREFIX}visual_{i}"), v)));
-    let solids = building
-        .solids
-        .iter()
-        .enumerate()
-        .filter(move |_| scene.is_some())
-        .map(|(i, solid)| (format!("{PREFIX}solid_{i}"), solid));
+    let floors = scene
+        .into_iter()
+        .flat_map(|s| s.floors.iter().enumerate().map(|(i, f)| (format!("{PREFIX}floor_{i}"), f, true)));
+    let visuals = scene
+        .into_iter()
+        .flat_map(|s| s.visuals.iter().enumerate().map(|(i, v)| (format!("{PREFIX}visual_{i}"), v, false)));
+    let solids = building.solids.iter().enumerate().map(|(i, solid)| (format!("{PREFIX}solid_{i}"), solid, true));
     floors.chain(visuals).chain(solids)
 }
 
