@@ -310,11 +310,7 @@ impl EnvConfig {
         check(d.push_interval[0] > 0.0, "domain.push_interval", "must be positive")?;
         check(d.joint_damping[0] >= 0.0, "domain.joint_damping", "must not be negative")?;
         check(d.joint_friction[0] >= 0.0, "domain.joint_friction", "must not be negative")?;
-        check(
-            d.foot_softness[0] >= 0.0 && d.foot_softness[1] <= 1.0,
-            "domain.foot_softness",
-            "must lie in [0, 1]",
-        )?;
+        check(d.foot_softness[0] >= 0.0 && d.foot_softness[1] <= 1.0, "domain.foot_softness", "must lie in [0, 1]")?;
         check(d.push_velocity >= 0.0, "domain.push_velocity", "must not be negative")?;
         check(d.action_noise >= 0.0, "domain.action_noise", "must not be negative")?;
         let o = &self.observation;

@@ -10,6 +10,7 @@
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
+use quadnav_training_tools::fast_math::exp;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -62,27 +63,9 @@ fn view_mut(data: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
     MatMut::from_row_major_slice_mut(data, rows, cols)
 }
 
-/// e^x for x ≤ 0 (ELU's negative side; below −30 it is taken as e^−30), as 2^n · p(r) with
-/// |r| ≤ ln 2 / 2 and p Taylor's to r⁶ (relative error under 2e-7). libm's `expf` measured 80 ns
-/// a call on our 2-core training machines, more than the products of the layer it follows, and
-/// does not vectorize; this is a few multiply-adds that do.
-fn exp_non_positive(x: f32) -> f32 {
-    const LOG2_E: f32 = std::f32::consts::LOG2_E;
-    // ln 2 in two parts (Cody and Waite), the first with few enough bits that n · LN_2_HI is exact.
-    const LN_2_HI: f32 = 0.693_359_4;
-    const LN_2_LO: f32 = -2.121_944_4e-4;
-    // Adding and subtracting 1.5 · 2^23 rounds to the nearest integer without a libm call.
-    const ROUND: f32 = 12_582_912.0;
-    let x = x.max(-30.0);
-    let n = (x * LOG2_E + ROUND) - ROUND;
-    let r = (x - n * LN_2_HI) - n * LN_2_LO;
-    let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    f32::from_bits(((n as i32 + 127) as u32) << 23) * p
-}
-
 /// ELU (α = 1), both sides computed and one selected, so a loop of it vectorizes.
 fn elu(x: f32) -> f32 {
-    let negative = exp_non_positive(x.min(0.0)) - 1.0;
+    let negative = exp(x.min(0.0)) - 1.0;
     if x > 0.0 { x } else { negative }
 }
 
@@ -410,17 +393,11 @@ mod tests {
     }
 
     #[test]
-    fn the_fast_exponential_matches_libm() {
-        let mut worst = 0.0f64;
-        for i in 0..=300_000 {
-            let x = -(i as f32) * 1e-4;
-            let (fast, libm) = (f64::from(exp_non_positive(x)), f64::from(x).exp());
-            worst = worst.max((fast - libm).abs() / libm);
-        }
-        assert!(worst < 3e-7, "largest relative error {worst:e}");
-        assert!((f64::from(exp_non_positive(-100.0)) - (-30f64).exp()).abs() < 1e-19);
+    fn elu_is_the_identity_above_zero_and_e_to_the_x_minus_one_below() {
         assert_eq!(elu(2.5), 2.5);
         assert!((elu(-1.0) - (-0.632_120_56)).abs() < 1e-7);
+        assert!((elu(-100.0) + 1.0).abs() < 1e-7);
+        assert!((elu_grad_from_output(elu(-0.5)) - (-0.5f32).exp()).abs() < 1e-6);
     }
 
     #[test]
