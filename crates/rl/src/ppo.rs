@@ -175,12 +175,16 @@ fn block_loss(policy: &ActorCritic, t: &LossTerms, mb: &Minibatch<'_>, ws: &mut 
     ws.d_value.resize(b, 0.0);
     let mut sums = BlockSums { surrogate: 0.0, value: 0.0, kl: 0.0, d_std: vec![0.0; k] };
     let std = &t.std;
+    // The standardized action of the current row, one buffer for the block's rows.
+    let mut z = vec![0.0f64; k];
     // Every row reads six arrays and writes two: an index is the plain way to walk them.
     #[allow(clippy::needless_range_loop)]
     for i in 0..b {
         let row = i * k..(i + 1) * k;
         let (a, mu, mu_old) = (&mb.actions[row.clone()], &mean[row.clone()], &mb.old_means[row]);
-        let z: Vec<f64> = (0..k).map(|j| f64::from(a[j] - mu[j]) / std[j]).collect();
+        for j in 0..k {
+            z[j] = f64::from(a[j] - mu[j]) / std[j];
+        }
         let log_prob = -0.5 * z.iter().map(|z| z * z).sum::<f64>() - t.log_norm;
         let ratio = (log_prob - f64::from(mb.old_log_probs[i])).exp();
         let adv = f64::from(mb.advantages[i]);
@@ -232,7 +236,8 @@ impl Ppo {
     pub fn loss_and_gradient(&mut self, mb: &Minibatch<'_>, grads: &mut ActorCritic) -> Loss {
         let Self { config: c, policy, workspace: ws, .. } = self;
         let (k, b) = (policy.actions(), mb.rows());
-        let std: Vec<f64> = policy.std().iter().map(|s| f64::from(*s)).collect();
+        let std_f32 = policy.std();
+        let std: Vec<f64> = std_f32.iter().map(|s| f64::from(*s)).collect();
         let log_norm = std.iter().map(|s| s.ln()).sum::<f64>() + 0.5 * k as f64 * (2.0 * std::f64::consts::PI).ln();
         let terms = LossTerms {
             old_std: mb.old_std.iter().map(|s| f64::from(*s)).collect(),
@@ -264,7 +269,7 @@ impl Ppo {
                 }
             });
         }
-        let ent = entropy(&policy.std());
+        let ent = entropy(&std_f32);
         let slope = policy.std_slope();
         for (j, (grad, slope)) in grads.std_param.iter_mut().zip(slope).enumerate() {
             let d_std: f64 = sums.iter().map(|s| s.d_std[j]).sum();
