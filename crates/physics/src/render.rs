@@ -1,15 +1,19 @@
 //! Offscreen rendering of a simulation with MuJoCo's renderer (EGL; Mesa's software EGL where
 //! there is no GPU, installed by `scripts/setup.sh --render`).
 
-use mujoco_rs::prelude::MjvCamera;
+use mujoco_rs::prelude::{MjtObj, MjvCamera, MjvGeom};
 use mujoco_rs::renderer::MjRenderer;
 
+use crate::math::cross;
 use crate::{PhysicsError, Sim};
 
 pub struct Renderer {
     inner: MjRenderer,
     pub width: u32,
     pub height: u32,
+    /// The geoms of one group that never move, drawn only in the views that can see them
+    /// ([`Renderer::cull_static_group`]); empty until then.
+    static_geoms: Vec<MjvGeom>,
 }
 
 fn render_error(e: impl std::fmt::Display) -> PhysicsError {
@@ -20,12 +24,43 @@ impl Renderer {
     /// A renderer for `sim`'s model; width and height at most the model's offscreen buffer
     /// (MuJoCo's default 640 × 480).
     pub fn new(sim: &Sim, width: u32, height: u32) -> Result<Self, PhysicsError> {
-        let mut inner =
-            MjRenderer::builder().width(width).height(height).rgb(true).build(sim.model()).map_err(render_error)?;
+        let mut inner = MjRenderer::builder()
+            .width(width)
+            .height(height)
+            .rgb(true)
+            // Room for every geom of the model in the user scene, which carries the culled
+            // static geoms into each view.
+            .num_visual_user_geom(sim.model().ffi().ngeom as u32)
+            .build(sim.model())
+            .map_err(render_error)?;
         // Group 3 too: robot files whose visual meshes were left out (our Menagerie copies)
         // keep only their collision geoms there, which MuJoCo hides by default.
         inner.opts_mut().geomgroup[3] = 1;
-        Ok(Self { inner, width, height })
+        Ok(Self { inner, width, height, static_geoms: Vec::new() })
+    }
+
+    /// From now on the geoms of `group` attached to the world body are drawn in a [`Self::view`]
+    /// only when their bounding sphere reaches into its frustum. MuJoCo draws every geom of a
+    /// scene in every view, and with software rendering a frame's cost is per draw call, not
+    /// per pixel: a fisheye's five views of a building paid five times for all of it.
+    pub fn cull_static_group(&mut self, sim: &mut Sim, group: usize) -> Result<(), PhysicsError> {
+        let saved = self.inner.opts().geomgroup;
+        self.inner.opts_mut().geomgroup[group] = 1;
+        self.inner.set_camera(MjvCamera::new_free(sim.model()));
+        self.inner.sync_data(&mut sim.data).map_err(render_error)?;
+        let model = sim.model();
+        let (groups, bodies) = (model.geom_group(), model.geom_bodyid());
+        let is_static = |g: &MjvGeom| {
+            let id = g.objid as usize;
+            g.objtype == MjtObj::mjOBJ_GEOM as i32 && groups[id] as usize == group && bodies[id] == 0
+        };
+        let scene = self.inner.scene().ffi();
+        // SAFETY: `geoms` holds `ngeom` initialized geoms, written by the scene update above.
+        let geoms = unsafe { std::slice::from_raw_parts(scene.geoms, scene.ngeom as usize) };
+        self.static_geoms = geoms.iter().filter(|g| is_static(g)).cloned().collect();
+        self.inner.opts_mut().geomgroup = saved;
+        self.inner.opts_mut().geomgroup[group] = 0;
+        Ok(())
     }
 
     /// An RGB image (rows top to bottom) from a camera that follows `body` at `distance`,
@@ -48,15 +83,25 @@ impl Renderer {
     /// An RGB image (rows top to bottom) seen from `eye` looking along azimuth and elevation
     /// (degrees; MuJoCo's free camera: forward = (cos e cos a, cos e sin a, sin e), image up =
     /// (−sin e cos a, −sin e sin a, cos e)), with the model's `visual/global/fovy`.
+    /// With `facing`, static geoms wholly behind the plane through `eye` normal to it are left
+    /// out too (a wide camera sampling only the front half of its side views).
     pub fn view(
         &mut self,
         sim: &mut Sim,
         eye: [f64; 3],
         azimuth: f64,
         elevation: f64,
+        facing: Option<[f64; 3]>,
     ) -> Result<Vec<u8>, PhysicsError> {
         let (a, e) = (azimuth.to_radians(), elevation.to_radians());
         let forward = [e.cos() * a.cos(), e.cos() * a.sin(), e.sin()];
+        let up = [-e.sin() * a.cos(), -e.sin() * a.sin(), e.cos()];
+        if !self.static_geoms.is_empty() {
+            let tan_v = (sim.model().vis().global.fovy as f64 / 2.0).to_radians().tan();
+            let tan_h = tan_v * self.width as f64 / self.height as f64;
+            let frustum = Frustum { eye, forward, right: cross(forward, up), up, tan_h, tan_v, facing };
+            self.show_static_within(&frustum)?;
+        }
         let mut camera = MjvCamera::new_free(sim.model());
         // The camera sits `distance` behind `lookat`: a short distance keeps it at `eye`.
         let distance = 0.05;
@@ -68,11 +113,59 @@ impl Renderer {
         self.capture(sim, camera)
     }
 
+    /// Puts the static geoms whose bounding sphere reaches into `frustum` into the user scene,
+    /// which the next render adds to the scene.
+    fn show_static_within(&mut self, frustum: &Frustum) -> Result<(), PhysicsError> {
+        let user = self.inner.user_scene_mut();
+        user.clear_geom();
+        // SAFETY: the user scene was made with room for every geom of the model, so `ngeom`
+        // stays within `maxgeom`; the geoms copied came from a scene of the same model, so their
+        // material, texture and object ids index this renderer's context.
+        let scene = unsafe { user.ffi_mut() };
+        for geom in self.static_geoms.iter().filter(|g| frustum.reaches(g)) {
+            if scene.ngeom >= scene.maxgeom {
+                return Err(render_error("the user scene is full"));
+            }
+            unsafe { scene.geoms.add(scene.ngeom as usize).write(geom.clone()) };
+            scene.ngeom += 1;
+        }
+        Ok(())
+    }
+
     fn capture(&mut self, sim: &mut Sim, camera: MjvCamera) -> Result<Vec<u8>, PhysicsError> {
         self.inner.set_camera(camera);
         self.inner.sync_data(&mut sim.data).map_err(render_error)?;
         self.inner.render().map_err(render_error)?;
         let rgb = self.inner.rgb_flat().ok_or_else(|| render_error("no RGB buffer"))?;
         Ok(rgb.to_vec())
+    }
+}
+
+/// A pinhole view's frustum (without far plane) for culling by bounding sphere.
+struct Frustum {
+    eye: [f64; 3],
+    forward: [f64; 3],
+    right: [f64; 3],
+    up: [f64; 3],
+    /// Tangents of the horizontal and vertical half fields of view.
+    tan_h: f64,
+    tan_v: f64,
+    facing: Option<[f64; 3]>,
+}
+
+impl Frustum {
+    /// Whether a geom's bounding sphere is not wholly outside; a geom without bound (a plane)
+    /// always is.
+    fn reaches(&self, geom: &MjvGeom) -> bool {
+        let radius = geom.modelrbound as f64;
+        if radius <= 0.0 {
+            return true;
+        }
+        let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+        let c = std::array::from_fn(|i| geom.pos[i] as f64 - self.eye[i]);
+        let (z, x, y) = (dot(c, self.forward), dot(c, self.right), dot(c, self.up));
+        // Each side plane's signed distance: (z tan − |offset|) / √(1 + tan²).
+        let side = |offset: f64, tan: f64| (z * tan - offset.abs()) / (1.0 + tan * tan).sqrt() >= -radius;
+        z >= -radius && side(x, self.tan_h) && side(y, self.tan_v) && self.facing.is_none_or(|n| dot(c, n) >= -radius)
     }
 }

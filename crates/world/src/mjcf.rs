@@ -19,13 +19,13 @@ pub struct RenderSettings {
     /// Multisample anti-aliasing samples (0 = off).
     pub antialias: u32,
     /// Three ceiling spot lights over the lobby and the largest corridor or hall, besides the
-    /// camera's headlight. Each costs software rendering about 3.5 ms of a 15 ms fisheye frame.
+    /// camera's headlight.
     pub ceiling_lights: bool,
 }
 
 impl Default for RenderSettings {
-    /// All off: MuJoCo's default shadows make software rendering about 20 times slower, and
-    /// the lights nearly double a frame (docs/world.md).
+    /// All off: MuJoCo's default shadows make software rendering about 20 times slower
+    /// (docs/world.md).
     fn default() -> Self {
         Self { shadows: false, antialias: 0, ceiling_lights: false }
     }
@@ -45,7 +45,9 @@ pub fn world_mjcf(building: &Building, render: RenderSettings) -> String {
     <global fovy="{VIEW_FOVY}" offwidth="640" offheight="480"/>
     <!-- The near plane is this fraction of the model's extent (the building's ~30 m): 1.5 cm,
          so the floor under a low camera is not clipped away. -->
-    <quality shadowsize="{shadow}" offsamples="{}"/>
+    <!-- Coarse tessellation: with software rendering a frame's cost is the vertices drawn,
+         and at 48-pixel faces 8 slices of a cylinder look as round as MuJoCo's default 28. -->
+    <quality shadowsize="{shadow}" offsamples="{}" numslices="8" numstacks="4" numquads="1"/>
     <map znear="0.0005"/>
     <headlight ambient="0.5 0.5 0.5" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
   </visual>
@@ -119,7 +121,7 @@ fn write_geom(s: &mut String, name: &str, solid: &Solid, colour: [f32; 3], colli
         Shape::Capsule(r, hz) => ("capsule", format!("{r:.3} {hz:.3}")),
         Shape::Ellipsoid([a, b, c]) => ("ellipsoid", format!("{a:.3} {b:.3} {c:.3}")),
         // Half sizes of zero: without bounds.
-        Shape::Plane([hx, hy]) => ("plane", format!("{hx:.3} {hy:.3} 0.05")),
+        Shape::Plane([hx, hy]) => ("plane", format!("{hx:.3} {hy:.3} 5")),
         Shape::Mesh(_) => ("mesh", String::new()),
     };
     let size = match &solid.shape {
@@ -140,11 +142,13 @@ fn write_geom(s: &mut String, name: &str, solid: &Solid, colour: [f32; 3], colli
 }
 
 /// A generated building's floor (a collision plane under each area's colour), ceiling and
-/// ceiling lights.
+/// ceiling lights. The plane's third size is the spacing of the grid MuJoCo draws it as: 5 m
+/// rather than a fine grid, whose 40,000 quads per view (MuJoCo's cap) were most of a fisheye
+/// frame's cost; only the headlight lights it, so the grid changes no pixel's shade.
 fn generated_floor(s: &mut String, building: &Building, render: RenderSettings, w: f64, d: f64) {
     writeln!(
         s,
-        r#"    <geom name="{PREFIX}floor" type="plane" pos="{} {} 0" size="{} {} 0.05" rgba="0.5 0.5 0.5 1" group="{BUILDING_GROUP}"/>
+        r#"    <geom name="{PREFIX}floor" type="plane" pos="{} {} 0" size="{} {} 5" rgba="0.5 0.5 0.5 1" group="{BUILDING_GROUP}"/>
     <geom name="{PREFIX}ceiling" type="box" pos="{} {} {}" size="{} {} 0.05" rgba="0.92 0.92 0.9 1" contype="0" conaffinity="0" group="{BUILDING_GROUP}"/>"#,
         w / 2.0,
         d / 2.0,

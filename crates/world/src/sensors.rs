@@ -31,6 +31,9 @@ pub struct Fisheye {
     /// Per output pixel: the face and the pixel index in it, or `None` outside the circle.
     lookup: Vec<Option<(usize, usize)>>,
     renderer: Renderer,
+    /// Whether the renderer culls the building's geoms per view yet (set up at the first frame,
+    /// which has the simulation mutably).
+    culling: bool,
 }
 
 /// Face-camera basis for azimuth `a` and elevation `e` (MuJoCo's free camera, degrees):
@@ -88,7 +91,7 @@ impl Fisheye {
                 lookup.push(entry);
             }
         }
-        Ok(Self { size, fov, face_size, lookup, renderer })
+        Ok(Self { size, fov, face_size, lookup, renderer, culling: false })
     }
 
     /// The paper's camera: 96 × 96, 170°, from 48-pixel faces.
@@ -97,10 +100,17 @@ impl Fisheye {
     }
 
     pub fn render(&mut self, sim: &mut Sim, pose: CameraPose) -> Result<RgbImage, PhysicsError> {
+        if !self.culling {
+            self.renderer.cull_static_group(sim, BUILDING_GROUP)?;
+            self.culling = true;
+        }
         let heading = pose.yaw.to_degrees();
+        // The image circle reaches at most 90° from the heading, so what lies behind the camera
+        // is left out of every face.
+        let facing = Some([pose.yaw.cos(), pose.yaw.sin(), 0.0]).filter(|_| self.fov <= 180.0);
         let mut faces = Vec::with_capacity(FACES.len());
         for (azimuth, elevation) in FACES {
-            faces.push(self.renderer.view(sim, pose.eye, heading + azimuth, elevation)?);
+            faces.push(self.renderer.view(sim, pose.eye, heading + azimuth, elevation, facing)?);
         }
         let mut image = RgbImage::new(self.size as u32, self.size as u32);
         for (pixel, entry) in image.pixels_mut().zip(&self.lookup) {

@@ -201,12 +201,13 @@ fn the_corridor_plan_is_the_one_the_shipped_planner_was_trained_in() {
         })
         .collect();
     // The corridor plan the shipped planner was trained in, seeds 0–3: its areas, solids and
-    // goals, and its MJCF with the ceiling lights on.
+    // goals, and its MJCF with the ceiling lights on (the plan's hashes are those of the
+    // training; the MJCF's changed with the coarser tessellation, which moves no wall).
     let recorded = [
-        (0xd540_fe84_6ea4_1aea, 0x15fe_e171_e02c_531e),
-        (0xac02_7317_b016_355f, 0x494c_fa10_9287_c70d),
-        (0xbc9c_a5f2_94aa_31c5, 0xade2_0f73_ff32_5307),
-        (0x48a2_ff7f_27fc_1741, 0x8083_5ac8_76e6_4e38),
+        (0xd540_fe84_6ea4_1aea, 0x295b_4055_f907_f97a),
+        (0xac02_7317_b016_355f, 0xa38f_2a32_f62d_64d1),
+        (0xbc9c_a5f2_94aa_31c5, 0xd676_1782_dfde_dd8b),
+        (0x48a2_ff7f_27fc_1741, 0xaa04_89f9_5be5_6d4c),
     ];
     assert_eq!(hashes, recorded);
 }
@@ -246,4 +247,38 @@ fn a_scene_of_ones_own_is_a_building_with_its_grid_at_body_height() {
     let facing_crate = scene.view(&mut camera, [1.2, 1.2], 0.0).unwrap();
     let facing_wall = scene.view(&mut camera, [1.2, 1.2], std::f64::consts::PI).unwrap();
     assert_ne!(facing_crate.as_raw(), facing_wall.as_raw());
+}
+
+/// Pixels of two RGB buffers that differ, within columns `columns` of `width`-wide rows.
+fn differing_pixels(a: &[u8], b: &[u8], width: usize, columns: std::ops::Range<usize>) -> usize {
+    a.chunks(3).zip(b.chunks(3)).enumerate().filter(|(i, (p, q))| columns.contains(&(i % width)) && p != q).count()
+}
+
+#[test]
+fn culling_the_building_per_view_changes_no_pixel() {
+    use quadnav_physics::render::Renderer;
+    use quadnav_world::mjcf::BUILDING_GROUP;
+    let b = Building::generate(1, BuildingConfig::new(Family::Hall));
+    let goals = b.goals.clone();
+    let mut scene = Scene::new(b, &resolve("go2").unwrap(), RenderSettings::default()).unwrap();
+    let mut every = Renderer::new(scene.robot.sim(), 48, 48).unwrap();
+    let mut culled = Renderer::new(scene.robot.sim(), 48, 48).unwrap();
+    culled.cull_static_group(scene.robot.sim_mut(), BUILDING_GROUP).unwrap();
+    for goal in &goals {
+        scene.place(goal.pos, goal.yaw);
+        let eye = scene.camera_pose().eye;
+        let heading = goal.yaw.to_degrees();
+        for (azimuth, elevation) in [(0.0, 0.0), (90.0, 0.0), (-90.0, 0.0), (0.0, 90.0), (0.0, -90.0), (37.0, -20.0)] {
+            let sim = scene.robot.sim_mut();
+            let a = every.view(sim, eye, heading + azimuth, elevation, None).unwrap();
+            let c = culled.view(sim, eye, heading + azimuth, elevation, None).unwrap();
+            assert_eq!(differing_pixels(&a, &c, 48, 0..48), 0, "{} at azimuth {azimuth}", goal.name);
+        }
+        // Looking left with only what lies ahead of the heading: the right half (ahead) is the same.
+        let facing = Some([goal.yaw.cos(), goal.yaw.sin(), 0.0]);
+        let sim = scene.robot.sim_mut();
+        let a = every.view(sim, eye, heading + 90.0, 0.0, None).unwrap();
+        let c = culled.view(sim, eye, heading + 90.0, 0.0, facing).unwrap();
+        assert_eq!(differing_pixels(&a, &c, 48, 24..48), 0, "{} looking left", goal.name);
+    }
 }
