@@ -76,6 +76,9 @@ pub enum BenchCommand {
         /// Frames (and depth scans) timed (the median is reported)
         #[arg(long, default_value_t = 50, value_parser = crate::args::count(1, 100_000))]
         frames: usize,
+        /// The building's views: plain or rich (textures, signs, posters, lighting, noise)
+        #[arg(long, default_value_t = quadnav_world::Views::Plain)]
+        views: quadnav_world::Views,
     },
     /// MuJoCo steps of 5 ms per second on one core, PD control on flat ground, for the Go2 and
     /// A1 presets, 32 sampled bodies and Menagerie's Go2 and A1 files.
@@ -103,7 +106,7 @@ pub fn run(command: BenchCommand) -> Result<()> {
         BenchCommand::Env { envs, steps, robots, .. } => env(envs, steps, robots)?,
         BenchCommand::Planner { weights, runs, .. } => planner(&weights, runs)?,
         BenchCommand::PlannerTrain { config, batch, steps, .. } => planner_train(&config, batch, steps)?,
-        BenchCommand::Camera { frames, .. } => camera(frames)?,
+        BenchCommand::Camera { frames, views, .. } => camera(frames, views)?,
         BenchCommand::Physics { steps, .. } => physics(steps)?,
     };
     crate::write_json(&json, &report)
@@ -230,8 +233,9 @@ fn planner_train(config: &str, batch: usize, steps: usize) -> Result<serde_json:
     }))
 }
 
-fn camera(frames: usize) -> Result<serde_json::Value> {
-    let building = quadnav_world::Building::generate(0, quadnav_world::BuildingConfig::default());
+fn camera(frames: usize, views: quadnav_world::Views) -> Result<serde_json::Value> {
+    let config = quadnav_world::BuildingConfig { views, ..Default::default() };
+    let building = quadnav_world::Building::generate(0, config);
     let start = building.goals[0].clone();
     let mut scene = quadnav_world::Scene::new(building, &resolve("go2")?, Default::default())?;
     let mut camera = quadnav_world::sensors::Fisheye::paper(scene.robot.sim())?;
@@ -246,7 +250,7 @@ fn camera(frames: usize) -> Result<serde_json::Value> {
         quadnav_world::sensors::depth_scan(scene.robot.sim_mut(), pose);
         Ok(())
     })?;
-    Ok(json!({ "fisheye_ms_per_frame": fisheye_ms, "depth_ms_per_scan": depth_ms, "threads": 1 }))
+    Ok(json!({ "views": views, "fisheye_ms_per_frame": fisheye_ms, "depth_ms_per_scan": depth_ms, "threads": 1 }))
 }
 
 fn physics(steps: usize) -> Result<serde_json::Value> {

@@ -64,6 +64,10 @@ pub enum NavCommand {
         /// The buildings' layout family (`quadnav world families` lists them)
         #[arg(long, default_value_t = quadnav_world::layout::Family::Corridor, conflicts_with = "world")]
         family: quadnav_world::layout::Family,
+        /// How the buildings look: plain (flat colours, what the shipped planner was trained on)
+        /// or rich (textures, signs, posters, lighting and camera noise drawn per building)
+        #[arg(long, default_value_t = quadnav_world::Views::Plain, conflicts_with = "world")]
+        views: quadnav_world::Views,
         #[command(flatten)]
         scene: crate::world::SceneArgs,
         /// When an episode ends as stuck: `no-progress` (under 0.5 m of progress along the
@@ -111,6 +115,7 @@ pub fn run(command: NavCommand) -> Result<()> {
             seed,
             buildings,
             family,
+            views,
             scene,
             stuck,
             stop_within,
@@ -133,7 +138,13 @@ pub fn run(command: NavCommand) -> Result<()> {
             let end = EpisodeEnd { within_m: stop_within, ..EpisodeEnd::evaluation(stuck.parse()?) };
             let worlds = match scene.building()? {
                 Some(building) => vec![building],
-                None => generated_buildings(seed, buildings, family),
+                None => generated_buildings(seed, buildings, family)
+                    .into_iter()
+                    .map(|mut b| {
+                        b.config.views = views;
+                        b
+                    })
+                    .collect(),
             };
             let model;
             let planner = match planner.as_str() {

@@ -61,6 +61,9 @@ pub enum PlannerCommand {
         /// The buildings' layout family (`quadnav world families` lists them)
         #[arg(long, default_value_t = quadnav_world::layout::Family::Corridor)]
         family: quadnav_world::layout::Family,
+        /// How the buildings look: plain or rich (textures, signs, posters, lighting, noise)
+        #[arg(long, default_value_t = quadnav_world::Views::Plain)]
+        views: quadnav_world::Views,
         /// Walks per building
         #[arg(long, default_value_t = 20, value_parser = crate::args::count(1, 10_000))]
         trajectories: usize,
@@ -226,11 +229,12 @@ pub fn run(command: PlannerCommand) -> Result<()> {
         PlannerCommand::Verify { weights, reference, tolerance, json } => {
             verify_weights(&weights, &reference, tolerance, &json)
         }
-        PlannerCommand::Collect { buildings, seed, family, trajectories, heading_noise, drift, out } => {
+        PlannerCommand::Collect { buildings, seed, family, views, trajectories, heading_noise, drift, out } => {
             let config = quadnav_nav::dataset::CollectConfig {
                 buildings,
                 seed,
                 family,
+                views,
                 trajectories_per_building: trajectories,
                 heading_noise,
                 drift,

@@ -6,7 +6,7 @@ use anyhow::Result;
 use clap::{Args, Subcommand};
 use quadnav_robots::external::resolve;
 use quadnav_world::layout::Family;
-use quadnav_world::{Building, BuildingConfig};
+use quadnav_world::{Building, BuildingConfig, Views};
 
 /// A scene of the user's own in place of generated buildings (docs/world.md).
 #[derive(Args)]
@@ -42,6 +42,10 @@ pub enum WorldCommand {
         /// The layout family (`quadnav world families` lists them)
         #[arg(long, default_value_t = Family::Corridor, conflicts_with = "world")]
         family: Family,
+        /// How the building looks: plain (flat colours) or rich (textures, signs, posters,
+        /// lighting and camera noise drawn per building)
+        #[arg(long, default_value_t = Views::Plain, conflicts_with = "world")]
+        views: Views,
         #[command(flatten)]
         scene: SceneArgs,
         /// The robot whose camera takes the goal images (its height sets the camera's)
@@ -57,11 +61,11 @@ pub enum WorldCommand {
 
 pub fn run(command: WorldCommand) -> Result<()> {
     match command {
-        WorldCommand::Render { seed, family, scene, robot, out } => {
+        WorldCommand::Render { seed, family, views, scene, robot, out } => {
             crate::args::check_dir(&out)?;
             let building = match scene.building()? {
                 Some(building) => building,
-                None => Building::generate(seed, BuildingConfig::new(family)),
+                None => Building::generate(seed, BuildingConfig { views, ..BuildingConfig::new(family) }),
             };
             let robot = resolve(&robot)?;
             quadnav_world::scene::render_goals(&building, &robot, &out)?;

@@ -13,7 +13,7 @@ use quadnav_robots::external::sampled;
 use quadnav_world::layout::Family;
 use quadnav_world::mjcf::RenderSettings;
 use quadnav_world::sensors::Fisheye;
-use quadnav_world::{Building, BuildingConfig, OccupancyGrid, Scene};
+use quadnav_world::{Building, BuildingConfig, OccupancyGrid, Scene, Views};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -29,6 +29,9 @@ pub struct CollectConfig {
     /// The buildings' layout family.
     #[serde(default)]
     pub family: Family,
+    /// How the buildings look.
+    #[serde(default)]
+    pub views: Views,
     pub trajectories_per_building: usize,
     /// Walking speed (m/s) and NoMaD's frame rate (Hz): one frame every speed / rate metres.
     pub speed: f64,
@@ -54,6 +57,7 @@ impl Default for CollectConfig {
             buildings: 10,
             seed: 0,
             family: Family::Corridor,
+            views: Views::Plain,
             trajectories_per_building: 20,
             speed: 0.5,
             frame_rate: 4.0,
@@ -175,7 +179,10 @@ pub fn collect(config: &CollectConfig, out: &Path, progress: bool) -> Result<Col
                         break;
                     }
                     if cached.as_ref().is_none_or(|site| site.building.seed != seed) {
-                        let building = Building::generate(seed, BuildingConfig::new(config.family));
+                        let building = Building::generate(
+                            seed,
+                            BuildingConfig { views: config.views, ..BuildingConfig::new(config.family) },
+                        );
                         let grid = OccupancyGrid::new(&building, 0.1);
                         let (planning, obstacles) =
                             (grid.inflated(config.clearance), grid.inflated(config.drift_clearance));

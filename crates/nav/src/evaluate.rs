@@ -51,6 +51,9 @@ pub struct EpisodeRecord {
     pub building_seed: Option<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub family: Option<Family>,
+    /// How the generated building looked.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub views: Option<quadnav_world::Views>,
     /// A user's scene file the episode ran in.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub scene: Option<String>,
@@ -265,6 +268,7 @@ pub fn evaluate(
                 episode: e,
                 building_seed: building.generated_seed(),
                 family: building.family(),
+                views: building.family().map(|_| building.config.views),
                 scene: building.scene.as_ref().map(|s| s.path.clone()),
                 robot: name,
                 goal,

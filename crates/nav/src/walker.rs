@@ -35,7 +35,7 @@ impl Walker {
         let mut config = eval_config(&policy_env_config(policy_path)?, robot, "flat", seed, 1);
         config.commands.resample_seconds = 1e9;
         config.episode_seconds = 3600.0;
-        let env = VecEnv::in_world(config, world_mjcf(building, RenderSettings::default()), start, yaw)?;
+        let env = VecEnv::in_world(config, world_mjcf(building, RenderSettings::default())?, start, yaw)?;
         let policy = Policy::load(policy_path, Some(&layout(&env)))?;
         Ok(Self { env, policy })
     }

@@ -140,6 +140,14 @@ impl Sim {
         self.data.model()
     }
 
+    /// The values of the model's custom numeric `name` (MJCF `<custom><numeric>`), if it has one.
+    pub fn custom_numeric(&self, name: &str) -> Option<&[f64]> {
+        let model = self.model();
+        let id = model.name_to_id(MjtObjBase::mjOBJ_NUMERIC, name)?;
+        let (adr, size) = (model.numeric_adr()[id] as usize, model.numeric_size()[id] as usize);
+        model.numeric_data().get(adr..adr + size)
+    }
+
     /// Overwrites a heightfield's elevations (normalized to [0, 1], row-major from -y, as in
     /// MJCF). Collisions read them directly; nothing needs recompiling.
     pub fn set_hfield(&mut self, hfield: usize, elevations: &[f32]) {

@@ -12,7 +12,7 @@ pub struct Renderer {
     pub width: u32,
     pub height: u32,
     /// The geoms of one group that never move, drawn only in the views that can see them
-    /// ([`Renderer::cull_static_group`]); empty until then.
+    /// ([`Renderer::cull_static_groups`]); empty until then.
     static_geoms: Vec<MjvGeom>,
 }
 
@@ -39,27 +39,31 @@ impl Renderer {
         Ok(Self { inner, width, height, static_geoms: Vec::new() })
     }
 
-    /// From now on the geoms of `group` attached to the world body are drawn in a [`Self::view`]
+    /// From now on the geoms of `groups` attached to the world body are drawn in a [`Self::view`]
     /// only when their bounding sphere reaches into its frustum. MuJoCo draws every geom of a
-    /// scene in every view, and with software rendering a frame's cost is per draw call, not
-    /// per pixel: a fisheye's five views of a building paid five times for all of it.
-    pub fn cull_static_group(&mut self, sim: &mut Sim, group: usize) -> Result<(), PhysicsError> {
+    /// scene in every view, and with software rendering a frame's cost is per vertex, not per
+    /// pixel: a fisheye's five views of a building paid five times for all of it.
+    pub fn cull_static_groups(&mut self, sim: &mut Sim, groups: &[usize]) -> Result<(), PhysicsError> {
         let saved = self.inner.opts().geomgroup;
-        self.inner.opts_mut().geomgroup[group] = 1;
+        for &g in groups {
+            self.inner.opts_mut().geomgroup[g] = 1;
+        }
         self.inner.set_camera(MjvCamera::new_free(sim.model()));
         self.inner.sync_data(&mut sim.data).map_err(render_error)?;
         let model = sim.model();
-        let (groups, bodies) = (model.geom_group(), model.geom_bodyid());
+        let (geom_group, bodies) = (model.geom_group(), model.geom_bodyid());
         let is_static = |g: &MjvGeom| {
             let id = g.objid as usize;
-            g.objtype == MjtObj::mjOBJ_GEOM as i32 && groups[id] as usize == group && bodies[id] == 0
+            g.objtype == MjtObj::mjOBJ_GEOM as i32 && groups.contains(&(geom_group[id] as usize)) && bodies[id] == 0
         };
         let scene = self.inner.scene().ffi();
         // SAFETY: `geoms` holds `ngeom` initialized geoms, written by the scene update above.
         let geoms = unsafe { std::slice::from_raw_parts(scene.geoms, scene.ngeom as usize) };
         self.static_geoms = geoms.iter().filter(|g| is_static(g)).cloned().collect();
         self.inner.opts_mut().geomgroup = saved;
-        self.inner.opts_mut().geomgroup[group] = 0;
+        for &g in groups {
+            self.inner.opts_mut().geomgroup[g] = 0;
+        }
         Ok(())
     }
 

@@ -3,7 +3,9 @@
 
 use std::fmt::Write;
 
+use crate::decor::{Decor, Views, decorate};
 use crate::layout::{AreaKind, Building, Mesh, Rect, Shape, Solid, WALL_HEIGHT};
+use crate::scene::WorldError;
 
 /// MuJoCo's geom group of every building geom: visible by default and the only group the depth
 /// scan sees (robot geoms are in groups 0 and 3).
@@ -35,31 +37,41 @@ fn rgba(c: [f32; 3]) -> String {
     format!("{:.3} {:.3} {:.3} 1", c[0], c[1], c[2])
 }
 
-pub fn world_mjcf(building: &Building, render: RenderSettings) -> String {
+/// The building as an MJCF fragment; for rich views its textures are written into the texture
+/// cache first (the one thing that can fail).
+pub fn world_mjcf(building: &Building, render: RenderSettings) -> Result<String, WorldError> {
     let (w, d) = (building.config.width, building.config.depth);
+    let decor = match (building.config.views, &building.scene) {
+        (Views::Rich, None) => Some(decorate(building, &wall_colours(building)).map_err(WorldError::Io)?),
+        _ => None,
+    };
     let shadow = if render.shadows { 2048 } else { 0 };
+    let headlight = decor.as_ref().map_or(([0.5; 3], [0.5; 3]), |d| d.headlight);
+    let colour = |c: [f32; 3]| c.map(|v| ((v * 1000.0).round() / 1000.0).to_string()).join(" ");
     let mut s = String::new();
     writeln!(
         s,
         r#"  <visual>
     <global fovy="{VIEW_FOVY}" offwidth="640" offheight="480"/>
-    <!-- The near plane is this fraction of the model's extent (the building's ~30 m): 1.5 cm,
-         so the floor under a low camera is not clipped away. -->
     <!-- Coarse tessellation: with software rendering a frame's cost is the vertices drawn,
          and at 48-pixel faces 8 slices of a cylinder look as round as MuJoCo's default 28. -->
     <quality shadowsize="{shadow}" offsamples="{}" numslices="8" numstacks="4" numquads="1"/>
+    <!-- The near plane is this fraction of the model's extent (the building's ~30 m): 1.5 cm,
+         so the floor under a low camera is not clipped away. -->
     <map znear="0.0005"/>
-    <headlight ambient="0.5 0.5 0.5" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
+    <headlight ambient="{}" diffuse="{}" specular="0 0 0"/>
   </visual>
   <worldbody>"#,
         render.antialias,
+        colour(headlight.0),
+        colour(headlight.1),
     )
     .unwrap();
     if building.scene.is_some() {
         // A user's scene brings its own floor; meshes are assets of their own.
         let geoms: Vec<(String, &Solid, bool)> = scene_geoms(building).collect();
         for (name, solid, collides) in &geoms {
-            write_geom(&mut s, name, solid, solid.rgb, *collides);
+            write_geom(&mut s, name, solid, &rgba_attribute(solid.rgb), *collides);
         }
         s += "  </worldbody>\n";
         let meshes: Vec<String> = geoms
@@ -72,21 +84,51 @@ pub fn world_mjcf(building: &Building, render: RenderSettings) -> String {
         if !meshes.is_empty() {
             s += &format!("  <asset>\n{}  </asset>\n", meshes.concat());
         }
-        return s;
+        return Ok(s);
     }
-    generated_floor(&mut s, building, render, w, d);
+    generated_floor(&mut s, building, render, decor.as_ref(), w, d);
     for solid in &building.solids {
-        let [x, y, _] = solid.pos;
-        // Walls take the colour of the area they bound where they have one.
-        let colour = if solid.is_wall {
-            building.area_at(x, y).map(|a| a.wall_rgb).filter(|_| !solid.name.starts_with("outer")).unwrap_or(solid.rgb)
-        } else {
-            solid.rgb
+        let colour = wall_colour(building, solid);
+        let look = match decor.as_ref().and_then(|d| d.wall_material(colour)).filter(|_| solid.is_wall) {
+            Some(material) => format!(r#"material="{material}""#),
+            None => rgba_attribute(colour),
         };
-        write_geom(&mut s, &format!("{PREFIX}{}", solid.name), solid, colour, true);
+        write_geom(&mut s, &format!("{PREFIX}{}", solid.name), solid, &look, true);
+    }
+    if let Some(decor) = &decor {
+        s += &decor.worldbody;
     }
     s += "  </worldbody>\n";
-    s
+    if let Some(decor) = &decor {
+        s += &format!("  <asset>\n{}  </asset>\n  <custom>\n{}  </custom>\n", decor.assets, decor.custom);
+    }
+    Ok(s)
+}
+
+/// A solid's colour: walls take the colour of the area they bound where they have one.
+fn wall_colour(building: &Building, solid: &Solid) -> [f32; 3] {
+    let [x, y, _] = solid.pos;
+    if solid.is_wall {
+        building.area_at(x, y).map(|a| a.wall_rgb).filter(|_| !solid.name.starts_with("outer")).unwrap_or(solid.rgb)
+    } else {
+        solid.rgb
+    }
+}
+
+/// The distinct colours of a building's walls, in the order they first appear.
+fn wall_colours(building: &Building) -> Vec<[f32; 3]> {
+    let mut colours: Vec<[f32; 3]> = Vec::new();
+    for solid in building.solids.iter().filter(|s| s.is_wall) {
+        let c = wall_colour(building, solid);
+        if !colours.contains(&c) {
+            colours.push(c);
+        }
+    }
+    colours
+}
+
+fn rgba_attribute(c: [f32; 3]) -> String {
+    format!(r#"rgba="{}""#, rgba(c))
 }
 
 /// A user's scene's geoms with their names and whether they collide: the floors (named so that
@@ -112,7 +154,7 @@ fn mesh_asset(geom: &str, mesh: &Mesh) -> String {
 
 /// One geom for `solid`. A quaternion rather than Euler angles: the robot's file decides whether
 /// angles are in degrees or radians.
-fn write_geom(s: &mut String, name: &str, solid: &Solid, colour: [f32; 3], collides: bool) {
+fn write_geom(s: &mut String, name: &str, solid: &Solid, look: &str, collides: bool) {
     let [x, y, z] = solid.pos;
     let (kind, size) = match &solid.shape {
         Shape::Box([hx, hy, hz]) => ("box", format!("{hx:.3} {hy:.3} {hz:.3}")),
@@ -135,8 +177,7 @@ fn write_geom(s: &mut String, name: &str, solid: &Solid, colour: [f32; 3], colli
     let contact = if collides { "" } else { r#" contype="0" conaffinity="0""# };
     writeln!(
         s,
-        r#"    <geom name="{name}" type="{kind}" pos="{x:.3} {y:.3} {z:.3}" quat="{quat}" {size} rgba="{}"{contact} group="{BUILDING_GROUP}"/>"#,
-        rgba(colour)
+        r#"    <geom name="{name}" type="{kind}" pos="{x:.3} {y:.3} {z:.3}" quat="{quat}" {size} {look}{contact} group="{BUILDING_GROUP}"/>"#
     )
     .unwrap();
 }
@@ -145,7 +186,7 @@ fn write_geom(s: &mut String, name: &str, solid: &Solid, colour: [f32; 3], colli
 /// ceiling lights. The plane's third size is the spacing of the grid MuJoCo draws it as: 5 m
 /// rather than a fine grid, whose 40,000 quads per view (MuJoCo's cap) were most of a fisheye
 /// frame's cost; only the headlight lights it, so the grid changes no pixel's shade.
-fn generated_floor(s: &mut String, building: &Building, render: RenderSettings, w: f64, d: f64) {
+fn generated_floor(s: &mut String, building: &Building, render: RenderSettings, decor: Option<&Decor>, w: f64, d: f64) {
     writeln!(
         s,
         r#"    <geom name="{PREFIX}floor" type="plane" pos="{} {} 0" size="{} {} 5" rgba="0.5 0.5 0.5 1" group="{BUILDING_GROUP}"/>
@@ -183,17 +224,20 @@ fn generated_floor(s: &mut String, building: &Building, render: RenderSettings, 
         writeln!(s, r#"    <light name="{PREFIX}light_{i}" pos="{x:.2} {y:.2} {:.2}" dir="0 0 -1" diffuse="0.35 0.35 0.33" attenuation="1 0.02 0" cutoff="80" castshadow="{}"/>"#, WALL_HEIGHT - 0.1, render.shadows).unwrap();
     }
     // Each area's floor colour as a thin visual layer over the collision plane.
-    for area in &building.areas {
+    for (i, area) in building.areas.iter().enumerate() {
         let [x0, y0, x1, y1] = area.rect;
+        let look = match decor {
+            Some(decor) => format!(r#"material="{}""#, decor.floor_material[i]),
+            None => rgba_attribute(area.floor_rgb),
+        };
         writeln!(
             s,
-            r#"    <geom name="{PREFIX}floor_{}" type="box" pos="{:.3} {:.3} 0.0005" size="{:.3} {:.3} 0.0005" rgba="{}" contype="0" conaffinity="0" group="{BUILDING_GROUP}"/>"#,
+            r#"    <geom name="{PREFIX}floor_{}" type="box" pos="{:.3} {:.3} 0.0005" size="{:.3} {:.3} 0.0005" {look} contype="0" conaffinity="0" group="{BUILDING_GROUP}"/>"#,
             area.name,
             (x0 + x1) / 2.0,
             (y0 + y1) / 2.0,
             (x1 - x0) / 2.0,
             (y1 - y0) / 2.0,
-            rgba(area.floor_rgb)
         )
         .unwrap();
     }

@@ -74,7 +74,7 @@ pub fn floor_geoms(model: &quadnav_physics::MjModel) -> Vec<usize> {
 
 impl Scene {
     pub fn new(building: Building, robot: &Robot, render: RenderSettings) -> Result<Self, WorldError> {
-        let model = robot.compile(&world_mjcf(&building, render))?;
+        let model = robot.compile(&world_mjcf(&building, render)?)?;
         let floor_geoms = floor_geoms(model.raw());
         let sim = RobotSim::new(robot, &model)?;
         let camera = CameraMount::new(robot, &sim);

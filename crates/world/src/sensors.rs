@@ -8,6 +8,11 @@ use image::RgbImage;
 use quadnav_physics::render::Renderer;
 use quadnav_physics::{PhysicsError, Sim};
 
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use crate::decor::{CAMERA_NOISE, DECOR_GROUP};
 use crate::mjcf::{BUILDING_GROUP, VIEW_FOVY};
 
 /// Where the camera is and which way it looks. The camera is level (stabilized in pitch and
@@ -34,6 +39,16 @@ pub struct Fisheye {
     /// Whether the renderer culls the building's geoms per view yet (set up at the first frame,
     /// which has the simulation mutably).
     culling: bool,
+    /// The world's camera noise (`decor::CAMERA_NOISE`), with its own random stream.
+    noise: Option<(CameraNoise, ChaCha8Rng)>,
+}
+
+/// Sensor noise of a camera, as fractions of full scale: the standard deviation of each pixel's
+/// own noise and the half range of a gain drawn per frame (exposure).
+#[derive(Clone, Copy, Debug)]
+pub struct CameraNoise {
+    pub pixel: f64,
+    pub gain: f64,
 }
 
 /// Face-camera basis for azimuth `a` and elevation `e` (MuJoCo's free camera, degrees):
@@ -91,7 +106,11 @@ impl Fisheye {
                 lookup.push(entry);
             }
         }
-        Ok(Self { size, fov, face_size, lookup, renderer, culling: false })
+        let noise = match sim.custom_numeric(CAMERA_NOISE) {
+            Some(&[pixel, gain]) => Some((CameraNoise { pixel, gain }, ChaCha8Rng::seed_from_u64(0))),
+            _ => None,
+        };
+        Ok(Self { size, fov, face_size, lookup, renderer, culling: false, noise })
     }
 
     /// The paper's camera: 96 × 96, 170°, from 48-pixel faces.
@@ -101,7 +120,7 @@ impl Fisheye {
 
     pub fn render(&mut self, sim: &mut Sim, pose: CameraPose) -> Result<RgbImage, PhysicsError> {
         if !self.culling {
-            self.renderer.cull_static_group(sim, BUILDING_GROUP)?;
+            self.renderer.cull_static_groups(sim, &[BUILDING_GROUP, DECOR_GROUP])?;
             self.culling = true;
         }
         let heading = pose.yaw.to_degrees();
@@ -120,7 +139,21 @@ impl Fisheye {
             }
         }
         debug_assert_eq!(self.face_size * self.face_size * 3, faces[0].len());
+        if let Some((noise, rng)) = &mut self.noise {
+            add_noise(&mut image, *noise, rng);
+        }
         Ok(image)
+    }
+}
+
+/// Multiplies the image circle by a gain drawn for the frame and adds each pixel's own noise.
+fn add_noise(image: &mut RgbImage, noise: CameraNoise, rng: &mut ChaCha8Rng) {
+    let gain = 1.0 + rng.random_range(-noise.gain..=noise.gain);
+    let normal = Normal::new(0.0, noise.pixel * 255.0).expect("a finite standard deviation");
+    for pixel in image.pixels_mut().filter(|p| p.0 != [0, 0, 0]) {
+        for v in pixel.0.iter_mut() {
+            *v = (f64::from(*v) * gain + normal.sample(rng)).round().clamp(0.0, 255.0) as u8;
+        }
     }
 }
 

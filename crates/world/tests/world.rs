@@ -43,8 +43,8 @@ fn the_default_building_is_large_with_ten_rooms_and_six_reachable_goals() {
 #[test]
 fn a_seed_makes_the_same_building_and_another_seed_another() {
     let settings = RenderSettings::default();
-    assert_eq!(world_mjcf(&building(3), settings), world_mjcf(&building(3), settings));
-    assert_ne!(world_mjcf(&building(3), settings), world_mjcf(&building(4), settings));
+    assert_eq!(world_mjcf(&building(3), settings).unwrap(), world_mjcf(&building(3), settings).unwrap());
+    assert_ne!(world_mjcf(&building(3), settings).unwrap(), world_mjcf(&building(4), settings).unwrap());
 }
 
 #[test]
@@ -197,17 +197,17 @@ fn the_corridor_plan_is_the_one_the_shipped_planner_was_trained_in() {
         .map(|seed| {
             let b = building(seed);
             let plan = serde_json::to_string(&(&b.areas, &b.solids, &b.goals)).unwrap();
-            (fnv1a(&plan), fnv1a(&world_mjcf(&b, settings)))
+            (fnv1a(&plan), fnv1a(&world_mjcf(&b, settings).unwrap()))
         })
         .collect();
     // The corridor plan the shipped planner was trained in, seeds 0–3: its areas, solids and
     // goals, and its MJCF with the ceiling lights on (the plan's hashes are those of the
     // training; the MJCF's changed with the coarser tessellation, which moves no wall).
     let recorded = [
-        (0xd540_fe84_6ea4_1aea, 0x295b_4055_f907_f97a),
-        (0xac02_7317_b016_355f, 0xa38f_2a32_f62d_64d1),
-        (0xbc9c_a5f2_94aa_31c5, 0xd676_1782_dfde_dd8b),
-        (0x48a2_ff7f_27fc_1741, 0xaa04_89f9_5be5_6d4c),
+        (0xd540_fe84_6ea4_1aea, 0x8c76_6b44_557b_2dcc),
+        (0xac02_7317_b016_355f, 0xa1da_6f2f_9ea4_70bf),
+        (0xbc9c_a5f2_94aa_31c5, 0x4390_2664_3eda_f0fd),
+        (0x48a2_ff7f_27fc_1741, 0x291f_1c67_70e8_8756),
     ];
     assert_eq!(hashes, recorded);
 }
@@ -263,7 +263,7 @@ fn culling_the_building_per_view_changes_no_pixel() {
     let mut scene = Scene::new(b, &resolve("go2").unwrap(), RenderSettings::default()).unwrap();
     let mut every = Renderer::new(scene.robot.sim(), 48, 48).unwrap();
     let mut culled = Renderer::new(scene.robot.sim(), 48, 48).unwrap();
-    culled.cull_static_group(scene.robot.sim_mut(), BUILDING_GROUP).unwrap();
+    culled.cull_static_groups(scene.robot.sim_mut(), &[BUILDING_GROUP]).unwrap();
     for goal in &goals {
         scene.place(goal.pos, goal.yaw);
         let eye = scene.camera_pose().eye;
@@ -280,5 +280,63 @@ fn culling_the_building_per_view_changes_no_pixel() {
         let a = every.view(sim, eye, heading + 90.0, 0.0, None).unwrap();
         let c = culled.view(sim, eye, heading + 90.0, 0.0, facing).unwrap();
         assert_eq!(differing_pixels(&a, &c, 48, 24..48), 0, "{} looking left", goal.name);
+    }
+}
+
+fn rich(seed: u64, family: Family) -> Building {
+    Building::generate(seed, BuildingConfig { views: quadnav_world::Views::Rich, ..BuildingConfig::new(family) })
+}
+
+#[test]
+fn rich_views_keep_the_plan_its_goals_and_the_depth_scan() {
+    for family in [Family::Corridor, Family::Hall] {
+        let (plain, rich) = (Building::generate(2, BuildingConfig::new(family)), rich(2, family));
+        let plan = |b: &Building| serde_json::to_string(&(&b.areas, &b.solids, &b.goals, &b.openings)).unwrap();
+        assert_eq!(plan(&plain), plan(&rich));
+        let mjcf = world_mjcf(&rich, RenderSettings::default()).unwrap();
+        for needle in ["floor_mat_", "wall_mat_", "decor_sign_", "decor_poster_", "decor_jamb_", "directional=\"true\""]
+        {
+            assert!(mjcf.contains(needle), "{family}: no {needle} in the rich MJCF");
+        }
+        let goals = plain.goals.clone();
+        let robot = resolve("go2").unwrap();
+        let mut scenes = [plain, rich].map(|b| Scene::new(b, &robot, RenderSettings::default()).unwrap());
+        for goal in &goals {
+            let scans: Vec<Vec<f32>> = scenes
+                .iter_mut()
+                .map(|scene| {
+                    scene.place(goal.pos, goal.yaw);
+                    let pose = scene.camera_pose();
+                    depth_scan(scene.robot.sim_mut(), pose)
+                })
+                .collect();
+            assert_eq!(scans[0], scans[1], "{family}, {}: the decorations changed the depth scan", goal.name);
+        }
+    }
+}
+
+#[test]
+fn rich_views_tell_goals_apart_and_know_a_place_again() {
+    for family in [Family::Corridor, Family::Wings] {
+        let b = rich(3, family);
+        let goals = b.goals.clone();
+        let mut scene = Scene::new(b, &resolve("go2").unwrap(), RenderSettings::default()).unwrap();
+        let mut camera = Fisheye::paper(scene.robot.sim()).unwrap();
+        let images: Vec<_> = goals.iter().map(|g| scene.view(&mut camera, g.pos, g.yaw).unwrap()).collect();
+        let again = scene.view(&mut camera, goals[0].pos, goals[0].yaw).unwrap();
+        let noise_only = mean_difference(&again, &images[0]);
+        let nearby = scene.view(&mut camera, [goals[0].pos[0] + 0.05, goals[0].pos[1]], goals[0].yaw + 0.02).unwrap();
+        let moved = mean_difference(&nearby, &images[0]);
+        let mut least = f64::INFINITY;
+        for i in 0..images.len() {
+            for j in i + 1..images.len() {
+                least = least.min(mean_difference(&images[i], &images[j]));
+            }
+        }
+        eprintln!(
+            "{family}: the same view again {noise_only:.2}, 5 cm and 1° away {moved:.2}, two goals at least {least:.2}"
+        );
+        assert!(noise_only > 0.5, "{family}: no camera noise ({noise_only:.2})");
+        assert!(least > 2.0 * moved, "{family}: goals differ by {least:.2}, a nearby view by {moved:.2}");
     }
 }

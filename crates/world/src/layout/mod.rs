@@ -81,12 +81,14 @@ pub struct BuildingConfig {
     /// Outer size along x and y (m).
     pub width: f64,
     pub depth: f64,
+    /// How it looks; the plan is the same either way.
+    pub views: crate::decor::Views,
 }
 
 impl BuildingConfig {
-    /// A 48 × 32 m building of `family`.
+    /// A 48 × 32 m building of `family`, in plain views.
     pub fn new(family: Family) -> Self {
-        Self { family, width: 48.0, depth: 32.0 }
+        Self { family, width: 48.0, depth: 32.0, views: Default::default() }
     }
 }
 
