@@ -75,7 +75,7 @@ pub fn run(command: WorldCommand) -> Result<()> {
                 None => format!("{}, {width:.1} × {depth:.1} m", building.label()),
             };
             println!(
-                "wrote map.png, goal_0.png … goal_{}.png and goals.json to {} ({what})",
+                "wrote map.png, goal_0.png … goal_{}.png, goals.png and goals.json to {} ({what})",
                 building.goals.len() - 1,
                 out.display(),
             );

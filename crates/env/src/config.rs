@@ -34,6 +34,9 @@ pub struct EnvConfig {
     pub domain: DomainConfig,
     pub observation: ObservationConfig,
     pub curriculum: CurriculumConfig,
+    /// The critic also sees the ground ahead of the body (`obs::HEIGHT_SCAN`), which the blind
+    /// actor does not: its values can then foresee a step before the feet touch it.
+    pub critic_height_scan: bool,
 }
 
 impl Default for EnvConfig {
@@ -55,6 +58,7 @@ impl Default for EnvConfig {
             domain: DomainConfig::default(),
             observation: ObservationConfig::default(),
             curriculum: CurriculumConfig::default(),
+            critic_height_scan: false,
         }
     }
 }

@@ -3,7 +3,7 @@
 use std::f64::consts::PI;
 use std::sync::Arc;
 
-use quadnav_physics::math::{norm, projected_gravity, rotate, tilt};
+use quadnav_physics::math::{heading, norm, projected_gravity, rotate, tilt};
 use quadnav_physics::{MjtGeom, MjtObjBase, Model};
 use quadnav_robots::external::generated_in;
 use quadnav_robots::{Morphology, Origin, RANGES, Robot, RobotError, RobotSim};
@@ -14,7 +14,9 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 use crate::config::EnvConfig;
-use crate::obs::{CRITIC, FRAME, FrameInput, NoiseKind, write_frame};
+use crate::obs::{
+    FRAME, FrameInput, HEIGHT_SCAN_ACROSS, HEIGHT_SCAN_AHEAD, HEIGHT_SCAN_SCALE, NoiseKind, critic_size, write_frame,
+};
 use crate::rewards::{self, NUM_TERMS, RewardState};
 
 /// Tilt beyond which the robot has fallen (paper Table 2).
@@ -825,7 +827,18 @@ impl LocoEnv {
             }
         }
         let b = self.sim.base_pos();
-        put(b[2] - self.tile.height_at(b[0], b[1]));
-        debug_assert_eq!(p, CRITIC);
+        let under = self.tile.height_at(b[0], b[1]);
+        put(b[2] - under);
+        if c.critic_height_scan {
+            let yaw = heading(q);
+            let (cos, sin) = (yaw.cos(), yaw.sin());
+            for ahead in HEIGHT_SCAN_AHEAD {
+                for left in HEIGHT_SCAN_ACROSS {
+                    let (x, y) = (b[0] + ahead * cos - left * sin, b[1] + ahead * sin + left * cos);
+                    put(HEIGHT_SCAN_SCALE * (self.tile.height_at(x, y) - under));
+                }
+            }
+        }
+        debug_assert_eq!(p, critic_size(c.critic_height_scan));
     }
 }

@@ -72,7 +72,8 @@ impl VecEnv {
         let shared = Shared { world_mjcf, config, robots, terrain };
         let envs: Vec<LocoEnv> =
             (0..shared.config.num_envs).into_par_iter().map(|i| LocoEnv::new(i, &shared)).collect::<Result<_, _>>()?;
-        let layout = ObservationLayout::new(shared.config.history, shared.config.action_scale);
+        let c = &shared.config;
+        let layout = ObservationLayout::new(c.history, c.action_scale, c.critic_height_scan);
         let n = envs.len();
         let mut vec_env = Self {
             actor_obs: vec![0.0; n * layout.actor_size],

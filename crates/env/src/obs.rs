@@ -16,7 +16,8 @@
 //! The gait clock is walk-these-ways' own input: the gait rewards follow it, so the policy must
 //! see it. The actor observation is the current frame followed by the H previous ones, newest
 //! first. The critic sees the current frame without noise, then the privileged part
-//! ([`PRIVILEGED`]), which the actor never sees.
+//! ([`PRIVILEGED`]), which the actor never sees, and, where the config asks for it, the ground
+//! ahead of the body ([`HEIGHT_SCAN_AHEAD`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -65,6 +66,20 @@ pub const PRIVILEGED: [(&str, usize); 7] = [
 pub const PRIVILEGED_SIZE: usize = 57;
 pub const CRITIC: usize = FRAME + PRIVILEGED_SIZE;
 
+/// The critic's optional view of the ground ahead (`EnvConfig::critic_height_scan`), after the
+/// privileged part: points this far ahead of the base and to its left (m, in its heading frame),
+/// ahead-major; each the rise of the ground there over the ground under the base, times
+/// [`HEIGHT_SCAN_SCALE`] (a 0.2 m step reads 1).
+pub const HEIGHT_SCAN_AHEAD: [f64; 6] = [0.15, 0.3, 0.45, 0.6, 0.75, 0.9];
+pub const HEIGHT_SCAN_ACROSS: [f64; 3] = [0.25, 0.0, -0.25];
+pub const HEIGHT_SCAN_SIZE: usize = HEIGHT_SCAN_AHEAD.len() * HEIGHT_SCAN_ACROSS.len();
+pub const HEIGHT_SCAN_SCALE: f64 = 5.0;
+
+/// The critic's observation size, with or without the height scan.
+pub fn critic_size(height_scan: bool) -> usize {
+    CRITIC + if height_scan { HEIGHT_SCAN_SIZE } else { 0 }
+}
+
 /// Everything a checkpoint must agree with to drive this environment: saved with it, compared
 /// when it is loaded.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -80,13 +95,13 @@ pub struct ObservationLayout {
 }
 
 impl ObservationLayout {
-    pub fn new(history: usize, action_scale: f64) -> Self {
+    pub fn new(history: usize, action_scale: f64, critic_height_scan: bool) -> Self {
         Self {
             frame: FRAME_FIELDS.iter().map(|(n, s)| (n.to_string(), *s)).collect(),
             frame_scales: frame_scales(),
             history,
             actor_size: FRAME * (history + 1),
-            critic_size: CRITIC,
+            critic_size: critic_size(critic_height_scan),
             action_size: 12,
             action_scale,
             joint_order: (0..12).map(quadnav_robots::canonical_joint).collect(),
@@ -158,7 +173,7 @@ mod tests {
         assert_eq!(FRAME_FIELDS.iter().map(|f| f.1).sum::<usize>(), FRAME);
         assert_eq!(frame_scales().len(), FRAME);
         assert_eq!(PRIVILEGED.iter().map(|f| f.1).sum::<usize>(), PRIVILEGED_SIZE);
-        let layout = ObservationLayout::new(5, 0.25);
+        let layout = ObservationLayout::new(5, 0.25, false);
         assert_eq!(layout.actor_size, 300);
         assert_eq!(layout.joint_order[0], "FL_hip");
     }

@@ -309,3 +309,29 @@ fn soft_feet_sink_into_the_ground_and_hard_ones_do_not() {
     assert!(hard - soft > 0.003, "standing {hard:.4} on hard feet, {soft:.4} on soft ones");
     assert!(hard - soft < 0.04, "standing {hard:.4} on hard feet, {soft:.4} on soft ones");
 }
+
+/// The critic's height scan after one step, with the Go2 standing on `terrain` 0.6 m from the
+/// tile's centre, facing out (the start platform reaches 1 m from the centre).
+fn height_scan(terrain: &str) -> Vec<f32> {
+    let mut env = quiet_go2_with(10.0, |c| {
+        c.terrain = terrain.into();
+        c.critic_height_scan = true;
+    });
+    assert_eq!(env.layout.critic_size, quadnav_env::obs::CRITIC + quadnav_env::obs::HEIGHT_SCAN_SIZE);
+    env.envs_mut()[0].robot_sim_mut().reset_standing([0.6, 0.0], 0.0, 0.0);
+    env.step(&[0.0; 12]).unwrap();
+    env.critic_obs[quadnav_env::obs::CRITIC..].to_vec()
+}
+
+#[test]
+fn the_critic_height_scan_reads_flat_ground_as_level_and_stairs_in_whole_steps() {
+    assert!(height_scan("flat").iter().all(|h| *h == 0.0));
+    // Difficulty 0.2: steps of 0.05 + 0.18 × 0.2 = 0.086 m, read as 0.43 each (times
+    // HEIGHT_SCAN_SCALE): the scan ahead climbs in whole steps, nearer points first.
+    let stairs = height_scan("stairs_up:0.2");
+    let step = 5.0 * (0.05 + 0.18 * 0.2);
+    assert!(stairs.iter().any(|h| *h > 1.5 * step), "{stairs:?}");
+    assert!(stairs.iter().all(|h| (h / step - (h / step).round()).abs() < 0.02), "{stairs:?}");
+    let across = quadnav_env::obs::HEIGHT_SCAN_ACROSS.len();
+    assert!(stairs.windows(across + 1).step_by(across).all(|w| w[across] >= w[0]), "{stairs:?}");
+}

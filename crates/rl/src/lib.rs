@@ -76,13 +76,40 @@ pub fn check_layout(checkpoint: &Checkpoint, layout: &serde_json::Value) -> Resu
     Ok(())
 }
 
-fn load_policy_params(policy: &mut ActorCritic, checkpoint: &Checkpoint) -> Result<(), CheckpointError> {
+/// The checkpoint's critic input size where `layout` differs from the checkpoint's only in a
+/// larger critic input (new critic inputs appended after the old ones): a fine-tune that widens
+/// the critic ([`Runner::init_from`]). `None` otherwise.
+pub fn widened_critic(checkpoint: &Checkpoint, layout: &serde_json::Value) -> Option<usize> {
+    let mut saved: serde_json::Value = serde_json::from_str(checkpoint.meta("layout").ok()?).ok()?;
+    let (old, new) = (saved.get("critic_size")?.as_u64()?, layout.get("critic_size")?.as_u64()?);
+    saved["critic_size"] = new.into();
+    (old < new && &saved == layout).then_some(old as usize)
+}
+
+/// Loads the policy's parameters; with `critic_input_was`, the checkpoint's critic had that many
+/// inputs, fewer than this one's, and the first layer's weights for the new inputs start at
+/// zero, so that the widened critic computes the same values as the checkpoint's.
+fn load_policy_params(
+    policy: &mut ActorCritic,
+    checkpoint: &Checkpoint,
+    critic_input_was: Option<usize>,
+) -> Result<(), CheckpointError> {
+    let critic_input = policy.critic_input();
     for (name, param) in policy.named_params_mut() {
         let data = checkpoint.f32(&format!("policy.{name}"))?;
         if let Some(bad) = data.iter().find(|x| !x.is_finite()) {
             return Err(CheckpointError::Mismatch(format!(
                 "policy.{name} holds a non-finite value ({bad}); refusing it"
             )));
+        }
+        if let (Some(old), "critic.0.weight") = (critic_input_was, name.as_str())
+            && data.len() * critic_input == param.len() * old
+        {
+            for (row, saved) in param.chunks_mut(critic_input).zip(data.chunks(old)) {
+                row[..old].copy_from_slice(saved);
+                row[old..].fill(0.0);
+            }
+            continue;
         }
         if data.len() != param.len() {
             return Err(CheckpointError::Mismatch(format!(
@@ -150,7 +177,7 @@ impl Policy {
             size("action_size")?,
             config.seed,
         );
-        load_policy_params(&mut network, &checkpoint)?;
+        load_policy_params(&mut network, &checkpoint, None)?;
         let mut actor_norm = Normalizer::new(network.actor_input());
         actor_norm.mean = checkpoint.f64("actor_norm.mean")?.to_vec();
         actor_norm.var = checkpoint.f64("actor_norm.var")?.to_vec();

@@ -240,7 +240,7 @@ impl<E: Environment> Runner<E> {
         let config: TrainConfig = serde_json::from_str(checkpoint.meta("config")?)
             .map_err(|e| CheckpointError::Mismatch(format!("bad config in checkpoint: {e}")))?;
         let mut runner = Self::new(env, config)?;
-        crate::load_policy_params(&mut runner.ppo.policy, checkpoint)?;
+        crate::load_policy_params(&mut runner.ppo.policy, checkpoint, None)?;
         let names: Vec<String> = runner.ppo.policy.named_params().into_iter().map(|(name, _, _)| name).collect();
         let moments = |kind: &str| -> Result<Vec<Vec<f32>>, CheckpointError> {
             names.iter().map(|name| checkpoint.f32(&format!("adam.{kind}.{name}")).map(<[f32]>::to_vec)).collect()
@@ -251,7 +251,7 @@ impl<E: Environment> Runner<E> {
         runner.ppo.adam = Adam { step: parse("adam_step")? as u64, m: moments("m")?, v: moments("v")? };
         runner.ppo.learning_rate = parse("learning_rate")?;
         runner.iteration = parse("iteration")? as usize;
-        runner.load_normalizers(checkpoint)?;
+        runner.load_normalizers(checkpoint, None)?;
         let snapshot = checkpoint
             .bytes("env.snapshot")
             .ok_or_else(|| CheckpointError::Mismatch("the checkpoint has no environment state".into()))?;
@@ -262,23 +262,37 @@ impl<E: Environment> Runner<E> {
     /// Starts a new run on `env` from the policy and normalizers of another run's checkpoint (a
     /// fine-tune): fresh optimizer, environments and iteration count, and σ reset to the
     /// config's `init_std`, so a policy that learned to lean on its exploration noise has to
-    /// produce the motion with its mean.
+    /// produce the motion with its mean. Where `env`'s critic sees more than the checkpoint's
+    /// (inputs appended, [`crate::widened_critic`]), the critic is widened: the new inputs' first
+    /// layer weights start at zero and their normalizer at mean 0, variance 1, so the values
+    /// start where the checkpoint's were.
     pub fn init_from(env: E, config: TrainConfig, checkpoint: &Checkpoint) -> Result<Self, RlError> {
-        crate::check_layout(checkpoint, &env.layout())?;
+        let widened = crate::widened_critic(checkpoint, &env.layout());
+        if widened.is_none() {
+            crate::check_layout(checkpoint, &env.layout())?;
+        }
         let mut runner = Self::new(env, config)?;
-        crate::load_policy_params(&mut runner.ppo.policy, checkpoint)?;
+        crate::load_policy_params(&mut runner.ppo.policy, checkpoint, widened)?;
         runner.ppo.policy.set_std(runner.config.network.init_std);
-        runner.load_normalizers(checkpoint)?;
+        runner.load_normalizers(checkpoint, widened)?;
         Ok(runner)
     }
 
-    fn load_normalizers(&mut self, checkpoint: &Checkpoint) -> Result<(), CheckpointError> {
+    fn load_normalizers(
+        &mut self,
+        checkpoint: &Checkpoint,
+        critic_input_was: Option<usize>,
+    ) -> Result<(), CheckpointError> {
         let sizes = [self.env.actor_size(), self.env.critic_size()];
         for ((prefix, norm), size) in
             [("actor_norm", &mut self.actor_norm), ("critic_norm", &mut self.critic_norm)].into_iter().zip(sizes)
         {
             norm.mean = checkpoint.f64(&format!("{prefix}.mean"))?.to_vec();
             norm.var = checkpoint.f64(&format!("{prefix}.var"))?.to_vec();
+            if prefix == "critic_norm" && critic_input_was == Some(norm.mean.len()) {
+                norm.mean.resize(size, 0.0);
+                norm.var.resize(size, 1.0);
+            }
             let count = checkpoint.meta(&format!("{prefix}.count"))?;
             norm.count = count.parse().map_err(|e| CheckpointError::Mismatch(format!("bad {prefix}.count: {e}")))?;
             crate::check_normalizer(prefix, norm, size)?;

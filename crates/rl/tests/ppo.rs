@@ -348,6 +348,103 @@ fn a_fine_tune_starts_from_the_policy_with_its_noise_reset() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// The point mass with a critic that also sees x² (appended after x and v).
+struct WiderCritic {
+    inner: PointMass,
+    critic: Vec<f32>,
+}
+
+impl WiderCritic {
+    fn new(inner: PointMass) -> Self {
+        let mut env = Self { inner, critic: Vec::new() };
+        env.observe();
+        env
+    }
+
+    fn observe(&mut self) {
+        self.critic = self.inner.x.iter().zip(&self.inner.v).flat_map(|(x, v)| [*x, *v, x * x]).collect();
+    }
+}
+
+impl Environment for WiderCritic {
+    fn num_envs(&self) -> usize {
+        self.inner.num_envs()
+    }
+    fn actor_size(&self) -> usize {
+        2
+    }
+    fn critic_size(&self) -> usize {
+        3
+    }
+    fn action_size(&self) -> usize {
+        1
+    }
+    fn actor_obs(&self) -> &[f32] {
+        self.inner.actor_obs()
+    }
+    fn critic_obs(&self) -> &[f32] {
+        &self.critic
+    }
+    fn step(&mut self, actions: &[f32]) -> Result<(), String> {
+        self.inner.step(actions)?;
+        self.observe();
+        Ok(())
+    }
+    fn rewards(&self) -> &[f32] {
+        self.inner.rewards()
+    }
+    fn terminated(&self) -> &[bool] {
+        self.inner.terminated()
+    }
+    fn truncated(&self) -> &[bool] {
+        self.inner.truncated()
+    }
+    fn take_episode_metrics(&mut self) -> Vec<(String, f64, f64)> {
+        self.inner.take_episode_metrics()
+    }
+    fn layout(&self) -> serde_json::Value {
+        serde_json::json!({"actor_size": 2, "critic_size": 3, "action_size": 1, "task": "point_mass"})
+    }
+    fn snapshot(&self) -> Result<Vec<u8>, String> {
+        self.inner.snapshot()
+    }
+    fn restore(&mut self, snapshot: &[u8]) -> Result<(), String> {
+        self.inner.restore(snapshot)?;
+        self.observe();
+        Ok(())
+    }
+}
+
+#[test]
+fn a_fine_tune_widening_the_critic_starts_from_the_same_values() {
+    let mut source = Runner::new(PointMass::new(16, 7), small_config(7)).unwrap();
+    for _ in 0..3 {
+        source.iterate().unwrap();
+    }
+    let checkpoint = source.checkpoint().unwrap();
+    let mut tuned = Runner::init_from(WiderCritic::new(PointMass::new(16, 8)), small_config(8), &checkpoint).unwrap();
+    assert_eq!(tuned.ppo.policy.critic_input(), 3);
+    assert_eq!(tuned.actor_norm, source.actor_norm);
+    let rows: Vec<[f32; 3]> = vec![[0.3, -0.1, 0.09], [-0.9, 0.4, 0.81], [0.0, 0.0, 0.0], [0.5, 0.2, 5.0]];
+    let (mut narrow, mut wide): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
+    for r in &rows {
+        narrow.extend(&r[..2]);
+        wide.extend(r);
+    }
+    source.critic_norm.apply(&mut narrow);
+    tuned.critic_norm.apply(&mut wide);
+    let (before, after) = (source.ppo.policy.value(&narrow, rows.len()), tuned.ppo.policy.value(&wide, rows.len()));
+    let differs = before.iter().zip(&after).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+    assert!(differs < 1e-6, "the widened critic's values differ by {differs}: {before:?} against {after:?}");
+    // The new input is learned from there: after an update its first-layer weights are not all zero.
+    tuned.iterate().unwrap();
+    let first = &tuned.ppo.policy.critic.layers[0];
+    assert!((0..first.output).any(|o| first.weight[o * 3 + 2] != 0.0));
+    // A layout that differs otherwise is still refused.
+    let other = Runner::init_from(PointMass::new(16, 8), small_config(8), &tuned.checkpoint().unwrap());
+    assert!(other.is_err());
+}
+
 #[test]
 fn a_checkpoint_round_trips_into_a_policy_and_a_mismatched_layout_is_refused() {
     let mut runner = Runner::new(PointMass::new(8, 3), small_config(3)).unwrap();

@@ -99,7 +99,8 @@ impl Scene {
 }
 
 /// `map.png` (with the shortest routes from the reception to the other goals),
-/// `goal_<i>.png` (the fisheye image at each goal, as the robot sees it) and `goals.json` in `dir`.
+/// `goal_<i>.png` (the fisheye image at each goal, as the robot sees it), `goals.png` (all of
+/// them in a row, three times the size) and `goals.json` in `dir`.
 pub fn render_goals(building: &Building, robot: &Robot, dir: &Path) -> Result<(), WorldError> {
     let io = |e: &dyn std::fmt::Display| WorldError::Io(format!("{}: {e}", dir.display()));
     std::fs::create_dir_all(dir).map_err(|e| io(&e))?;
@@ -115,10 +116,19 @@ pub fn render_goals(building: &Building, robot: &Robot, dir: &Path) -> Result<()
     map.image.save(dir.join("map.png")).map_err(|e| io(&e))?;
     let mut scene = Scene::new(building.clone(), robot, RenderSettings::default())?;
     let mut camera = Fisheye::paper(scene.robot.sim())?;
+    let mut images = Vec::new();
     for (i, goal) in building.goals.iter().enumerate() {
         let image = scene.view(&mut camera, goal.pos, goal.yaw)?;
         image.save(dir.join(format!("goal_{i}.png"))).map_err(|e| io(&e))?;
+        images.push(image);
     }
+    let (w, h) = (camera.size as u32, camera.size as u32);
+    let mut row = image::RgbImage::new(w * images.len() as u32, h);
+    for (i, image) in images.iter().enumerate() {
+        image::imageops::replace(&mut row, image, i64::from(w) * i as i64, 0);
+    }
+    let row = image::imageops::resize(&row, row.width() * 3, h * 3, image::imageops::FilterType::Nearest);
+    row.save(dir.join("goals.png")).map_err(|e| io(&e))?;
     let goals = match &building.scene {
         Some(scene) => serde_json::json!({
             "scene": scene.path,
@@ -128,6 +138,7 @@ pub fn render_goals(building: &Building, robot: &Robot, dir: &Path) -> Result<()
         None => serde_json::json!({
             "seed": building.seed,
             "family": building.config.family,
+            "views": building.config.views,
             "size_m": [building.config.width, building.config.depth],
             "rooms": building.rooms(),
             "goals": building.goals,
