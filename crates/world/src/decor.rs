@@ -226,25 +226,29 @@ pub fn decorate(building: &Building, wall_colours: &[[f32; 3]]) -> Result<Decor,
         count += 1;
     }
 
-    // Lighting: the headlight's strength and tint, and a directional light from above at an
-    // angle, each drawn per building.
+    // Lighting fixed in the building, not in the camera: the headlight gives ambient light only
+    // (its diffuse part follows each of the fisheye's five views and would show their borders),
+    // and two directional lights, one from above at an angle in any azimuth and a weaker fill
+    // from the other side, give the shading; strengths and tints drawn per building.
     let tint = |rng: &mut ChaCha8Rng, v: f32| -> [f32; 3] {
         let warm: f32 = rng.random_range(-0.08..0.08);
         [(v * (1.0 + warm)).clamp(0.0, 1.0), v, (v * (1.0 - warm)).clamp(0.0, 1.0)]
     };
-    let ambient = rng.random_range(0.35..0.55);
-    let diffuse = rng.random_range(0.3..0.5);
-    let headlight = (tint(&mut rng, ambient), tint(&mut rng, diffuse));
+    let ambient = rng.random_range(0.45..0.65);
+    let headlight = (tint(&mut rng, ambient), [0.0; 3]);
     let (azimuth, tilt) = (rng.random_range(0.0..std::f64::consts::TAU), rng.random_range(0.35..1.05f64));
-    let dir = [azimuth.cos() * tilt.sin(), azimuth.sin() * tilt.sin(), -tilt.cos()];
-    let strength = rng.random_range(0.1..0.3);
-    let sun = tint(&mut rng, strength);
-    writeln!(
-        worldbody,
-        r#"    <light name="{prefix}sun" directional="true" castshadow="false" pos="0 0 {WALL_HEIGHT}" dir="{:.3} {:.3} {:.3}" diffuse="{:.3} {:.3} {:.3}" specular="0 0 0"/>"#,
-        dir[0], dir[1], dir[2], sun[0], sun[1], sun[2]
-    )
-    .unwrap();
+    let strengths = [rng.random_range(0.25..0.45), rng.random_range(0.08..0.18)];
+    for (i, strength) in strengths.into_iter().enumerate() {
+        let a = azimuth + std::f64::consts::PI * i as f64;
+        let dir = [a.cos() * tilt.sin(), a.sin() * tilt.sin(), -tilt.cos()];
+        let c = tint(&mut rng, strength);
+        writeln!(
+            worldbody,
+            r#"    <light name="{prefix}daylight_{i}" directional="true" castshadow="false" pos="0 0 {WALL_HEIGHT}" dir="{:.3} {:.3} {:.3}" diffuse="{:.3} {:.3} {:.3}" specular="0 0 0"/>"#,
+            dir[0], dir[1], dir[2], c[0], c[1], c[2]
+        )
+        .unwrap();
+    }
 
     let noise = rng.random_range(0.01..0.025);
     let gain = rng.random_range(0.02..0.06);
