@@ -207,10 +207,11 @@ pub fn decorate(building: &Building, wall_colours: &[[f32; 3]]) -> Result<Decor,
         let [x0, y0, x1, y1] = wall.footprint();
         let along_x = x1 - x0 > y1 - y0;
         let length = if along_x { x1 - x0 } else { y1 - y0 };
-        if length < 2.0 || !rng.random_bool(0.35) {
+        // Clear of the wall's ends by 1 m, so never over a door frame or a room's sign.
+        if length < 2.5 || !rng.random_bool(0.35) {
             continue;
         }
-        let t = rng.random_range(0.6..length - 0.6);
+        let t = rng.random_range(1.0..length - 1.0);
         let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let depth = WALL_THICKNESS / 2.0 + 0.01;
         let (x, y) =
@@ -287,6 +288,10 @@ fn cached_png(image: &RgbImage) -> Result<String, String> {
         hash = (hash ^ u64::from(*b)).wrapping_mul(0x100_0000_01b3);
     }
     let dir = texture_dir();
+    // The path goes into an MJCF attribute as it is.
+    if dir.to_string_lossy().contains(['"', '<', '>', '&']) {
+        return Err(format!("the texture folder {} has a character MJCF cannot quote (\" < > &)", dir.display()));
+    }
     let path = dir.join(format!("{hash:016x}.png"));
     if !path.exists() {
         let fail = |e: &dyn std::fmt::Display| format!("cannot write a texture into {}: {e}", dir.display());
