@@ -239,6 +239,30 @@ impl EfficientNet {
         self.head.forward(&x)
     }
 
+    /// Floating-point operations of one forward pass of an `h` × `w` image: 2 per multiply-add
+    /// of the convolutions and products (what benchmarks divide by their time; norms,
+    /// activations and pooling left out).
+    pub fn flops(&self, h: usize, w: usize) -> f64 {
+        let product = |outputs: usize, inputs: usize, pixels: usize| 2.0 * (outputs * inputs * pixels) as f64;
+        let dims = |t: &Tensor| t.dims().to_vec();
+        let (mut h, mut w) = (h.div_ceil(2), w.div_ceil(2));
+        let stem = dims(&self.stem);
+        let mut total = product(stem[0], stem[1] * stem[2] * stem[3], h * w);
+        for block in &self.blocks {
+            if let Some((expand, _)) = &block.expand {
+                let e = dims(&expand.weight);
+                total += product(e[0], e[1], h * w);
+            }
+            (h, w) = (h.div_ceil(block.stride), w.div_ceil(block.stride));
+            let d = dims(&block.depthwise);
+            total += product(d[0], d[2] * d[3], h * w);
+            let (r, x, p) = (dims(&block.se_reduce.weight), dims(&block.se_expand.weight), dims(&block.project.weight));
+            total += product(r[0], r[1], 1) + product(x[0], x[1], 1) + product(p[0], p[1], h * w);
+        }
+        let head = dims(&self.head.weight);
+        total + product(head[0], head[1], h * w)
+    }
+
     /// `forward`, with stochastic depth where `train`.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         self.head_norm.forward(&self.trunk(x, train)?)?.mean((2, 3))

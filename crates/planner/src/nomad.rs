@@ -303,6 +303,14 @@ impl Nomad {
         self.encode_t(context, goal, goal_masked, false)
     }
 
+    /// Floating-point operations of the encoders in one [`Nomad::encode`] of one sample: the
+    /// observation encoder on each context frame and the goal encoder on the current frame
+    /// stacked with the goal ([`EfficientNet::flops`]).
+    pub fn encoder_flops(&self) -> f64 {
+        let size = self.config.image_size;
+        (self.config.context + 1) as f64 * self.obs_encoder.flops(size, size) + self.goal_encoder.flops(size, size)
+    }
+
     /// `encode` with the training-only dropouts where `train`.
     pub fn encode_t(&self, context: &Tensor, goal: &Tensor, goal_masked: &[bool], train: bool) -> Result<Tensor> {
         let (b, channels, _, _) = context.dims4()?;
