@@ -227,12 +227,18 @@ fn planner_train(config: &str, batch: usize, steps: usize) -> Result<serde_json:
     let batch_data = quadnav_planner::data::Batch::random(&model_config, batch, &mut rand::rng())?;
     trainer.step(&batch_data)?;
     let ms = median_ms(steps, || Ok(trainer.step(&batch_data).map(|_| ())?))?;
+    let samples_per_s = batch as f64 / ms * 1000.0;
+    // The encoders' forward work per sample, three times over: the usual estimate of a forward
+    // and a backward pass (the U-Net and the transformer left out).
+    let encoder_flops = 3.0 * trainer.model.encoder_flops();
     Ok(json!({
         "config": config,
         "parameters": trainer.parameters(),
         "batch": batch,
         "ms_per_step": ms,
-        "samples_per_s": (batch as f64 / ms * 1000.0 * 10.0).round() / 10.0,
+        "samples_per_s": (samples_per_s * 10.0).round() / 10.0,
+        "encoders_gflops_estimated": (samples_per_s * encoder_flops / 1e9 * 10.0).round() / 10.0,
+        "gemm_peak_gflops": (gemm_gflops()? * 10.0).round() / 10.0,
         "threads": rayon::current_num_threads(),
     }))
 }
