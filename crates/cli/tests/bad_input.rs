@@ -578,15 +578,15 @@ fn scenes_and_goals_that_cannot_be_used() {
             .leaving_no("world"),
     );
     cases.push(case(&["planner", "eval", "--weights", "w", "--family", "castle"], "unknown building family 'castle'"));
-    for command in [&["world", "render", "--out", "world"][..], &["nav", "eval", "--episodes", "1"], &["planner", "collect"]] {
+    for command in
+        [&["world", "render", "--out", "world"][..], &["nav", "eval", "--episodes", "1"], &["planner", "collect"]]
+    {
         let mut args = command.to_vec();
         args.extend(["--views", "photoreal"]);
         cases.push(case(&args, "unknown views 'photoreal' (one of: plain, rich)").leaving_no("world"));
     }
-    cases.push(case(
-        &["nav", "eval", "--world", &two_rooms, "--goals", &two_rooms_goals, "--views", "rich"],
-        "--views",
-    ));
+    cases
+        .push(case(&["nav", "eval", "--world", &two_rooms, "--goals", &two_rooms_goals, "--views", "rich"], "--views"));
     cases.push(case(&["nav", "eval", "--world", &two_rooms, "--episodes", "1"], "--goals"));
     cases.push(case(
         &["nav", "eval", "--world", &two_rooms, "--goals", &two_rooms_goals, "--family", "ring"],

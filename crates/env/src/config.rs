@@ -34,7 +34,7 @@ pub struct EnvConfig {
     pub domain: DomainConfig,
     pub observation: ObservationConfig,
     pub curriculum: CurriculumConfig,
-    /// The critic also sees the ground ahead of the body (`obs::HEIGHT_SCAN`), which the blind
+    /// The critic also sees the ground ahead of the body (`obs::HEIGHT_SCAN_AHEAD`), which the blind
     /// actor does not: its values can then foresee a step before the feet touch it.
     pub critic_height_scan: bool,
 }

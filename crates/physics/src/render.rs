@@ -39,29 +39,40 @@ impl Renderer {
         Ok(Self { inner, width, height, static_geoms: Vec::new() })
     }
 
-    /// From now on the geoms of `groups` attached to the world body are drawn in a [`Self::view`]
-    /// only when their bounding sphere reaches into its frustum. MuJoCo draws every geom of a
-    /// scene in every view, and with software rendering a frame's cost is per vertex, not per
-    /// pixel: a fisheye's five views of a building paid five times for all of it.
+    /// From now on the geoms of `groups` are drawn in a [`Self::view`] only when their bounding
+    /// sphere reaches into its frustum. MuJoCo draws every geom of a scene in every view, and with
+    /// software rendering a frame's cost is per vertex, not per pixel: a fisheye's five views of a
+    /// building paid five times for all of it. Only geoms that never move can be culled: a group
+    /// holding any geom not attached to the world body (a robot file's visual geoms may be in
+    /// one) is drawn as before.
     pub fn cull_static_groups(&mut self, sim: &mut Sim, groups: &[usize]) -> Result<(), PhysicsError> {
+        let model = sim.model();
+        let (geom_group, bodies) = (model.geom_group(), model.geom_bodyid());
+        let groups: Vec<usize> = groups
+            .iter()
+            .copied()
+            .filter(|&g| (0..geom_group.len()).all(|id| geom_group[id] as usize != g || bodies[id] == 0))
+            .collect();
         let saved = self.inner.opts().geomgroup;
-        for &g in groups {
+        for &g in &groups {
             self.inner.opts_mut().geomgroup[g] = 1;
         }
         self.inner.set_camera(MjvCamera::new_free(sim.model()));
-        self.inner.sync_data(&mut sim.data).map_err(render_error)?;
-        let model = sim.model();
-        let (geom_group, bodies) = (model.geom_group(), model.geom_bodyid());
-        let is_static = |g: &MjvGeom| {
-            let id = g.objid as usize;
-            g.objtype == MjtObj::mjOBJ_GEOM as i32 && groups.contains(&(geom_group[id] as usize)) && bodies[id] == 0
-        };
+        let synced = self.inner.sync_data(&mut sim.data).map_err(render_error);
+        self.inner.opts_mut().geomgroup = saved;
+        synced?;
+        let geom_group = sim.model().geom_group();
         let scene = self.inner.scene().ffi();
         // SAFETY: `geoms` holds `ngeom` initialized geoms, written by the scene update above.
         let geoms = unsafe { std::slice::from_raw_parts(scene.geoms, scene.ngeom as usize) };
-        self.static_geoms = geoms.iter().filter(|g| is_static(g)).cloned().collect();
-        self.inner.opts_mut().geomgroup = saved;
-        for &g in groups {
+        self.static_geoms = geoms
+            .iter()
+            .filter(|g| {
+                g.objtype == MjtObj::mjOBJ_GEOM as i32 && groups.contains(&(geom_group[g.objid as usize] as usize))
+            })
+            .cloned()
+            .collect();
+        for &g in &groups {
             self.inner.opts_mut().geomgroup[g] = 0;
         }
         Ok(())
@@ -81,6 +92,10 @@ impl Renderer {
         camera.distance = distance;
         camera.azimuth = azimuth;
         camera.elevation = elevation;
+        // A chase view sees from anywhere: every culled geom is drawn.
+        if !self.static_geoms.is_empty() {
+            self.show_static_within(&Frustum::everything())?;
+        }
         self.capture(sim, camera)
     }
 
@@ -103,6 +118,11 @@ impl Renderer {
         if !self.static_geoms.is_empty() {
             let tan_v = (sim.model().vis().global.fovy as f64 / 2.0).to_radians().tan();
             let tan_h = tan_v * self.width as f64 / self.height as f64;
+            let unit = |v: [f64; 3]| {
+                let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                v.map(|x| x / n)
+            };
+            let facing = facing.map(unit);
             let frustum = Frustum { eye, forward, right: cross(forward, up), up, tan_h, tan_v, facing };
             self.show_static_within(&frustum)?;
         }
@@ -158,11 +178,17 @@ struct Frustum {
 }
 
 impl Frustum {
+    /// A frustum every geom reaches.
+    fn everything() -> Self {
+        let z = [0.0; 3];
+        Self { eye: z, forward: z, right: z, up: z, tan_h: f64::INFINITY, tan_v: f64::INFINITY, facing: None }
+    }
+
     /// Whether a geom's bounding sphere is not wholly outside; a geom without bound (a plane)
     /// always is.
     fn reaches(&self, geom: &MjvGeom) -> bool {
         let radius = geom.modelrbound as f64;
-        if radius <= 0.0 {
+        if radius <= 0.0 || self.tan_h.is_infinite() {
             return true;
         }
         let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];

@@ -54,11 +54,17 @@ pub trait Environment {
     fn restore(&mut self, snapshot: &[u8]) -> Result<(), String>;
 }
 
-/// Refuses a checkpoint made for another observation or action layout.
-pub fn check_layout(checkpoint: &Checkpoint, layout: &serde_json::Value) -> Result<(), CheckpointError> {
+/// Refuses a file that is not a quadnav policy checkpoint.
+pub fn check_format(checkpoint: &Checkpoint) -> Result<(), CheckpointError> {
     if checkpoint.meta("format").ok() != Some(FORMAT) {
         return Err(CheckpointError::Mismatch(format!("not a quadnav policy checkpoint (no '{FORMAT}' format tag)")));
     }
+    Ok(())
+}
+
+/// Refuses a checkpoint made for another observation or action layout.
+pub fn check_layout(checkpoint: &Checkpoint, layout: &serde_json::Value) -> Result<(), CheckpointError> {
+    check_format(checkpoint)?;
     let saved: serde_json::Value = serde_json::from_str(checkpoint.meta("layout")?)
         .map_err(|e| CheckpointError::Mismatch(format!("unreadable layout in checkpoint: {e}")))?;
     if &saved != layout {

@@ -268,8 +268,9 @@ impl<E: Environment> Runner<E> {
     /// start where the checkpoint's were.
     pub fn init_from(env: E, config: TrainConfig, checkpoint: &Checkpoint) -> Result<Self, RlError> {
         let widened = crate::widened_critic(checkpoint, &env.layout());
-        if widened.is_none() {
-            crate::check_layout(checkpoint, &env.layout())?;
+        match widened {
+            None => crate::check_layout(checkpoint, &env.layout())?,
+            Some(_) => crate::check_format(checkpoint)?,
         }
         let mut runner = Self::new(env, config)?;
         crate::load_policy_params(&mut runner.ppo.policy, checkpoint, widened)?;

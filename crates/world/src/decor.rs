@@ -117,7 +117,7 @@ pub fn decorate(building: &Building, wall_colours: &[[f32; 3]]) -> Result<Decor,
             AreaKind::Room => rng.random_range(0..4),
             _ => [0, 3][rng.random_range(0..2)],
         };
-        // One image spans 1–1.6 m of floor.
+        // Tiled at a scale drawn per area.
         let repeat = 1.0 / rng.random_range(1.0..1.6);
         let name = format!("{prefix}floor_mat_{i}");
         writeln!(
@@ -144,7 +144,8 @@ pub fn decorate(building: &Building, wall_colours: &[[f32; 3]]) -> Result<Decor,
     let rooms: Vec<usize> = (0..building.areas.len()).filter(|&i| building.areas[i].kind == AreaKind::Room).collect();
     let floor_number = rng.random_range(1..5);
     let mut signs = 0;
-    for door in building.openings.iter().filter(|o| is_doorway(o)) {
+    let walls: Vec<[f64; 4]> = building.solids.iter().filter(|s| s.is_wall).map(|s| s.footprint()).collect();
+    for (d, door) in building.openings.iter().filter(|o| is_doorway(o)).enumerate() {
         let along_x = door[2] - door[0] > door[3] - door[1];
         let centre = [(door[0] + door[2]) / 2.0, (door[1] + door[3]) / 2.0];
         let (along, normal) = if along_x { ([1.0, 0.0], [0.0, 1.0]) } else { ([0.0, 1.0], [1.0, 0.0]) };
@@ -155,7 +156,7 @@ pub fn decorate(building: &Building, wall_colours: &[[f32; 3]]) -> Result<Decor,
             let y = centre[1] + side * (half_door + 0.02) * along[1];
             decor_box(
                 &mut worldbody,
-                &format!("jamb_{signs}_{side}"),
+                &format!("jamb_{d}_{side}"),
                 [x, y, WALL_HEIGHT / 2.0],
                 [jamb[0], jamb[1], WALL_HEIGHT / 2.0],
                 frame_rgb,
@@ -163,27 +164,41 @@ pub fn decorate(building: &Building, wall_colours: &[[f32; 3]]) -> Result<Decor,
             );
         }
         let side_of = |s: f64| building.area_at(centre[0] + s * 0.6 * normal[0], centre[1] + s * 0.6 * normal[1]);
-        let (outside, room) = match (side_of(-1.0), side_of(1.0)) {
-            (Some(a), Some(b)) if a.kind == AreaKind::Room && b.kind != AreaKind::Room => (1.0, Some(a)),
-            (Some(a), Some(b)) if b.kind == AreaKind::Room && a.kind != AreaKind::Room => (-1.0, Some(b)),
-            (_, Some(b)) => (-1.0, Some(b)),
-            _ => (1.0, None),
+        // The room's sign goes on the other side: a corridor's or a hall's, or, between two
+        // rooms, the first one's.
+        let is_room = |a: Option<&crate::layout::Area>| a.is_some_and(|a| a.kind == AreaKind::Room);
+        let (a, b) = (side_of(-1.0), side_of(1.0));
+        let (outside, room) = match (is_room(a), is_room(b)) {
+            (true, false) => (1.0, a),
+            (_, true) => (-1.0, b),
+            (false, false) => continue,
         };
-        let Some(room) = room else { continue };
-        let index = rooms.iter().position(|&r| std::ptr::eq(&building.areas[r], room)).unwrap_or(signs);
+        let Some(index) = room.and_then(|room| rooms.iter().position(|&r| std::ptr::eq(&building.areas[r], room)))
+        else {
+            continue;
+        };
         let number = format!("{floor_number}{:02}", index + 1);
+        // Beside the doorway on whichever side along the wall has room for it (a wall meeting
+        // this one can stand close to a doorway).
+        let depth = WALL_THICKNESS / 2.0 + 0.012;
+        let half = if along_x { [0.16, 0.01, 0.1] } else { [0.01, 0.16, 0.1] };
+        let at = |side: f64| {
+            let offset = side * (half_door + 0.35);
+            [
+                centre[0] + offset * along[0] + outside * depth * normal[0],
+                centre[1] + offset * along[1] + outside * depth * normal[1],
+                1.5,
+            ]
+        };
+        let clear = |p: &[f64; 3]| {
+            let sign = [p[0] - half[0], p[1] - half[1], p[0] + half[0], p[1] + half[1]];
+            walls.iter().all(|w| !(sign[0] < w[2] && w[0] < sign[2] && sign[1] < w[3] && w[1] < sign[3]))
+        };
+        let Some(pos) = [1.0, -1.0].map(at).into_iter().find(clear) else { continue };
         let file = cached_png(&sign_texture(&number, &mut rng))?;
         writeln!(assets, r#"    <texture name="{prefix}sign_tex_{signs}" type="2d" file="{file}"/>"#).unwrap();
         writeln!(assets, r#"    <material name="{prefix}sign_mat_{signs}" texture="{prefix}sign_tex_{signs}"/>"#)
             .unwrap();
-        let offset = half_door + 0.35;
-        let depth = WALL_THICKNESS / 2.0 + 0.012;
-        let pos = [
-            centre[0] + offset * along[0] + outside * depth * normal[0],
-            centre[1] + offset * along[1] + outside * depth * normal[1],
-            1.5,
-        ];
-        let half = if along_x { [0.16, 0.01, 0.1] } else { [0.01, 0.16, 0.1] };
         decor_box(
             &mut worldbody,
             &format!("sign_{signs}"),
@@ -207,7 +222,8 @@ pub fn decorate(building: &Building, wall_colours: &[[f32; 3]]) -> Result<Decor,
         let [x0, y0, x1, y1] = wall.footprint();
         let along_x = x1 - x0 > y1 - y0;
         let length = if along_x { x1 - x0 } else { y1 - y0 };
-        // Clear of the wall's ends by 1 m, so never over a door frame or a room's sign.
+        // Its centre 1 m or more from the wall's ends, its edge 0.65 m: clear of door frames and
+        // of the signs, which end within 0.51 m of a doorway.
         if length < 2.5 || !rng.random_bool(0.35) {
             continue;
         }
@@ -380,7 +396,7 @@ fn floor_texture(kind: FloorKind, rng: &mut ChaCha8Rng) -> RgbImage {
     img
 }
 
-/// A wall texture, stretched over each face of a wall (rows top to bottom over its 2.5 m): a
+/// A wall texture, its rows top to bottom over a wall's 2.5 m height: a
 /// dark skirting board, a band at hand-rail height, the rest plain; heights drawn per building.
 fn wall_texture(rng: &mut ChaCha8Rng) -> RgbImage {
     let n = TEXTURE_SIZE;

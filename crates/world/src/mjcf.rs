@@ -183,9 +183,10 @@ fn write_geom(s: &mut String, name: &str, solid: &Solid, look: &str, collides: b
 }
 
 /// A generated building's floor (a collision plane under each area's colour), ceiling and
-/// ceiling lights. The plane's third size is the spacing of the grid MuJoCo draws it as: 5 m
-/// rather than a fine grid, whose 40,000 quads per view (MuJoCo's cap) were most of a fisheye
-/// frame's cost; only the headlight lights it, so the grid changes no pixel's shade.
+/// ceiling lights. The plane's third size sets the grid MuJoCo draws it as (cells of twice
+/// it): 5 m rather than a fine grid, whose 40,000 quads per view (MuJoCo's cap) were most of a
+/// fisheye frame's cost. The area floor layers cover the plane; lighting is per vertex, so the
+/// coarse cells shade spot lights coarsely, and the headlight and directional lights evenly.
 fn generated_floor(s: &mut String, building: &Building, render: RenderSettings, decor: Option<&Decor>, w: f64, d: f64) {
     writeln!(
         s,

@@ -140,17 +140,18 @@ impl Fisheye {
         }
         debug_assert_eq!(self.face_size * self.face_size * 3, faces[0].len());
         if let Some((noise, rng)) = &mut self.noise {
-            add_noise(&mut image, *noise, rng);
+            add_noise(&mut image, &self.lookup, *noise, rng);
         }
         Ok(image)
     }
 }
 
-/// Multiplies the image circle by a gain drawn for the frame and adds each pixel's own noise.
-fn add_noise(image: &mut RgbImage, noise: CameraNoise, rng: &mut ChaCha8Rng) {
+/// Multiplies the image circle (the pixels with a `lookup` entry) by a gain drawn for the frame
+/// and adds each pixel's own noise.
+fn add_noise(image: &mut RgbImage, lookup: &[Option<(usize, usize)>], noise: CameraNoise, rng: &mut ChaCha8Rng) {
     let gain = 1.0 + rng.random_range(-noise.gain..=noise.gain);
     let normal = Normal::new(0.0, noise.pixel * 255.0).expect("a finite standard deviation");
-    for pixel in image.pixels_mut().filter(|p| p.0 != [0, 0, 0]) {
+    for (pixel, _) in image.pixels_mut().zip(lookup).filter(|(_, entry)| entry.is_some()) {
         for v in pixel.0.iter_mut() {
             *v = (f64::from(*v) * gain + normal.sample(rng)).round().clamp(0.0, 255.0) as u8;
         }
