@@ -206,13 +206,13 @@ fn planner(weights: &std::path::Path, runs: usize) -> Result<serde_json::Value> 
     let encode_ms = median_ms(runs, || Ok(model.encode(&obs, &goal_tensor, &[false]).map(|_| ())?))?;
     let draws: Vec<_> = (1..model.scheduler.steps()).map(|_| noisy.clone()).collect();
     let denoise_ms = median_ms(runs, || Ok(model.denoise_in_parallel(&encoding, &noisy, &draws).map(|_| ())?))?;
-    let encoder_gflops = model.encoder_flops() / (encode_ms / 1e3) / 1e9;
+    let encoder_flops = model.encoder_flops();
     Ok(json!({
         "ms_per_plan": plan_ms,
         "ms_per_plan_streaming": streaming_ms,
         "ms_encoders": encode_ms,
-        "encoder_gflop": (model.encoder_flops() / 1e9 * 1000.0).round() / 1000.0,
-        "encoders_gflops": (encoder_gflops * 10.0).round() / 10.0,
+        "encoder_gflop": (encoder_flops / 1e9 * 1000.0).round() / 1000.0,
+        "encoders_gflops": (encoder_flops / (encode_ms / 1e3) / 1e9 * 10.0).round() / 10.0,
         "gemm_peak_gflops": (gemm_gflops()? * 10.0).round() / 10.0,
         "ms_denoising": denoise_ms,
         "samples": samples,

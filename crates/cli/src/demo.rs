@@ -232,7 +232,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
             "random",
             Planner::Nomad(model, NomadSettings::new(DEMO_LOCALIZATION, DEMO_SAMPLE_CHOICE)),
             0..DEMO_EPISODES,
-            &quadnav_nav::evaluate::generated_buildings(1000, DEMO_EPISODES, quadnav_world::layout::Family::Corridor),
+            &quadnav_nav::evaluate::generated_buildings(1000, DEMO_EPISODES, &Default::default()),
             1000,
             EpisodeEnd::evaluation(StuckTest::NoProgress),
             None,

@@ -138,13 +138,11 @@ pub fn run(command: NavCommand) -> Result<()> {
             let end = EpisodeEnd { within_m: stop_within, ..EpisodeEnd::evaluation(stuck.parse()?) };
             let worlds = match scene.building()? {
                 Some(building) => vec![building],
-                None => generated_buildings(seed, buildings, family)
-                    .into_iter()
-                    .map(|mut b| {
-                        b.config.views = views;
-                        b
-                    })
-                    .collect(),
+                None => generated_buildings(
+                    seed,
+                    buildings,
+                    &quadnav_world::BuildingConfig { views, ..quadnav_world::BuildingConfig::new(family) },
+                ),
             };
             let model;
             let planner = match planner.as_str() {

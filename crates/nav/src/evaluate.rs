@@ -148,10 +148,10 @@ pub fn spl(episodes: impl IntoIterator<Item = (bool, f64, f64)>) -> f64 {
     if n == 0 { 0.0 } else { sum / n as f64 }
 }
 
-/// Buildings `seed`, `seed + 1`, … (`count` of them, of `family`): the held-out buildings an
-/// evaluation spreads its episodes over.
-pub fn generated_buildings(seed: u64, count: usize, family: Family) -> Vec<Building> {
-    (0..count.max(1)).map(|i| Building::generate(seed + i as u64, BuildingConfig::new(family))).collect()
+/// Buildings `seed`, `seed + 1`, … (`count` of them, made with `config`): the held-out buildings
+/// an evaluation spreads its episodes over.
+pub fn generated_buildings(seed: u64, count: usize, config: &BuildingConfig) -> Vec<Building> {
+    (0..count.max(1)).map(|i| Building::generate(seed + i as u64, config.clone())).collect()
 }
 
 /// The building episode `episode` of an evaluation over `worlds` runs in.

@@ -156,7 +156,7 @@ fn the_navigation_protocol_reports_the_papers_measures() {
     let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
     let family = quadnav_world::layout::Family::Corridor;
     let planner = quadnav_nav::evaluate::Planner::Expert;
-    let worlds = quadnav_nav::evaluate::generated_buildings(1000, 1, family);
+    let worlds = quadnav_nav::evaluate::generated_buildings(1000, 1, &quadnav_world::BuildingConfig::new(family));
     let result = quadnav_nav::evaluate::evaluate(&policy, "go2", planner, 0..2, &worlds, 1000, end, None).unwrap();
     assert_eq!(result.episodes, 2);
     // Each start is reached by a route on the grid, never shorter than the straight line.

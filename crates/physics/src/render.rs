@@ -4,7 +4,7 @@
 use mujoco_rs::prelude::{MjtObj, MjvCamera, MjvGeom};
 use mujoco_rs::renderer::MjRenderer;
 
-use crate::math::cross;
+use crate::math::{cross, norm};
 use crate::{PhysicsError, Sim};
 
 pub struct Renderer {
@@ -94,7 +94,7 @@ impl Renderer {
         camera.elevation = elevation;
         // A chase view sees from anywhere: every culled geom is drawn.
         if !self.static_geoms.is_empty() {
-            self.show_static_within(&Frustum::everything())?;
+            self.show_static(|_| true)?;
         }
         self.capture(sim, camera)
     }
@@ -118,13 +118,9 @@ impl Renderer {
         if !self.static_geoms.is_empty() {
             let tan_v = (sim.model().vis().global.fovy as f64 / 2.0).to_radians().tan();
             let tan_h = tan_v * self.width as f64 / self.height as f64;
-            let unit = |v: [f64; 3]| {
-                let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-                v.map(|x| x / n)
-            };
-            let facing = facing.map(unit);
+            let facing = facing.map(|v| v.map(|x| x / norm(v)));
             let frustum = Frustum { eye, forward, right: cross(forward, up), up, tan_h, tan_v, facing };
-            self.show_static_within(&frustum)?;
+            self.show_static(|g| frustum.reaches(g))?;
         }
         let mut camera = MjvCamera::new_free(sim.model());
         // The camera sits `distance` behind `lookat`: a short distance keeps it at `eye`.
@@ -137,16 +133,16 @@ impl Renderer {
         self.capture(sim, camera)
     }
 
-    /// Puts the static geoms whose bounding sphere reaches into `frustum` into the user scene,
-    /// which the next render adds to the scene.
-    fn show_static_within(&mut self, frustum: &Frustum) -> Result<(), PhysicsError> {
+    /// Puts the static geoms that `shown` keeps into the user scene, which the next render adds
+    /// to the scene.
+    fn show_static(&mut self, shown: impl Fn(&MjvGeom) -> bool) -> Result<(), PhysicsError> {
         let user = self.inner.user_scene_mut();
         user.clear_geom();
         // SAFETY: the user scene was made with room for every geom of the model, so `ngeom`
         // stays within `maxgeom`; the geoms copied came from a scene of the same model, so their
         // material, texture and object ids index this renderer's context.
         let scene = unsafe { user.ffi_mut() };
-        for geom in self.static_geoms.iter().filter(|g| frustum.reaches(g)) {
+        for geom in self.static_geoms.iter().filter(|g| shown(g)) {
             if scene.ngeom >= scene.maxgeom {
                 return Err(render_error("the user scene is full"));
             }
@@ -178,17 +174,11 @@ struct Frustum {
 }
 
 impl Frustum {
-    /// A frustum every geom reaches.
-    fn everything() -> Self {
-        let z = [0.0; 3];
-        Self { eye: z, forward: z, right: z, up: z, tan_h: f64::INFINITY, tan_v: f64::INFINITY, facing: None }
-    }
-
     /// Whether a geom's bounding sphere is not wholly outside; a geom without bound (a plane)
     /// always is.
     fn reaches(&self, geom: &MjvGeom) -> bool {
         let radius = geom.modelrbound as f64;
-        if radius <= 0.0 || self.tan_h.is_infinite() {
+        if radius <= 0.0 {
             return true;
         }
         let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];

@@ -16,7 +16,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::layout::{AreaKind, Building, DOOR_WIDTH, WALL_HEIGHT, WALL_THICKNESS};
+use crate::layout::{AreaKind, Building, DOOR_WIDTH, WALL_HEIGHT, WALL_THICKNESS, overlaps};
+use crate::mjcf::rgba;
 
 /// How a building looks: flat colours (what the shipped planner was trained on) or the richer
 /// views of this module.
@@ -192,7 +193,7 @@ pub fn decorate(building: &Building, wall_colours: &[[f32; 3]]) -> Result<Decor,
         };
         let clear = |p: &[f64; 3]| {
             let sign = [p[0] - half[0], p[1] - half[1], p[0] + half[0], p[1] + half[1]];
-            walls.iter().all(|w| !(sign[0] < w[2] && w[0] < sign[2] && sign[1] < w[3] && w[1] < sign[3]))
+            walls.iter().all(|w| !overlaps(sign, *w, 0.0))
         };
         let Some(pos) = [1.0, -1.0].map(at).into_iter().find(clear) else { continue };
         let file = cached_png(&sign_texture(&number, &mut rng))?;
@@ -277,10 +278,6 @@ pub fn decorate(building: &Building, wall_colours: &[[f32; 3]]) -> Result<Decor,
 fn is_doorway(opening: &[f64; 4]) -> bool {
     let length = (opening[2] - opening[0]).max(opening[3] - opening[1]);
     length <= DOOR_WIDTH + 0.3
-}
-
-fn rgba(c: [f32; 3]) -> String {
-    format!("{:.3} {:.3} {:.3} 1", c[0], c[1], c[2])
 }
 
 fn decor_box(s: &mut String, name: &str, pos: [f64; 3], half: [f64; 3], rgb: [f32; 3], material: Option<&str>) {

@@ -33,7 +33,7 @@ impl Default for RenderSettings {
     }
 }
 
-fn rgba(c: [f32; 3]) -> String {
+pub(crate) fn rgba(c: [f32; 3]) -> String {
     format!("{:.3} {:.3} {:.3} 1", c[0], c[1], c[2])
 }
 

@@ -275,7 +275,7 @@ fn colour(rng: &mut ChaCha8Rng, lightness: [f32; 2]) -> [f32; 3] {
     c
 }
 
-fn overlaps(a: Rect, b: Rect, margin: f64) -> bool {
+pub(crate) fn overlaps(a: Rect, b: Rect, margin: f64) -> bool {
     a[0] < b[2] + margin && b[0] < a[2] + margin && a[1] < b[3] + margin && b[1] < a[3] + margin
 }
 
