@@ -102,7 +102,8 @@ pub fn write_json(dest: &str, value: &serde_json::Value) -> anyhow::Result<()> {
 /// set, reads it from /proc each time: about a third of a NoMaD encoder pass on 2 cores
 /// (docs/planner.md). Setting the variable from inside needs `unsafe` (other threads may read
 /// the environment), so a process without it replaces itself (exec, the same PID: signals sent
-/// to the process a user sees reach the work) with the same command and the variable set.
+/// to the process a user sees reach the work) with the same command, the variable set and
+/// candle's own pool left out (CANDLE_NUM_THREADS=1, unless a user set it).
 /// Returns only if that fails, with the reason.
 fn exec_with_thread_count() -> Option<std::io::Error> {
     use std::os::unix::process::CommandExt;
@@ -122,11 +123,10 @@ fn exec_with_thread_count() -> Option<std::io::Error> {
     }
     let args: Vec<std::ffi::OsString> = args.collect();
     // candle's own worker pool spins waiting for its threads while rayon's run the planner's
-    // parallel jobs; in training, where every pass is spread over jobs, leaving the parallelism
-    // to rayon alone is 1.2 times faster (docs/planner.md).
-    let training =
-        args.windows(2).any(|w| w[0] == "planner" && w[1] == "train") || args.iter().any(|a| a == "planner-train");
-    if training && std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+    // parallel jobs, on the cores those jobs need: with the parallelism left to rayon alone a
+    // plan's encoders take 29 ms instead of 37–44, and training runs 1.2 times faster
+    // (docs/planner.md).
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         command.env("CANDLE_NUM_THREADS", "1");
     }
     Some(command.args(args).env("RAYON_NUM_THREADS", threads.to_string()).exec())

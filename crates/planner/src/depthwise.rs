@@ -1,9 +1,12 @@
-//! Depthwise 2-D convolution (one k × k filter per channel) as a dedicated CPU kernel, with its
-//! gradients for training. candle runs a grouped convolution as one convolution per group: for
-//! EfficientNet-B0's depthwise layers that is hundreds of tiny im2col + matrix products per
-//! layer, most of a plan's time.
+//! Depthwise 2-D convolution (one k × k filter per channel) on channels-last images
+//! (B × H × W × C) as a dedicated CPU kernel, with its gradients for training. candle runs a
+//! grouped convolution as one convolution per group: for EfficientNet-B0's depthwise layers that
+//! is hundreds of tiny im2col + matrix products per layer. Channels last, each tap is one
+//! multiply-add over a pixel's contiguous channels, which vectorizes at every image size and
+//! stride (the last layers' images are 3 × 3 pixels, too short a row to vectorize along).
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
+use quadnav_training_tools::fast_math::vectorized;
 use rayon::prelude::*;
 
 /// "Same" padding as TensorFlow computes it (EfficientNet's convention): the output is
@@ -12,6 +15,79 @@ pub fn same_padding(input: usize, kernel: usize, stride: usize) -> (usize, usize
     let output = input.div_ceil(stride);
     let total = ((output - 1) * stride + kernel).saturating_sub(input);
     (total / 2, total - total / 2)
+}
+
+/// Output rows of the weight gradient summed together before the blocks are added in order: a
+/// fixed split, so the sum does not depend on the number of cores.
+const ROWS_PER_BLOCK: usize = 8;
+
+/// The sizes of one convolution: input B × H × W × C, output B × OH × OW × C.
+#[derive(Clone, Copy)]
+struct Geometry {
+    batch: usize,
+    h: usize,
+    w: usize,
+    c: usize,
+    k: usize,
+    stride: usize,
+    oh: usize,
+    ow: usize,
+    pad_top: usize,
+    pad_left: usize,
+}
+
+impl Geometry {
+    fn new(layout: &Layout, kernel: usize, stride: usize) -> Result<Self> {
+        let (batch, h, w, c) = layout.shape().dims4()?;
+        Ok(Self {
+            batch,
+            h,
+            w,
+            c,
+            k: kernel,
+            stride,
+            oh: h.div_ceil(stride),
+            ow: w.div_ceil(stride),
+            pad_top: same_padding(h, kernel, stride).0,
+            pad_left: same_padding(w, kernel, stride).0,
+        })
+    }
+
+    /// The input index that tap `tap` of output `o` reads, if it is inside the image (not padding).
+    #[inline(always)]
+    fn input_of(&self, o: usize, tap: usize, pad: usize, len: usize) -> Option<usize> {
+        (o * self.stride + tap).checked_sub(pad).filter(|&i| i < len)
+    }
+
+    /// The output index whose tap `tap` reads input `i`, if there is one.
+    #[inline(always)]
+    fn output_of(&self, i: usize, tap: usize, pad: usize, len: usize) -> Option<usize> {
+        let t = (i + pad).checked_sub(tap)?;
+        (t.is_multiple_of(self.stride) && t / self.stride < len).then_some(t / self.stride)
+    }
+
+    /// The filters rearranged from PyTorch's C × 1 × k × k to k × k × C, so each tap's weights
+    /// lie along the channels as the pixels' values do.
+    fn taps(&self, weights: &[f32]) -> Result<Vec<f32>> {
+        let (c, kk) = (self.c, self.k * self.k);
+        if weights.len() != c * kk {
+            candle_core::bail!(
+                "depthwise conv: weight has {} values, expected {c}×1×{}×{}",
+                weights.len(),
+                self.k,
+                self.k
+            );
+        }
+        Ok((0..kk * c).map(|i| weights[(i % c) * kk + i / c]).collect())
+    }
+}
+
+/// out += a · b, element by element (vectorized).
+#[inline(always)]
+fn multiply_add(out: &mut [f32], a: &[f32], b: &[f32]) {
+    for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
+        *o += x * y;
+    }
 }
 
 struct Depthwise {
@@ -35,50 +111,29 @@ impl CustomOp2 for Depthwise {
     }
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (b, c, h, w) = l1.shape().dims4()?;
-        let (x, weights) = (f32_slice(s1, l1, "input")?, f32_slice(s2, l2, "weight")?);
-        let (k, s) = (self.kernel, self.stride);
-        if weights.len() != c * k * k {
-            candle_core::bail!("depthwise conv: weight has {} values, expected {c}×1×{k}×{k}", weights.len());
-        }
-        let (pad_top, _) = same_padding(h, k, s);
-        let (pad_left, _) = same_padding(w, k, s);
-        let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
-        let mut out = vec![0f32; b * c * oh * ow];
-        // Each plane is copied once into a zero-padded buffer, so the inner loops run without
-        // bounds checks and, at stride 1, vectorize.
-        let (ph, pw) = ((oh - 1) * s + k, (ow - 1) * s + k);
-        out.par_chunks_mut(oh * ow).enumerate().for_each_init(
-            || vec![0f32; ph * pw],
-            |padded, (plane, y)| {
-                let channel = plane % c;
-                let x = &x[plane * h * w..(plane + 1) * h * w];
-                for (row, input) in x.chunks(w).enumerate().take(ph.saturating_sub(pad_top)) {
-                    let cols = w.min(pw - pad_left);
-                    padded[(row + pad_top) * pw + pad_left..][..cols].copy_from_slice(&input[..cols]);
-                }
-                let filter = &weights[channel * k * k..(channel + 1) * k * k];
-                for oy in 0..oh {
-                    let row = &mut y[oy * ow..(oy + 1) * ow];
+        let g = Geometry::new(l1, self.kernel, self.stride)?;
+        let (x, taps) = (f32_slice(s1, l1, "input")?, g.taps(f32_slice(s2, l2, "weight")?)?);
+        let (c, k) = (g.c, g.k);
+        let mut out = vec![0f32; g.batch * g.oh * g.ow * c];
+        out.par_chunks_mut(g.ow * c).enumerate().for_each(|(row, y)| {
+            vectorized(
+                #[inline(always)]
+                || {
+                    let (n, oy) = (row / g.oh, row % g.oh);
                     for ky in 0..k {
-                        let input = &padded[(oy * s + ky) * pw..(oy * s + ky + 1) * pw];
-                        for kx in 0..k {
-                            let f = filter[ky * k + kx];
-                            if s == 1 {
-                                for (o, &v) in row.iter_mut().zip(&input[kx..kx + ow]) {
-                                    *o += f * v;
-                                }
-                            } else {
-                                for (ox, o) in row.iter_mut().enumerate() {
-                                    *o += f * input[ox * s + kx];
-                                }
+                        let Some(iy) = g.input_of(oy, ky, g.pad_top, g.h) else { continue };
+                        let input = &x[(n * g.h + iy) * g.w * c..][..g.w * c];
+                        for (ox, pixel) in y.chunks_exact_mut(c).enumerate() {
+                            for kx in 0..k {
+                                let Some(ix) = g.input_of(ox, kx, g.pad_left, g.w) else { continue };
+                                multiply_add(pixel, &taps[(ky * k + kx) * c..][..c], &input[ix * c..][..c]);
                             }
                         }
                     }
-                }
-            },
-        );
-        Ok((CpuStorage::F32(out), Shape::from((b, c, oh, ow))))
+                },
+            )
+        });
+        Ok((CpuStorage::F32(out), Shape::from((g.batch, g.oh, g.ow, c))))
     }
 
     fn bwd(
@@ -124,97 +179,84 @@ impl CustomOp3 for DepthwiseGrad {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (b, c, h, w) = l1.shape().dims4()?;
-        let (x, weights, grad) =
-            (f32_slice(s1, l1, "input")?, f32_slice(s2, l2, "weight")?, f32_slice(s3, l3, "gradient")?);
-        let (k, s) = (self.kernel, self.stride);
-        let (pad_top, _) = same_padding(h, k, s);
-        let (pad_left, _) = same_padding(w, k, s);
-        let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
-        // As in the forward pass, each plane works in a zero-padded buffer of ph × pw, so the
-        // inner loops are plain row operations (vectorized at stride 1).
-        let (ph, pw) = ((oh - 1) * s + k, (ow - 1) * s + k);
-        let rows = h.min(ph.saturating_sub(pad_top));
-        let cols = w.min(pw - pad_left);
+        let g = Geometry::new(l1, self.kernel, self.stride)?;
+        let (x, grad) = (f32_slice(s1, l1, "input")?, f32_slice(s3, l3, "gradient")?);
+        let taps = g.taps(f32_slice(s2, l2, "weight")?)?;
+        let (c, k) = (g.c, g.k);
         match self.wanted {
             Wanted::Input => {
-                let mut out = vec![0f32; b * c * h * w];
-                out.par_chunks_mut(h * w).enumerate().for_each_init(
-                    || vec![0f32; ph * pw],
-                    |padded, (plane, gx)| {
-                        padded.fill(0.0);
-                        let filter = &weights[(plane % c) * k * k..(plane % c + 1) * k * k];
-                        let g = &grad[plane * oh * ow..(plane + 1) * oh * ow];
-                        for (oy, g_row) in g.chunks(ow).enumerate() {
+                // Gathered per input row (each input pixel sums the outputs that read it), so
+                // rows are independent and split across cores.
+                let mut out = vec![0f32; g.batch * g.h * g.w * c];
+                out.par_chunks_mut(g.w * c).enumerate().for_each(|(row, gx)| {
+                    vectorized(
+                        #[inline(always)]
+                        || {
+                            let (n, iy) = (row / g.h, row % g.h);
                             for ky in 0..k {
-                                let target = &mut padded[(oy * s + ky) * pw..(oy * s + ky + 1) * pw];
-                                for kx in 0..k {
-                                    let f = filter[ky * k + kx];
-                                    if s == 1 {
-                                        for (t, &v) in target[kx..kx + ow].iter_mut().zip(g_row) {
-                                            *t += f * v;
-                                        }
-                                    } else {
-                                        for (ox, &v) in g_row.iter().enumerate() {
-                                            target[ox * s + kx] += f * v;
-                                        }
-                                    }
-                                }
-                            }
-                        }
-                        for (row, gx_row) in gx.chunks_mut(w).enumerate().take(rows) {
-                            gx_row[..cols].copy_from_slice(&padded[(row + pad_top) * pw + pad_left..][..cols]);
-                        }
-                    },
-                );
-                Ok((CpuStorage::F32(out), Shape::from((b, c, h, w))))
-            }
-            Wanted::Weight => {
-                let per_plane: Vec<Vec<f32>> = (0..b * c)
-                    .into_par_iter()
-                    .map_init(
-                        || vec![0f32; ph * pw],
-                        |padded, plane| {
-                            let xs = &x[plane * h * w..(plane + 1) * h * w];
-                            for (row, input) in xs.chunks(w).enumerate().take(rows) {
-                                padded[(row + pad_top) * pw + pad_left..][..cols].copy_from_slice(&input[..cols]);
-                            }
-                            let g = &grad[plane * oh * ow..(plane + 1) * oh * ow];
-                            let mut gw = vec![0f32; k * k];
-                            for (oy, g_row) in g.chunks(ow).enumerate() {
-                                for ky in 0..k {
-                                    let source = &padded[(oy * s + ky) * pw..(oy * s + ky + 1) * pw];
+                                let Some(oy) = g.output_of(iy, ky, g.pad_top, g.oh) else { continue };
+                                let upstream = &grad[(n * g.oh + oy) * g.ow * c..][..g.ow * c];
+                                for (ix, pixel) in gx.chunks_exact_mut(c).enumerate() {
                                     for kx in 0..k {
-                                        gw[ky * k + kx] += if s == 1 {
-                                            source[kx..kx + ow].iter().zip(g_row).map(|(a, b)| a * b).sum::<f32>()
-                                        } else {
-                                            g_row
-                                                .iter()
-                                                .enumerate()
-                                                .map(|(ox, &v)| source[ox * s + kx] * v)
-                                                .sum::<f32>()
-                                        };
+                                        let Some(ox) = g.output_of(ix, kx, g.pad_left, g.ow) else { continue };
+                                        multiply_add(pixel, &taps[(ky * k + kx) * c..][..c], &upstream[ox * c..][..c]);
                                     }
                                 }
                             }
-                            gw
                         },
                     )
+                });
+                Ok((CpuStorage::F32(out), Shape::from((g.batch, g.h, g.w, c))))
+            }
+            Wanted::Weight => {
+                let rows = g.batch * g.oh;
+                let blocks: Vec<Vec<f32>> = (0..rows.div_ceil(ROWS_PER_BLOCK))
+                    .into_par_iter()
+                    .map(|block| {
+                        vectorized(
+                            #[inline(always)]
+                            || {
+                                let mut sums = vec![0f32; k * k * c];
+                                for row in block * ROWS_PER_BLOCK..((block + 1) * ROWS_PER_BLOCK).min(rows) {
+                                    let (n, oy) = (row / g.oh, row % g.oh);
+                                    let upstream = &grad[row * g.ow * c..][..g.ow * c];
+                                    for ky in 0..k {
+                                        let Some(iy) = g.input_of(oy, ky, g.pad_top, g.h) else { continue };
+                                        let input = &x[(n * g.h + iy) * g.w * c..][..g.w * c];
+                                        for (ox, u) in upstream.chunks_exact(c).enumerate() {
+                                            for kx in 0..k {
+                                                let Some(ix) = g.input_of(ox, kx, g.pad_left, g.w) else { continue };
+                                                multiply_add(
+                                                    &mut sums[(ky * k + kx) * c..][..c],
+                                                    &input[ix * c..][..c],
+                                                    u,
+                                                );
+                                            }
+                                        }
+                                    }
+                                }
+                                sums
+                            },
+                        )
+                    })
                     .collect();
-                let mut out = vec![0f32; c * k * k];
-                for (plane, gw) in per_plane.iter().enumerate() {
-                    let channel = plane % c;
-                    for (o, v) in out[channel * k * k..(channel + 1) * k * k].iter_mut().zip(gw) {
-                        *o += v;
+                let mut tap_sums = vec![0f32; k * k * c];
+                for block in &blocks {
+                    for (total, v) in tap_sums.iter_mut().zip(block) {
+                        *total += v;
                     }
                 }
+                // Back from k × k × C to PyTorch's C × 1 × k × k.
+                let kk = k * k;
+                let out = (0..c * kk).map(|i| tap_sums[(i % kk) * c + i / kk]).collect();
                 Ok((CpuStorage::F32(out), Shape::from((c, 1, k, k))))
             }
         }
     }
 }
 
-/// Depthwise convolution of `x` (B × C × H × W) with `weight` (C × 1 × k × k), "same" padding.
+/// Depthwise convolution of channels-last `x` (B × H × W × C) with `weight` in PyTorch's
+/// layout (C × 1 × k × k), "same" padding.
 pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, stride: usize) -> Result<Tensor> {
     let kernel = weight.dim(3)?;
     x.contiguous()?.apply_op2(&weight.contiguous()?, Depthwise { stride, kernel })
@@ -225,25 +267,27 @@ mod tests {
     use super::*;
     use candle_core::Device;
 
-    /// The same convolution through candle's generic grouped path.
+    /// The same convolution through candle's generic grouped path, channels first.
     fn reference(x: &Tensor, weight: &Tensor, stride: usize) -> Tensor {
+        let x = x.permute((0, 3, 1, 2)).unwrap();
         let (_, c, h, w) = x.dims4().unwrap();
         let k = weight.dim(3).unwrap();
         let (top, bottom) = same_padding(h, k, stride);
         let (left, right) = same_padding(w, k, stride);
         let padded = x.pad_with_zeros(2, top, bottom).unwrap().pad_with_zeros(3, left, right).unwrap();
-        padded.conv2d(weight, 0, stride, 1, c).unwrap()
+        padded.conv2d(weight, 0, stride, 1, c).unwrap().permute((0, 2, 3, 1)).unwrap()
     }
 
     #[test]
     fn gradients_match_the_grouped_convolution() {
         let dev = Device::Cpu;
-        for (k, s, size) in [(3, 1, 7), (5, 2, 9), (3, 2, 8)] {
+        // Enough output rows for several of the weight gradient's blocks.
+        for (k, s, size) in [(3, 1, 7), (5, 2, 9), (3, 2, 8), (5, 1, 19)] {
             let x =
-                candle_core::Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 3, size, size), &dev).unwrap()).unwrap();
+                candle_core::Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, size, size, 3), &dev).unwrap()).unwrap();
             let wt = candle_core::Var::from_tensor(&Tensor::randn(0f32, 1.0, (3, 1, k, k), &dev).unwrap()).unwrap();
             // A loss that weighs every output differently.
-            let probe = Tensor::randn(0f32, 1.0, (2, 3, size.div_ceil(s), size.div_ceil(s)), &dev).unwrap();
+            let probe = Tensor::randn(0f32, 1.0, (2, size.div_ceil(s), size.div_ceil(s), 3), &dev).unwrap();
             let ours =
                 (depthwise_conv2d(x.as_tensor(), wt.as_tensor(), s).unwrap() * &probe).unwrap().sum_all().unwrap();
             let theirs = (reference(x.as_tensor(), wt.as_tensor(), s) * &probe).unwrap().sum_all().unwrap();
@@ -260,8 +304,8 @@ mod tests {
     fn matches_the_grouped_convolution_for_every_kernel_and_stride() {
         let dev = Device::Cpu;
         for (k, s, size) in [(3, 1, 9), (3, 2, 10), (5, 1, 7), (5, 2, 12), (5, 2, 3), (3, 2, 3)] {
-            let x = Tensor::randn(0f32, 1.0, (2, 3, size, size + 1), &dev).unwrap();
-            let wt = Tensor::randn(0f32, 1.0, (3, 1, k, k), &dev).unwrap();
+            let x = Tensor::randn(0f32, 1.0, (2, size, size + 1, 5), &dev).unwrap();
+            let wt = Tensor::randn(0f32, 1.0, (5, 1, k, k), &dev).unwrap();
             let ours = depthwise_conv2d(&x, &wt, s).unwrap();
             let theirs = reference(&x, &wt, s);
             assert_eq!(ours.dims(), theirs.dims(), "k {k} s {s} size {size}");

@@ -4,8 +4,8 @@
 //! encoder is the average-pooled 1280-d output of the head convolution. EfficientNet's own
 //! width and depth multipliers give the narrower networks we train on a CPU.
 
-use candle_core::{D, Result, Tensor};
-use candle_nn::{Init, Module, VarBuilder};
+use candle_core::{Result, Tensor};
+use candle_nn::{Init, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 use crate::depthwise::{depthwise_conv2d, same_padding};
@@ -87,18 +87,13 @@ impl Pointwise {
         Ok(Self { weight, bias })
     }
 
-    /// On B × C × H × W.
+    /// On channels-last B × H × W × C: one matrix product over every pixel of the batch.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let (b, c, h, w) = x.dims4()?;
-        let y = self.weight.broadcast_matmul(&x.reshape((b, c, h * w))?)?;
-        let y = match &self.bias {
-            Some(bias) => y.broadcast_add(&bias.reshape((1, (), 1))?)?,
-            None => y,
-        };
-        y.reshape((b, (), h, w))
+        let (b, h, w, c) = x.dims4()?;
+        self.forward_vector(&x.reshape((b * h * w, c))?)?.reshape((b, h, w, ()))
     }
 
-    /// On B × C (a pooled feature).
+    /// On rows of C values (pixels, or pooled features).
     fn forward_vector(&self, x: &Tensor) -> Result<Tensor> {
         let y = x.matmul(&self.weight.t()?)?;
         match &self.bias {
@@ -106,6 +101,15 @@ impl Pointwise {
             None => Ok(y),
         }
     }
+}
+
+/// The mean over the pixels of channels-last B × H × W × C, to B × C, as a matrix product with
+/// a row of 1 / (H W): candle's reduction over the middle dimensions walks them with strides, a
+/// sixth of an encoder's time.
+fn pixel_mean(x: &Tensor) -> Result<Tensor> {
+    let (b, h, w, c) = x.dims4()?;
+    let weights = Tensor::full(1.0 / (h * w) as f32, (b, 1, h * w), x.device())?;
+    weights.matmul(&x.reshape((b, h * w, c))?)?.reshape((b, c))
 }
 
 /// Mobile inverted bottleneck block with squeeze-and-excitation.
@@ -159,18 +163,19 @@ impl MbConv {
         })
     }
 
+    /// On channels-last B × H × W × C.
     fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let mut h = x.clone();
         if let Some((conv, norm)) = &self.expand {
-            h = norm.forward(&conv.forward(&h)?)?;
+            h = norm.forward_channels_last(&conv.forward(&h)?)?;
         }
-        h = self.norm1.forward(&depthwise_conv2d(&h, &self.depthwise, self.stride)?)?;
-        let squeezed = h.mean((2, 3))?;
+        h = self.norm1.forward_channels_last(&depthwise_conv2d(&h, &self.depthwise, self.stride)?)?;
+        let squeezed = pixel_mean(&h)?;
         let gate = candle_nn::ops::sigmoid(
             &self.se_expand.forward_vector(&self.se_reduce.forward_vector(&squeezed)?.silu()?)?,
         )?;
-        h = h.broadcast_mul(&gate.unsqueeze(D::Minus1)?.unsqueeze(D::Minus1)?)?;
-        h = self.norm2.forward(&self.project.forward(&h)?)?;
+        h = h.broadcast_mul(&gate.unsqueeze(1)?.unsqueeze(1)?)?;
+        h = self.norm2.forward_channels_last(&self.project.forward(&h)?)?;
         if !self.residual {
             return Ok(h);
         }
@@ -226,13 +231,17 @@ impl EfficientNet {
         self.forward_t(x, false)
     }
 
-    /// The head convolution's output (B × features × h × w), with stochastic depth where `train`.
+    /// The head convolution's output, channels last (B × h × w × features), with stochastic
+    /// depth where `train`. The blocks run channels last, where their depthwise convolutions
+    /// and norms vectorize along the channels and each 1 × 1 convolution is one matrix product
+    /// for the whole batch; the stem runs on candle's convolution, channels first.
     fn trunk(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let (_, _, h, w) = x.dims4()?;
         let (top, bottom) = same_padding(h, 3, 2);
         let (left, right) = same_padding(w, 3, 2);
         let padded = x.pad_with_zeros(2, top, bottom)?.pad_with_zeros(3, left, right)?;
-        let mut x = self.stem_norm.forward(&padded.conv2d(&self.stem, 0, 2, 1, 1)?)?;
+        let stem = padded.conv2d(&self.stem, 0, 2, 1, 1)?.permute((0, 2, 3, 1))?;
+        let mut x = self.stem_norm.forward_channels_last(&stem)?;
         for block in &self.blocks {
             x = block.forward(&x, train)?;
         }
@@ -265,7 +274,7 @@ impl EfficientNet {
 
     /// `forward`, with stochastic depth where `train`.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        self.head_norm.forward(&self.trunk(x, train)?)?.mean((2, 3))
+        pixel_mean(&self.head_norm.forward_channels_last(&self.trunk(x, train)?)?)
     }
 
     /// The head convolution's output pooled before its GroupNorm. From scratch, GroupNorm right
@@ -274,6 +283,6 @@ impl EfficientNet {
     /// both stayed at the labels' variance (docs/planner.md), so the goal-distance
     /// pretraining reads the features here.
     pub fn forward_before_head_norm(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        self.trunk(x, train)?.mean((2, 3))
+        pixel_mean(&self.trunk(x, train)?)
     }
 }

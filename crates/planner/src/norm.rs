@@ -6,7 +6,7 @@
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use candle_nn::{Module, VarBuilder};
-use quadnav_training_tools::fast_math::exp;
+use quadnav_training_tools::fast_math::{exp, vectorized};
 use rayon::prelude::*;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -80,16 +80,27 @@ impl GroupNormAct {
     }
 }
 
-impl Module for GroupNormAct {
-    /// On B × C × … .
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let op = FusedGroupNorm { groups: self.groups, eps: self.eps, activation: self.activation };
+impl GroupNormAct {
+    /// On channels-last B × … × C (the image encoders' layout).
+    pub fn forward_channels_last(&self, x: &Tensor) -> Result<Tensor> {
+        self.apply(x, true)
+    }
+
+    fn apply(&self, x: &Tensor, channels_last: bool) -> Result<Tensor> {
+        let op = FusedGroupNorm { groups: self.groups, eps: self.eps, activation: self.activation, channels_last };
         let x = x.contiguous()?;
         if self.weight.track_op() || self.bias.track_op() || x.track_op() {
             x.apply_op3(&self.weight, &self.bias, op)
         } else {
             x.apply_op3_no_bwd(&self.weight, &self.bias, &op)
         }
+    }
+}
+
+impl Module for GroupNormAct {
+    /// On B × C × … .
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.apply(x, false)
     }
 }
 
@@ -100,6 +111,8 @@ struct FusedGroupNorm {
     groups: usize,
     eps: f64,
     activation: Activation,
+    /// B × … × C rather than B × C × … .
+    channels_last: bool,
 }
 
 /// Below this many values per call the work is split no further than by sample.
@@ -131,7 +144,189 @@ fn activation_slope(activation: Activation, z: f32) -> f32 {
     }
 }
 
+/// The activation of z, element by element over `out`, with z = v · scale + shift per channel
+/// (one loop per activation, so each is a plain loop the compiler vectorizes).
+#[inline(always)]
+fn normalize_pixel(activation: Activation, out: &mut [f32], input: &[f32], scale: &[f32], shift: &[f32]) {
+    let values = out.iter_mut().zip(input).zip(scale.iter().zip(shift));
+    match activation {
+        Activation::Identity => values.for_each(|((o, &v), (&a, &b))| *o = v * a + b),
+        Activation::Silu => values.for_each(|((o, &v), (&a, &b))| *o = silu(v * a + b)),
+        Activation::Mish => values.for_each(|((o, &v), (&a, &b))| *o = mish_scalar(v * a + b)),
+    }
+}
+
+/// One channels-last sample (pixels × C) of a backward pass, with its per-channel statistics.
+struct SampleGradient<'a> {
+    input: &'a [f32],
+    upstream: &'a [f32],
+    mean: &'a [f32],
+    inv_std: &'a [f32],
+    w: &'a [f32],
+    b: &'a [f32],
+}
+
+impl SampleGradient<'_> {
+    /// With x̂ the normalized input and g = ∂L/∂out · act′(w x̂ + b): h = g w into `out`, and
+    /// Σ g x̂ and Σ g per channel added into `dw` and `db`.
+    #[inline(always)]
+    fn first_pass(&self, slope: impl Fn(f32) -> f32, out: &mut [f32], dw: &mut [f32], db: &mut [f32]) {
+        let c = self.w.len();
+        let (mean, inv_std, w, b) = (&self.mean[..c], &self.inv_std[..c], &self.w[..c], &self.b[..c]);
+        let (dw, db) = (&mut dw[..c], &mut db[..c]);
+        let pixels = self.input.chunks_exact(c).zip(self.upstream.chunks_exact(c));
+        for ((pixel, up), out) in pixels.zip(out.chunks_exact_mut(c)) {
+            let (pixel, up, out) = (&pixel[..c], &up[..c], &mut out[..c]);
+            for i in 0..c {
+                let xhat = (pixel[i] - mean[i]) * inv_std[i];
+                let g = up[i] * slope(w[i] * xhat + b[i]);
+                dw[i] += g * xhat;
+                db[i] += g;
+                out[i] = g * w[i];
+            }
+        }
+    }
+}
+
 impl FusedGroupNorm {
+    /// Per channel of one channels-last sample (pixels × C): its group's mean and
+    /// 1 / standard deviation, from per-channel sums over the pixels.
+    #[inline(always)]
+    fn channel_statistics(&self, sample: &[f32], channels: usize) -> (Vec<f32>, Vec<f32>) {
+        let per_group = channels / self.groups;
+        let n = (sample.len() / self.groups) as f64;
+        // Each group's total of `per_channel`, repeated for each of its channels.
+        let per_group_total = |per_channel: &[f32], f: &dyn Fn(f64) -> f32| -> Vec<f32> {
+            per_channel
+                .chunks(per_group)
+                .flat_map(|group| std::iter::repeat_n(f(group.iter().map(|&v| f64::from(v)).sum()), per_group))
+                .collect()
+        };
+        let mut sums = vec![0f32; channels];
+        for pixel in sample.chunks_exact(channels) {
+            sums.iter_mut().zip(pixel).for_each(|(s, &v)| *s += v);
+        }
+        let mean = per_group_total(&sums, &|total| (total / n) as f32);
+        let mut squares = vec![0f32; channels];
+        for pixel in sample.chunks_exact(channels) {
+            squares.iter_mut().zip(pixel).zip(&mean).for_each(|((s, &v), &m)| *s += (v - m) * (v - m));
+        }
+        let inv_std = per_group_total(&squares, &|total| (1.0 / (total / n + self.eps).sqrt()) as f32);
+        (mean, inv_std)
+    }
+
+    /// The forward pass on `samples` channels-last samples.
+    fn forward_channels_last(&self, x: &[f32], weight: &[f32], bias: &[f32], samples: usize) -> Vec<f32> {
+        let channels = weight.len();
+        let mut y = vec![0f32; x.len()];
+        let normalize = |(input, out): (&[f32], &mut [f32])| {
+            vectorized(
+                #[inline(always)]
+                || {
+                    let (mean, inv_std) = self.channel_statistics(input, channels);
+                    let scale: Vec<f32> = weight.iter().zip(&inv_std).map(|(w, s)| w * s).collect();
+                    let shift: Vec<f32> = bias.iter().zip(&mean).zip(&scale).map(|((b, m), s)| b - m * s).collect();
+                    for (input, out) in input.chunks_exact(channels).zip(out.chunks_exact_mut(channels)) {
+                        normalize_pixel(self.activation, out, input, &scale, &shift);
+                    }
+                },
+            )
+        };
+        let per_sample = x.len() / samples.max(1);
+        if x.len() >= PARALLEL_MIN {
+            x.par_chunks(per_sample).zip(y.par_chunks_mut(per_sample)).for_each(normalize);
+        } else {
+            x.chunks(per_sample).zip(y.chunks_mut(per_sample)).for_each(normalize);
+        }
+        y
+    }
+
+    /// The backward pass on `samples` channels-last samples: (∂L/∂x, ∂L/∂w, ∂L/∂b), as in
+    /// [`CustomOp3::bwd`] for channels first.
+    fn backward_channels_last(
+        &self,
+        xs: &[f32],
+        gs: &[f32],
+        w: &[f32],
+        b: &[f32],
+        samples: usize,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let channels = w.len();
+        let per_sample = xs.len() / samples.max(1);
+        let n = (per_sample / self.groups) as f64;
+        let mut dx = vec![0f32; xs.len()];
+        let backward = |((input, upstream), out): ((&[f32], &[f32]), &mut [f32])| -> (Vec<f32>, Vec<f32>) {
+            vectorized(
+                #[inline(always)]
+                || self.backward_sample_channels_last(input, upstream, out, w, b, n),
+            )
+        };
+        let inputs = xs.chunks(per_sample).zip(gs.chunks(per_sample));
+        let partials: Vec<(Vec<f32>, Vec<f32>)> = if xs.len() >= PARALLEL_MIN {
+            xs.par_chunks(per_sample)
+                .zip(gs.par_chunks(per_sample))
+                .zip(dx.par_chunks_mut(per_sample))
+                .map(backward)
+                .collect()
+        } else {
+            inputs.zip(dx.chunks_mut(per_sample)).map(backward).collect()
+        };
+        let (mut dw, mut db) = (vec![0f32; channels], vec![0f32; channels]);
+        for (w_part, b_part) in &partials {
+            dw.iter_mut().zip(w_part).for_each(|(t, v)| *t += v);
+            db.iter_mut().zip(b_part).for_each(|(t, v)| *t += v);
+        }
+        (dx, dw, db)
+    }
+
+    /// One channels-last sample's backward pass: ∂L/∂x into `out`, and the sample's
+    /// (∂L/∂w, ∂L/∂b); `n` is the number of values per group.
+    #[inline(always)]
+    fn backward_sample_channels_last(
+        &self,
+        input: &[f32],
+        upstream: &[f32],
+        out: &mut [f32],
+        w: &[f32],
+        b: &[f32],
+        n: f64,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let channels = w.len();
+        let (mean, inv_std) = self.channel_statistics(input, channels);
+        let (mut dw, mut db) = (vec![0f32; channels], vec![0f32; channels]);
+        let sample = SampleGradient { input, upstream, mean: &mean, inv_std: &inv_std, w, b };
+        // The activation chosen here, outside the loops, so each loop is a plain one the
+        // compiler vectorizes.
+        match self.activation {
+            Activation::Identity => sample.first_pass(|_| 1.0, out, &mut dw, &mut db),
+            Activation::Silu => sample.first_pass(|z| activation_slope(Activation::Silu, z), out, &mut dw, &mut db),
+            Activation::Mish => sample.first_pass(|z| activation_slope(Activation::Mish, z), out, &mut dw, &mut db),
+        }
+        // The group means of h and of h x̂, repeated per channel.
+        let per_group = channels / self.groups;
+        let group_mean = |partial: &[f32]| -> Vec<f32> {
+            partial
+                .chunks(per_group)
+                .zip(w.chunks(per_group))
+                .flat_map(|(partial, w)| {
+                    let total: f64 = partial.iter().zip(w).map(|(&p, &w)| f64::from(p * w)).sum();
+                    std::iter::repeat_n((total / n) as f32, per_group)
+                })
+                .collect()
+        };
+        let (mean_h, mean_hx) = (group_mean(&db), group_mean(&dw));
+        let (mean, inv_std, mean_h, mean_hx) =
+            (&mean[..channels], &inv_std[..channels], &mean_h[..channels], &mean_hx[..channels]);
+        for (pixel, out) in input.chunks_exact(channels).zip(out.chunks_exact_mut(channels)) {
+            let (pixel, out) = (&pixel[..channels], &mut out[..channels]);
+            for c in 0..channels {
+                let xhat = (pixel[c] - mean[c]) * inv_std[c];
+                out[c] = inv_std[c] * (out[c] - mean_h[c] - xhat * mean_hx[c]);
+            }
+        }
+        (dw, db)
+    }
+
     /// Per group: its mean and 1 / standard deviation.
     fn statistics(&self, input: &[f32]) -> (f32, f32) {
         let n = input.len() as f64;
@@ -159,6 +354,12 @@ impl CustomOp3 for FusedGroupNorm {
         let (channels, spatial) = (dims[1], dims[2..].iter().product::<usize>());
         let x = contiguous_f32(x, x_layout)?;
         let (weight, bias) = (contiguous_f32(weight, weight_layout)?, contiguous_f32(bias, bias_layout)?);
+        if self.channels_last {
+            return Ok((
+                CpuStorage::F32(self.forward_channels_last(x, weight, bias, dims[0])),
+                x_layout.shape().clone(),
+            ));
+        }
         let per_group = channels / self.groups * spatial;
         let mut y = vec![0f32; x.len()];
         let normalize = |(index, out): (usize, &mut [f32])| {
@@ -200,6 +401,15 @@ impl CustomOp3 for FusedGroupNorm {
         let xs = x.flatten_all()?.to_vec1::<f32>()?;
         let gs = grad.flatten_all()?.to_vec1::<f32>()?;
         let (w, b) = (weight.to_vec1::<f32>()?, bias.to_vec1::<f32>()?);
+        let device = x.device();
+        if self.channels_last {
+            let (dx, dw, db) = self.backward_channels_last(&xs, &gs, &w, &b, dims[0]);
+            return Ok((
+                Some(Tensor::from_vec(dx, dims, device)?),
+                Some(Tensor::from_vec(dw, w.len(), device)?),
+                Some(Tensor::from_vec(db, w.len(), device)?),
+            ));
+        }
         let group_channels = channels / self.groups;
         let per_group = group_channels * spatial;
         let mut dx = vec![0f32; xs.len()];
@@ -248,7 +458,6 @@ impl CustomOp3 for FusedGroupNorm {
                 db[first_channel + c] += b;
             }
         }
-        let device = x.device();
         Ok((
             Some(Tensor::from_vec(dx, dims, device)?),
             Some(Tensor::from_vec(dw, channels, device)?),
@@ -311,6 +520,43 @@ mod tests {
                 let diff = (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
                 let scale = b.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
                 assert!(diff < 1e-4 * scale.max(1.0), "{activation:?} {name}: {diff} of {scale}");
+            }
+        }
+    }
+
+    #[test]
+    fn channels_last_matches_channels_first_forward_and_backward() {
+        let dev = Device::Cpu;
+        let weight = candle_core::Var::from_tensor(&Tensor::randn(1f32, 0.5, 32, &dev).unwrap()).unwrap();
+        let bias = candle_core::Var::from_tensor(&Tensor::randn(0f32, 0.5, 32, &dev).unwrap()).unwrap();
+        for activation in [Activation::Identity, Activation::Silu, Activation::Mish] {
+            // Large enough for the parallel path, and a small one for the sequential path.
+            for shape in [(3, 32, 6, 7), (2, 32, 30, 20)] {
+                let x = candle_core::Var::from_tensor(&(Tensor::randn(0.3f32, 2.0, shape, &dev).unwrap())).unwrap();
+                let upstream = Tensor::randn(0f32, 1.0, shape, &dev).unwrap();
+                let norm = GroupNormAct {
+                    weight: weight.as_tensor().clone(),
+                    bias: bias.as_tensor().clone(),
+                    groups: 4,
+                    eps: 1e-5,
+                    activation,
+                };
+                let first = norm.forward(x.as_tensor()).unwrap();
+                let last = norm
+                    .forward_channels_last(&x.as_tensor().permute((0, 2, 3, 1)).unwrap())
+                    .unwrap()
+                    .permute((0, 3, 1, 2))
+                    .unwrap();
+                let diff = (&first - &last).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+                assert!(diff < 1e-4, "{activation:?} {shape:?}: outputs differ by {diff}");
+                let ours = (first * &upstream).unwrap().sum_all().unwrap().backward().unwrap();
+                let theirs = (last * &upstream).unwrap().sum_all().unwrap().backward().unwrap();
+                for (name, var) in [("x", &x), ("weight", &weight), ("bias", &bias)] {
+                    let (a, b) = (ours.get(var.as_tensor()).unwrap(), theirs.get(var.as_tensor()).unwrap());
+                    let diff = (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+                    let scale = a.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+                    assert!(diff < 1e-4 * scale.max(1.0), "{activation:?} {shape:?} {name}: {diff} of {scale}");
+                }
             }
         }
     }
