@@ -10,6 +10,7 @@
 use std::fmt::Write;
 use std::path::PathBuf;
 use std::str::FromStr;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use image::{Rgb, RgbImage};
 use rand::{Rng, SeedableRng};
@@ -309,8 +310,11 @@ fn cached_png(image: &RgbImage) -> Result<String, String> {
     if !path.exists() {
         let fail = |e: &dyn std::fmt::Display| format!("cannot write a texture into {}: {e}", dir.display());
         std::fs::create_dir_all(&dir).map_err(|e| fail(&e))?;
-        // Written under a name of this process's and renamed, so a reader never sees half a file.
-        let partial = dir.join(format!("{hash:016x}.{}.partial", std::process::id()));
+        // Written under a name of this writer's own (process and call) and renamed, so a reader
+        // never sees half a file, also while threads of one process write the same texture.
+        static WRITES: AtomicUsize = AtomicUsize::new(0);
+        let write = WRITES.fetch_add(1, Ordering::Relaxed);
+        let partial = dir.join(format!("{hash:016x}.{}.{write}.partial", std::process::id()));
         image.save_with_format(&partial, image::ImageFormat::Png).map_err(|e| fail(&e))?;
         std::fs::rename(&partial, &path).map_err(|e| fail(&e))?;
     }
