@@ -100,14 +100,16 @@ pub fn write_json(dest: &str, value: &serde_json::Value) -> anyhow::Result<()> {
 
 /// candle looks its thread count up on every matrix product and, unless RAYON_NUM_THREADS is
 /// set, reads it from /proc each time: about a third of a NoMaD encoder pass on 2 cores
-/// (docs/planner.md). Setting the variable from inside needs `unsafe` (other threads may read
+/// (docs/design.md). Setting the variable from inside needs `unsafe` (other threads may read
 /// the environment), so a process without it replaces itself (exec, the same PID: signals sent
 /// to the process a user sees reach the work) with the same command, the variable set and
-/// candle's own pool left out (CANDLE_NUM_THREADS=1, unless a user set it).
+/// candle's own pool left out (CANDLE_NUM_THREADS=1); either variable a user set is kept.
 /// Returns only if that fails, with the reason.
 fn exec_with_thread_count() -> Option<std::io::Error> {
     use std::os::unix::process::CommandExt;
-    if std::env::var_os("RAYON_NUM_THREADS").is_some() {
+    let (rayon_set, candle_set) =
+        (std::env::var_os("RAYON_NUM_THREADS").is_some(), std::env::var_os("CANDLE_NUM_THREADS").is_some());
+    if rayon_set && candle_set {
         return None;
     }
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
@@ -126,10 +128,13 @@ fn exec_with_thread_count() -> Option<std::io::Error> {
     // parallel jobs, on the cores those jobs need: with the parallelism left to rayon alone a
     // plan's encoders take 29 ms instead of 37–44, and training runs 1.2 times faster
     // (docs/planner.md).
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+    if !candle_set {
         command.env("CANDLE_NUM_THREADS", "1");
     }
-    Some(command.args(args).env("RAYON_NUM_THREADS", threads.to_string()).exec())
+    if !rayon_set {
+        command.env("RAYON_NUM_THREADS", threads.to_string());
+    }
+    Some(command.args(args).exec())
 }
 
 /// Rust ignores SIGPIPE, so `println!` into a pipe whose reader has gone (`quadnav … | head -1`)

@@ -8,7 +8,8 @@ fn rich_collection_threads_share_a_fresh_texture_cache() {
     let root = std::env::temp_dir().join(format!("quadnav-collect-test-{}", std::process::id()));
     let (textures, out) = (root.join("textures"), root.join("data"));
     let _ = std::fs::remove_dir_all(&root);
-    // Two walks of one building: both threads generate it, and write its textures, at once.
+    // Two walks of one building: with two cores or more, two collection threads generate it and
+    // write its textures into the empty cache at about the same moment.
     let status = Command::new(env!("CARGO_BIN_EXE_quadnav"))
         .args(["planner", "collect", "--views", "rich", "--buildings", "1", "--trajectories", "2"])
         .arg("--out")

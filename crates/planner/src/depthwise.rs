@@ -281,13 +281,14 @@ mod tests {
     #[test]
     fn gradients_match_the_grouped_convolution() {
         let dev = Device::Cpu;
-        // Enough output rows for several of the weight gradient's blocks.
-        for (k, s, size) in [(3, 1, 7), (5, 2, 9), (3, 2, 8), (5, 1, 19)] {
-            let x =
-                candle_core::Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, size, size, 3), &dev).unwrap()).unwrap();
+        // Images wider than high (rows and columns kept apart), enough output rows for several
+        // of the weight gradient's blocks, and images smaller than the kernel.
+        for (k, s, size) in [(3, 1, 7), (5, 2, 9), (3, 2, 8), (5, 1, 19), (5, 1, 2), (5, 2, 3)] {
+            let (h, w) = (size, size + 3);
+            let x = candle_core::Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, h, w, 3), &dev).unwrap()).unwrap();
             let wt = candle_core::Var::from_tensor(&Tensor::randn(0f32, 1.0, (3, 1, k, k), &dev).unwrap()).unwrap();
             // A loss that weighs every output differently.
-            let probe = Tensor::randn(0f32, 1.0, (2, size.div_ceil(s), size.div_ceil(s), 3), &dev).unwrap();
+            let probe = Tensor::randn(0f32, 1.0, (2, h.div_ceil(s), w.div_ceil(s), 3), &dev).unwrap();
             let ours =
                 (depthwise_conv2d(x.as_tensor(), wt.as_tensor(), s).unwrap() * &probe).unwrap().sum_all().unwrap();
             let theirs = (reference(x.as_tensor(), wt.as_tensor(), s) * &probe).unwrap().sum_all().unwrap();

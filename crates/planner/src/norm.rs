@@ -104,9 +104,9 @@ impl Module for GroupNormAct {
     }
 }
 
-/// GroupNorm and activation in one pass, with a hand-written backward pass (one pass per group
-/// again) where candle's composed GroupNorm would record a dozen operations, each allocating,
-/// for the backward pass to replay.
+/// GroupNorm and activation in one pass, with a hand-written backward pass (two passes over
+/// the values again) where candle's composed GroupNorm would record a dozen operations, each
+/// allocating, for the backward pass to replay.
 struct FusedGroupNorm {
     groups: usize,
     eps: f64,
@@ -115,7 +115,8 @@ struct FusedGroupNorm {
     channels_last: bool,
 }
 
-/// Below this many values per call the work is split no further than by sample.
+/// Below this many values per call the work is not split across cores; above it, channels
+/// first splits it by group of a sample, channels last by sample.
 const PARALLEL_MIN: usize = 16 * 1024;
 
 fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
@@ -232,7 +233,8 @@ impl FusedGroupNorm {
                 },
             )
         };
-        let per_sample = x.len() / samples.max(1);
+        // At least 1: chunks of 0 values panic, and an empty input has no sample to normalize.
+        let per_sample = (x.len() / samples.max(1)).max(1);
         if x.len() >= PARALLEL_MIN {
             x.par_chunks(per_sample).zip(y.par_chunks_mut(per_sample)).for_each(normalize);
         } else {
@@ -252,7 +254,7 @@ impl FusedGroupNorm {
         samples: usize,
     ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
         let channels = w.len();
-        let per_sample = xs.len() / samples.max(1);
+        let per_sample = (xs.len() / samples.max(1)).max(1);
         let n = (per_sample / self.groups) as f64;
         let mut dx = vec![0f32; xs.len()];
         let backward = |((input, upstream), out): ((&[f32], &[f32]), &mut [f32])| -> (Vec<f32>, Vec<f32>) {
@@ -261,7 +263,6 @@ impl FusedGroupNorm {
                 || self.backward_sample_channels_last(input, upstream, out, w, b, n),
             )
         };
-        let inputs = xs.chunks(per_sample).zip(gs.chunks(per_sample));
         let partials: Vec<(Vec<f32>, Vec<f32>)> = if xs.len() >= PARALLEL_MIN {
             xs.par_chunks(per_sample)
                 .zip(gs.par_chunks(per_sample))
@@ -269,7 +270,7 @@ impl FusedGroupNorm {
                 .map(backward)
                 .collect()
         } else {
-            inputs.zip(dx.chunks_mut(per_sample)).map(backward).collect()
+            xs.chunks(per_sample).zip(gs.chunks(per_sample)).zip(dx.chunks_mut(per_sample)).map(backward).collect()
         };
         let (mut dw, mut db) = (vec![0f32; channels], vec![0f32; channels]);
         for (w_part, b_part) in &partials {
@@ -354,6 +355,10 @@ impl CustomOp3 for FusedGroupNorm {
         let (channels, spatial) = (dims[1], dims[2..].iter().product::<usize>());
         let x = contiguous_f32(x, x_layout)?;
         let (weight, bias) = (contiguous_f32(weight, weight_layout)?, contiguous_f32(bias, bias_layout)?);
+        let channel_dim = if self.channels_last { dims[dims.len() - 1] } else { channels };
+        if weight.len() != channel_dim || bias.len() != channel_dim {
+            candle_core::bail!("group norm: {} weights for {channel_dim} channels ({dims:?})", weight.len());
+        }
         if self.channels_last {
             return Ok((
                 CpuStorage::F32(self.forward_channels_last(x, weight, bias, dims[0])),
