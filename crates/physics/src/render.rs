@@ -7,9 +7,6 @@ use mujoco_rs::renderer::MjRenderer;
 use crate::math::{cross, norm};
 use crate::{PhysicsError, Sim};
 
-/// Held while a renderer draws (see `Renderer::capture`).
-static DRAW: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 pub struct Renderer {
     inner: MjRenderer,
     pub width: u32,
@@ -158,11 +155,6 @@ impl Renderer {
     fn capture(&mut self, sim: &mut Sim, camera: MjvCamera) -> Result<Vec<u8>, PhysicsError> {
         self.inner.set_camera(camera);
         self.inner.sync_data(&mut sim.data).map_err(render_error)?;
-        // One draw at a time in the process: Mesa's software renderer crashed (SIGSEGV in
-        // swrast_dri under mjr_render) in about one in three 50-episode evaluations in textured
-        // buildings, with a second thread drawing through the same code. It spreads each draw
-        // over its own threads, so serializing the callers costs little.
-        let _one_draw = DRAW.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         self.inner.render().map_err(render_error)?;
         let rgb = self.inner.rgb_flat().ok_or_else(|| render_error("no RGB buffer"))?;
         Ok(rgb.to_vec())
