@@ -66,6 +66,41 @@ impl Geometry {
         (t.is_multiple_of(self.stride) && t / self.stride < len).then_some(t / self.stride)
     }
 
+    /// out[n, y, x] += Σ over taps of taps[ky, kx] · source[n, link(y, ky), link(x, kx)], where
+    /// the link lands inside `source` (images of `source_size` pixels); `out` has images of
+    /// `out_size`. The forward pass links with `input_of`, the input gradient with `output_of`.
+    /// Rows of the output are independent and split across cores.
+    fn gather(
+        &self,
+        taps: &[f32],
+        source: &[f32],
+        (out_h, out_w): (usize, usize),
+        (source_h, source_w): (usize, usize),
+        link: impl Fn(&Self, usize, usize, usize, usize) -> Option<usize> + Sync,
+    ) -> Vec<f32> {
+        let (c, k) = (self.c, self.k);
+        let mut out = vec![0f32; self.batch * out_h * out_w * c];
+        out.par_chunks_mut(out_w * c).enumerate().for_each(|(row, y)| {
+            vectorized(
+                #[inline(always)]
+                || {
+                    let (n, oy) = (row / out_h, row % out_h);
+                    for ky in 0..k {
+                        let Some(sy) = link(self, oy, ky, self.pad_top, source_h) else { continue };
+                        let source_row = &source[(n * source_h + sy) * source_w * c..][..source_w * c];
+                        for (ox, pixel) in y.chunks_exact_mut(c).enumerate() {
+                            for kx in 0..k {
+                                let Some(sx) = link(self, ox, kx, self.pad_left, source_w) else { continue };
+                                multiply_add(pixel, &taps[(ky * k + kx) * c..][..c], &source_row[sx * c..][..c]);
+                            }
+                        }
+                    }
+                },
+            )
+        });
+        out
+    }
+
     /// The filters rearranged from PyTorch's C × 1 × k × k to k × k × C, so each tap's weights
     /// lie along the channels as the pixels' values do.
     fn taps(&self, weights: &[f32]) -> Result<Vec<f32>> {
@@ -113,27 +148,8 @@ impl CustomOp2 for Depthwise {
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
         let g = Geometry::new(l1, self.kernel, self.stride)?;
         let (x, taps) = (f32_slice(s1, l1, "input")?, g.taps(f32_slice(s2, l2, "weight")?)?);
-        let (c, k) = (g.c, g.k);
-        let mut out = vec![0f32; g.batch * g.oh * g.ow * c];
-        out.par_chunks_mut(g.ow * c).enumerate().for_each(|(row, y)| {
-            vectorized(
-                #[inline(always)]
-                || {
-                    let (n, oy) = (row / g.oh, row % g.oh);
-                    for ky in 0..k {
-                        let Some(iy) = g.input_of(oy, ky, g.pad_top, g.h) else { continue };
-                        let input = &x[(n * g.h + iy) * g.w * c..][..g.w * c];
-                        for (ox, pixel) in y.chunks_exact_mut(c).enumerate() {
-                            for kx in 0..k {
-                                let Some(ix) = g.input_of(ox, kx, g.pad_left, g.w) else { continue };
-                                multiply_add(pixel, &taps[(ky * k + kx) * c..][..c], &input[ix * c..][..c]);
-                            }
-                        }
-                    }
-                },
-            )
-        });
-        Ok((CpuStorage::F32(out), Shape::from((g.batch, g.oh, g.ow, c))))
+        let out = g.gather(&taps, x, (g.oh, g.ow), (g.h, g.w), Geometry::input_of);
+        Ok((CpuStorage::F32(out), Shape::from((g.batch, g.oh, g.ow, g.c))))
     }
 
     fn bwd(
@@ -185,27 +201,8 @@ impl CustomOp3 for DepthwiseGrad {
         let (c, k) = (g.c, g.k);
         match self.wanted {
             Wanted::Input => {
-                // Gathered per input row (each input pixel sums the outputs that read it), so
-                // rows are independent and split across cores.
-                let mut out = vec![0f32; g.batch * g.h * g.w * c];
-                out.par_chunks_mut(g.w * c).enumerate().for_each(|(row, gx)| {
-                    vectorized(
-                        #[inline(always)]
-                        || {
-                            let (n, iy) = (row / g.h, row % g.h);
-                            for ky in 0..k {
-                                let Some(oy) = g.output_of(iy, ky, g.pad_top, g.oh) else { continue };
-                                let upstream = &grad[(n * g.oh + oy) * g.ow * c..][..g.ow * c];
-                                for (ix, pixel) in gx.chunks_exact_mut(c).enumerate() {
-                                    for kx in 0..k {
-                                        let Some(ox) = g.output_of(ix, kx, g.pad_left, g.ow) else { continue };
-                                        multiply_add(pixel, &taps[(ky * k + kx) * c..][..c], &upstream[ox * c..][..c]);
-                                    }
-                                }
-                            }
-                        },
-                    )
-                });
+                // Each input pixel gathers the outputs that read it, so rows are independent.
+                let out = g.gather(&taps, grad, (g.h, g.w), (g.oh, g.ow), Geometry::output_of);
                 Ok((CpuStorage::F32(out), Shape::from((g.batch, g.h, g.w, c))))
             }
             Wanted::Weight => {
