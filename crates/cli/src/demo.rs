@@ -183,7 +183,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
             graph.images.last().expect("a goal image").save(dir.join("navigation_goal.png"))?;
             nomad_guide(model, graph, NomadSettings::new(DEMO_LOCALIZATION, DEMO_SAMPLE_CHOICE), &walker, 7)?
         }
-        _ => Guide::Expert(&grid),
+        _ => Guide::Expert(quadnav_world::occupancy::ClearanceMap::new(&grid)),
     };
     let planner_name = guide.name();
     let end = EpisodeEnd { max_seconds: 180.0, ..EpisodeEnd::evaluation(StuckTest::NoProgress) };

@@ -103,13 +103,15 @@ pub fn write_json(dest: &str, value: &serde_json::Value) -> anyhow::Result<()> {
 /// (docs/design.md). Setting the variable from inside needs `unsafe` (other threads may read
 /// the environment), so a process without it replaces itself (exec, the same PID: signals sent
 /// to the process a user sees reach the work) with the same command, the variable set and
-/// candle's own pool left out (CANDLE_NUM_THREADS=1); either variable a user set is kept.
+/// candle's own pool left out (CANDLE_NUM_THREADS=1) and Mesa's software renderer drawing on
+/// the calling thread (LP_NUM_THREADS=0); any of these a user set is kept.
 /// Returns only if that fails, with the reason.
 fn exec_with_thread_count() -> Option<std::io::Error> {
     use std::os::unix::process::CommandExt;
-    let (rayon_set, candle_set) =
-        (std::env::var_os("RAYON_NUM_THREADS").is_some(), std::env::var_os("CANDLE_NUM_THREADS").is_some());
-    if rayon_set && candle_set {
+    let set = |name: &str| std::env::var_os(name).is_some();
+    let (rayon_set, candle_set, llvmpipe_set) =
+        (set("RAYON_NUM_THREADS"), set("CANDLE_NUM_THREADS"), set("LP_NUM_THREADS"));
+    if rayon_set && candle_set && llvmpipe_set {
         return None;
     }
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
@@ -133,6 +135,12 @@ fn exec_with_thread_count() -> Option<std::io::Error> {
     }
     if !rayon_set {
         command.env("RAYON_NUM_THREADS", threads.to_string());
+    }
+    // llvmpipe starts a rasterizer thread per core for every GL context, and the navigation loop
+    // makes contexts per episode; a fisheye face of 32 × 32 pixels is drawn faster on the
+    // calling thread: 2.3 ms per rich frame against 2.6 (docs/world.md). A GPU driver ignores it.
+    if !llvmpipe_set {
+        command.env("LP_NUM_THREADS", "0");
     }
     Some(command.args(args).exec())
 }

@@ -167,6 +167,9 @@ pub enum PlannerCommand {
         /// The held-out buildings' layout family (`quadnav world families` lists them)
         #[arg(long, default_value_t = quadnav_world::Family::Corridor)]
         family: quadnav_world::Family,
+        /// How the held-out buildings look: plain or rich (textures, signs, posters, lighting, noise)
+        #[arg(long, default_value_t = quadnav_world::Views::Plain)]
+        views: quadnav_world::Views,
         /// Point-robot episodes per building
         #[arg(long, default_value_t = 4, value_parser = crate::args::count(1, 1000))]
         episodes_per_building: usize,
@@ -302,6 +305,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
             buildings,
             seed,
             family,
+            views,
             episodes_per_building,
             offline_batches,
             localization_frames,
@@ -323,7 +327,7 @@ pub fn run(command: PlannerCommand) -> Result<()> {
                 ..defaults
             };
             let heldout =
-                HeldOut { buildings, seed, family, episodes_per_building, offline_batches, localization_frames };
+                HeldOut { buildings, seed, family, views, episodes_per_building, offline_batches, localization_frames };
             evaluate(&weights, &heldout, point_robot, &cache, &json, maps.as_deref())
         }
         PlannerCommand::Topomap(args) => crate::recorded::topomap(args),
@@ -406,6 +410,7 @@ struct HeldOut {
     /// The first building's seed.
     seed: u64,
     family: quadnav_world::Family,
+    views: quadnav_world::Views,
     episodes_per_building: usize,
     offline_batches: usize,
     localization_frames: usize,
@@ -428,8 +433,9 @@ fn evaluate(
     }
     point_robot.validate()?;
     let model = Nomad::load(weights)?;
-    let HeldOut { buildings, seed, family, episodes_per_building, offline_batches, localization_frames } = *heldout;
-    let data = heldout_traversals(&model, buildings, seed, family, cache)?;
+    let HeldOut { buildings, seed, family, views, episodes_per_building, offline_batches, localization_frames } =
+        *heldout;
+    let data = heldout_traversals(&model, buildings, seed, family, views, cache)?;
     let offline = quadnav_planner::evaluate::offline(&model, &data, offline_batches, 32, 8, seed)?;
     point_robot.spacing = data.spacing;
     let localize = |graph| {
@@ -445,8 +451,16 @@ fn evaluate(
     };
     let offline_localization = localize(quadnav_planner::evaluate::LocalizationGraph::OwnWalk)?;
     let crossed_localization = localize(quadnav_planner::evaluate::LocalizationGraph::OtherWalk)?;
-    let point =
-        quadnav_nav::point_robot::evaluate(&model, buildings, seed, family, episodes_per_building, &point_robot, true)?;
+    let point = quadnav_nav::point_robot::evaluate(
+        &model,
+        buildings,
+        seed,
+        family,
+        views,
+        episodes_per_building,
+        &point_robot,
+        true,
+    )?;
     if let Some(dir) = maps {
         draw_point_robot_maps(&point, family, dir)?;
     }
@@ -458,6 +472,7 @@ fn evaluate(
         "buildings": buildings,
         "seed": seed,
         "family": family,
+        "views": views,
         "offline": offline,
         "offline_localization": offline_localization,
         "crossed_localization": crossed_localization,
@@ -474,20 +489,24 @@ fn heldout_traversals(
     buildings: usize,
     seed: u64,
     family: quadnav_world::Family,
+    views: quadnav_world::Views,
     cache: &Path,
 ) -> Result<quadnav_planner::data::Dataset> {
     let collect = quadnav_nav::dataset::CollectConfig {
         buildings,
         seed,
         family,
+        views,
         trajectories_per_building: 4,
         drift: 0.0,
         dataset: "quadnav_sim_heldout".into(),
         ..Default::default()
     };
-    // The corridor plan's traversals under the plain name, other families' under one naming them.
+    // The corridor plan's plain traversals under the plain name, others under one naming their
+    // family and views.
     let family_part = if family == quadnav_world::Family::Corridor { String::new() } else { format!("{family}-") };
-    let data_dir = cache.join(format!("{family_part}seed{seed}-buildings{buildings}"));
+    let views_part = if views == quadnav_world::Views::Plain { String::new() } else { format!("{views}-") };
+    let data_dir = cache.join(format!("{family_part}{views_part}seed{seed}-buildings{buildings}"));
     quadnav_nav::dataset::collect(&collect, &data_dir, true)?;
     Ok(quadnav_planner::data::Dataset::open(
         &[&data_dir],

@@ -578,9 +578,12 @@ fn scenes_and_goals_that_cannot_be_used() {
             .leaving_no("world"),
     );
     cases.push(case(&["planner", "eval", "--weights", "w", "--family", "castle"], "unknown building family 'castle'"));
-    for command in
-        [&["world", "render", "--out", "world"][..], &["nav", "eval", "--episodes", "1"], &["planner", "collect"]]
-    {
+    for command in [
+        &["world", "render", "--out", "world"][..],
+        &["nav", "eval", "--episodes", "1"],
+        &["planner", "collect"],
+        &["planner", "eval", "--weights", "w"],
+    ] {
         let mut args = command.to_vec();
         args.extend(["--views", "photoreal"]);
         cases.push(case(&args, "unknown views 'photoreal' (one of: plain, rich)").leaving_no("world"));

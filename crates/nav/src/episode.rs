@@ -8,6 +8,7 @@ use quadnav_loco::play::steps_per_frame;
 use quadnav_loco::video::{VideoFormat, VideoOptions, VideoWriter};
 use quadnav_physics::render::Renderer;
 use quadnav_world::OccupancyGrid;
+use quadnav_world::occupancy::ClearanceMap;
 use quadnav_world::scene::{CameraMount, floor_geoms};
 use quadnav_world::sensors::{CollisionCounter, Fisheye};
 use rand_chacha::ChaCha8Rng;
@@ -20,9 +21,10 @@ use crate::walker::{POLICY_DT, Walker};
 
 /// Where an episode's waypoints come from.
 pub enum Guide<'a> {
-    /// The shortest route on an inflated occupancy grid, replanned at every planner step: what
-    /// a perfect planner would do, the stack's upper bound.
-    Expert(&'a OccupancyGrid),
+    /// The centred route on an inflated occupancy grid (`ClearanceMap::centred_path`),
+    /// replanned at every planner step: what a perfect planner would do, the stack's upper
+    /// bound.
+    Expert(ClearanceMap<'a>),
     /// NoMaD over a topological graph, from the robot's own fisheye frames.
     Nomad(Box<NomadGuide<'a>>),
 }
@@ -56,9 +58,9 @@ impl Guide<'_> {
     ) -> Result<(Option<[f64; 2]>, bool), NavError> {
         let (p, yaw) = walker.pose();
         match self {
-            Guide::Expert(grid) => {
-                let waypoint = grid.path([p[0], p[1]], goal).map(|route| {
-                    let ahead = ((LOOKAHEAD_M / grid.resolution) as usize).min(route.len() - 1);
+            Guide::Expert(clearance) => {
+                let waypoint = clearance.centred_path([p[0], p[1]], goal).map(|route| {
+                    let ahead = ((LOOKAHEAD_M / clearance.grid.resolution) as usize).min(route.len() - 1);
                     route[ahead]
                 });
                 Ok((waypoint, false))

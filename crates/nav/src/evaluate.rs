@@ -7,7 +7,7 @@
 use std::path::Path;
 
 use quadnav_world::layout::{Family, Goal};
-use quadnav_world::occupancy::ROBOT_CLEARANCE_M;
+use quadnav_world::occupancy::{ClearanceMap, ROBOT_CLEARANCE_M};
 use quadnav_world::{Building, BuildingConfig, OccupancyGrid};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -252,9 +252,10 @@ pub fn evaluate(
             let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             let mut walker = Walker::new(policy, &name, building, start, yaw, e as u64)?;
             let (route, result) = match planner {
-                Planner::Expert => {
-                    (Vec::new(), episode(&mut walker, &mut Guide::Expert(grid), grid, goal.pos, end, videos)?)
-                }
+                Planner::Expert => (
+                    Vec::new(),
+                    episode(&mut walker, &mut Guide::Expert(ClearanceMap::new(grid)), grid, goal.pos, end, videos)?,
+                ),
                 Planner::Nomad(model, settings) => {
                     let graph = goal_graph(building, grid, walker.robot(), start, goal)?;
                     let mut guide = nomad_guide(model, &graph, settings, &walker, rng.random())?;

@@ -1,8 +1,10 @@
-//! Expert routes through the building: a shortest path on the occupancy grid with clearance,
-//! shortened where the straight line is free, and sampled at a fixed spacing with a heading
-//! that follows the route plus slowly wandering noise.
+//! Expert routes through the building: a path on the occupancy grid that keeps to the middle
+//! of corridors and rounds corners wide (`ClearanceMap::centred_path`), straightened where a
+//! line keeps as clear, and sampled at a fixed spacing with a heading that follows the route
+//! plus slowly wandering noise.
 
 use quadnav_world::OccupancyGrid;
+use quadnav_world::occupancy::{ClearanceMap, PREFERRED_CLEARANCE_M};
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 
@@ -17,15 +19,32 @@ pub fn line_is_free(grid: &OccupancyGrid, a: [f64; 2], b: [f64; 2]) -> bool {
     })
 }
 
-/// The path with every corner dropped that a straight free line can skip (greedy string
-/// pulling).
-pub fn shortcut(grid: &OccupancyGrid, path: &[[f64; 2]]) -> Vec<[f64; 2]> {
+/// The path with every corner dropped that a straight line can skip without coming closer to
+/// an obstacle than the stretch of path it replaces does, or closer than
+/// [`PREFERRED_CLEARANCE_M`] (greedy string pulling). Where the path squeezes through a door
+/// the line may too; where it keeps to a corridor's middle the line keeps clear of the walls.
+pub fn shortcut(clearance: &ClearanceMap, path: &[[f64; 2]]) -> Vec<[f64; 2]> {
     let Some(&first) = path.first() else { return Vec::new() };
+    let margins: Vec<f64> = path.iter().map(|p| clearance.at(p[0], p[1])).collect();
+    // A tenth of a cell between samples, as in `line_is_free`.
+    let step = clearance.grid.resolution / 10.0;
+    let keeps = |a: [f64; 2], b: [f64; 2], margin: f64| {
+        let steps = ((b[0] - a[0]).hypot(b[1] - a[1]) / step).ceil().max(1.0) as usize;
+        (0..=steps).all(|k| {
+            let t = k as f64 / steps as f64;
+            clearance.at(a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t) >= margin
+        })
+    };
     let mut out = vec![first];
     let mut i = 0;
     while i + 1 < path.len() {
+        // The least margin of the path from i to each point after it.
+        let mut least = vec![f64::INFINITY; path.len()];
+        for k in i..path.len() {
+            least[k] = margins[k].min(if k > i { least[k - 1] } else { f64::INFINITY });
+        }
         let mut j = path.len() - 1;
-        while j > i + 1 && !line_is_free(grid, path[i], path[j]) {
+        while j > i + 1 && !keeps(path[i], path[j], least[j].min(PREFERRED_CLEARANCE_M)) {
             j -= 1;
         }
         out.push(path[j]);
@@ -77,8 +96,20 @@ pub fn route(
     heading_noise: f64,
     rng: &mut impl Rng,
 ) -> Option<Route> {
-    let cells = grid.path(start, goal)?;
-    let positions = resample(&shortcut(grid, &cells), spacing);
+    route_on(&ClearanceMap::new(grid), start, goal, spacing, heading_noise, rng)
+}
+
+/// [`route`] on a grid's clearance map, made once for many routes.
+fn route_on(
+    clearance: &ClearanceMap,
+    start: [f64; 2],
+    goal: [f64; 2],
+    spacing: f64,
+    heading_noise: f64,
+    rng: &mut impl Rng,
+) -> Option<Route> {
+    let cells = clearance.centred_path(start, goal)?;
+    let positions = resample(&shortcut(clearance, &cells), spacing);
     if positions.len() < 2 {
         return None;
     }
@@ -199,10 +230,11 @@ pub fn random_route(
     if cells.is_empty() {
         return None;
     }
+    let clearance = ClearanceMap::new(grid);
     (0..100).find_map(|_| {
         let start = grid.centre(cells[rng.random_range(0..cells.len())]);
         let goal = grid.centre(cells[rng.random_range(0..cells.len())]);
-        route(grid, start, goal, spacing, heading_noise, rng)
+        route_on(&clearance, start, goal, spacing, heading_noise, rng)
             .filter(|r| r.positions.len() as f64 * spacing >= min_length)
     })
 }

@@ -2,7 +2,8 @@
 
 use quadnav_nav::dataset::{CollectConfig, collect};
 use quadnav_nav::expert::{drifting_walk, line_is_free, resample, route};
-use quadnav_world::{Building, BuildingConfig, OccupancyGrid};
+use quadnav_world::occupancy::ClearanceMap;
+use quadnav_world::{Building, BuildingConfig, Family, OccupancyGrid};
 use rand::SeedableRng;
 
 #[test]
@@ -121,7 +122,9 @@ fn the_shipped_policy_follows_an_expert_route_through_the_building() {
     let (start, goal) = (building.goals[0].pos, building.goals[1].pos);
     let initial = (start[0] - goal[0]).hypot(start[1] - goal[1]);
     let mut walker = Walker::new(&policy, "go2", &building, start, 0.0, 1).unwrap();
-    let result = episode(&mut walker, &mut Guide::Expert(&grid), &grid, goal, until(0.5, 25.0), None).unwrap();
+    let result =
+        episode(&mut walker, &mut Guide::Expert(ClearanceMap::new(&grid)), &grid, goal, until(0.5, 25.0), None)
+            .unwrap();
     assert!(!result.fell, "the robot fell: {result:?}");
     // Measured: 33.5 → 12.8 m (0.8 m/s, turning from a start facing +x).
     let left = result.final_distance_m;
@@ -144,7 +147,9 @@ fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
         })
         .unwrap();
     let mut walker = Walker::new(&policy, "a1", &building, start, 0.0, 2).unwrap();
-    let result = episode(&mut walker, &mut Guide::Expert(&grid), &grid, nearest.pos, until(0.5, 60.0), None).unwrap();
+    let result =
+        episode(&mut walker, &mut Guide::Expert(ClearanceMap::new(&grid)), &grid, nearest.pos, until(0.5, 60.0), None)
+            .unwrap();
     assert!(result.reached_1m && !result.fell && !result.stuck, "{result:?}");
     assert!(result.collisions <= 1, "{} collisions", result.collisions);
     assert!(result.path.len() > 10);
@@ -275,4 +280,29 @@ fn the_point_robot_reaches_a_held_out_goal_through_a_door() {
         run.final_distance_m,
         run.collisions
     );
+}
+
+#[test]
+fn expert_routes_keep_off_the_walls_where_there_is_room() {
+    for family in [Family::Corridor, Family::Ring] {
+        let building = Building::generate(7, BuildingConfig::new(family));
+        let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
+        let clearance = ClearanceMap::new(&grid);
+        // The share of a path's points within 0.2 m of the inflated obstacles' edge.
+        let near_walls = |path: &[[f64; 2]]| {
+            path.iter().filter(|p| clearance.at(p[0], p[1]) < 0.2).count() as f64 / path.len() as f64
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        for goal in &building.goals[1..] {
+            let shortest = resample(&grid.path(building.goals[0].pos, goal.pos).unwrap(), 0.125);
+            let r = route(&grid, building.goals[0].pos, goal.pos, 0.125, 0.0, &mut rng).unwrap();
+            let (a, b) = (near_walls(&shortest), near_walls(&r.positions));
+            assert!(
+                b < 0.05 && b < 0.5 * a,
+                "{family} to {}: {b:.3} of the route near walls, {a:.3} of the shortest path",
+                goal.name
+            );
+            assert!(r.positions.len() < shortest.len() * 11 / 10, "{family} to {}: a detour", goal.name);
+        }
+    }
 }

@@ -1,7 +1,8 @@
 //! The building's occupancy grid: for start sampling, reachability, expert paths and stuck
 //! detection.
 
-use std::collections::VecDeque;
+use std::cmp::Reverse;
+use std::collections::{BinaryHeap, VecDeque};
 
 use crate::layout::Building;
 
@@ -123,23 +124,8 @@ impl OccupancyGrid {
         // Label-correcting: a cell goes back on the queue whenever a shorter way to it is found.
         let mut queue: VecDeque<usize> = VecDeque::from([start]);
         while let Some(cell) = queue.pop_front() {
-            let (c, r) = ((cell % self.cols) as isize, (cell / self.cols) as isize);
-            for (dc, dr, len) in MOVES {
-                let (cc, rr) = (c + dc, r + dr);
-                if cc < 0 || rr < 0 || cc as usize >= self.cols || rr as usize >= self.rows {
-                    continue;
-                }
-                let next = rr as usize * self.cols + cc as usize;
-                // No corner cutting: a diagonal needs both sides free.
-                if self.occupied[next]
-                    || (dc != 0
-                        && dr != 0
-                        && (self.occupied[r as usize * self.cols + cc as usize]
-                            || self.occupied[rr as usize * self.cols + c as usize]))
-                {
-                    continue;
-                }
-                let d = dist[cell] + len * self.resolution;
+            for (next, length) in self.moves(cell) {
+                let d = dist[cell] + length;
                 if d + 1e-9 < dist[next] {
                     dist[next] = d;
                     queue.push_back(next);
@@ -147,6 +133,25 @@ impl OccupancyGrid {
             }
         }
         dist
+    }
+
+    /// The free cells one move from `cell` and the moves' lengths (m): 8-connected, and no
+    /// corner cutting (a diagonal needs both sides free).
+    fn moves(&self, cell: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let (c, r) = ((cell % self.cols) as isize, (cell / self.cols) as isize);
+        MOVES.iter().filter_map(move |&(dc, dr, len)| {
+            let (cc, rr) = (c + dc, r + dr);
+            if cc < 0 || rr < 0 || cc as usize >= self.cols || rr as usize >= self.rows {
+                return None;
+            }
+            let next = rr as usize * self.cols + cc as usize;
+            let blocked = self.occupied[next]
+                || (dc != 0
+                    && dr != 0
+                    && (self.occupied[r as usize * self.cols + cc as usize]
+                        || self.occupied[rr as usize * self.cols + c as usize]));
+            (!blocked).then_some((next, len * self.resolution))
+        })
     }
 
     /// The free cell nearest to a point, within `reach` (m): a robot that has drifted into an
@@ -205,28 +210,129 @@ impl OccupancyGrid {
     pub fn path(&self, from: [f64; 2], to: [f64; 2]) -> Option<Vec<[f64; 2]>> {
         let goal = self.centre(self.nearest_free(to[0], to[1], 0.5)?);
         let dist = self.distances_from(goal[0], goal[1]);
-        let mut cell = self.nearest_free(from[0], from[1], 0.5)?;
-        if !dist[cell].is_finite() {
+        self.descend(&dist, self.nearest_free(from[0], from[1], 0.5)?, |_, _, length| length)
+    }
+
+    /// The cells from `cell` down a cost-to-go field to where it is 0, each step to the
+    /// neighbour whose cost plus the move's (`step(from, to, length)`) is least.
+    fn descend(&self, cost: &[f64], mut cell: usize, step: impl Fn(usize, usize, f64) -> f64) -> Option<Vec<[f64; 2]>> {
+        if !cost[cell].is_finite() {
             return None;
         }
         let mut path = vec![self.centre(cell)];
-        while dist[cell] > 0.0 {
-            let (c, r) = ((cell % self.cols) as isize, (cell / self.cols) as isize);
-            let next = MOVES
-                .iter()
-                .filter_map(|&(dc, dr, _)| {
-                    let (cc, rr) = (c + dc, r + dr);
-                    (cc >= 0 && rr >= 0 && (cc as usize) < self.cols && (rr as usize) < self.rows)
-                        .then(|| rr as usize * self.cols + cc as usize)
-                })
-                .min_by(|&a, &b| dist[a].total_cmp(&dist[b]))?;
-            if dist[next] >= dist[cell] {
+        while cost[cell] > 0.0 {
+            let (next, via) = self
+                .moves(cell)
+                .map(|(next, length)| (next, cost[next] + step(cell, next, length)))
+                .min_by(|a, b| a.1.total_cmp(&b.1))?;
+            if cost[next] >= cost[cell] || !via.is_finite() {
                 return None;
             }
             cell = next;
             path.push(self.centre(cell));
         }
         Some(path)
+    }
+}
+
+/// Within this distance of an obstacle (m, beyond the grid's own inflation) a centred path pays
+/// extra for every metre, so it keeps to the middle of a corridor and rounds corners wide
+/// where there is room, and still squeezes through a narrow door where there is none.
+pub const PREFERRED_CLEARANCE_M: f64 = 0.5;
+/// What a metre at an obstacle's edge costs a centred path on top of its length: 3 m.
+const CROWDING_COST: f64 = 2.0;
+
+/// Each free cell's distance to the nearest occupied cell or the grid's edge (m): where a
+/// careful route goes.
+#[derive(Clone, Debug)]
+pub struct ClearanceMap<'a> {
+    pub grid: &'a OccupancyGrid,
+    metres: Vec<f64>,
+}
+
+impl<'a> ClearanceMap<'a> {
+    /// A two-pass chamfer distance transform (steps of one cell and √2 cells), within 8 % of
+    /// the Euclidean distance: enough to rank routes, and linear in the grid's size, where the
+    /// expert recomputes it for every episode.
+    pub fn new(grid: &'a OccupancyGrid) -> Self {
+        let (cols, rows, res) = (grid.cols, grid.rows, grid.resolution);
+        let mut d: Vec<f64> = grid.occupied.iter().map(|&o| if o { 0.0 } else { f64::INFINITY }).collect();
+        let diagonal = std::f64::consts::SQRT_2 * res;
+        // Outside the grid counts as occupied: a cell on the edge is half a cell from it.
+        for r in 0..rows {
+            for c in 0..cols {
+                if r == 0 || c == 0 || r + 1 == rows || c + 1 == cols {
+                    let i = r * cols + c;
+                    d[i] = d[i].min(0.5 * res);
+                }
+            }
+        }
+        let relax = |d: &mut Vec<f64>, r: usize, c: usize, neighbours: &[(isize, isize, f64)]| {
+            let i = r * cols + c;
+            for &(dr, dc, w) in neighbours {
+                let (rr, cc) = (r as isize + dr, c as isize + dc);
+                if rr >= 0 && cc >= 0 && (rr as usize) < rows && (cc as usize) < cols {
+                    let j = rr as usize * cols + cc as usize;
+                    d[i] = d[i].min(d[j] + w);
+                }
+            }
+        };
+        let before = [(0, -1, res), (-1, -1, diagonal), (-1, 0, res), (-1, 1, diagonal)];
+        let after = [(0, 1, res), (1, 1, diagonal), (1, 0, res), (1, -1, diagonal)];
+        for r in 0..rows {
+            for c in 0..cols {
+                relax(&mut d, r, c, &before);
+            }
+        }
+        for r in (0..rows).rev() {
+            for c in (0..cols).rev() {
+                relax(&mut d, r, c, &after);
+            }
+        }
+        Self { grid, metres: d }
+    }
+
+    /// The clearance at a point (m); 0 off the grid.
+    pub fn at(&self, x: f64, y: f64) -> f64 {
+        self.grid.cell(x, y).map_or(0.0, |c| self.metres[c])
+    }
+
+    /// What a metre costs at this cell: 1 in the open, up to 1 + [`CROWDING_COST`] at an
+    /// obstacle's edge.
+    fn crowding(&self, cell: usize) -> f64 {
+        1.0 + CROWDING_COST * (1.0 - self.metres[cell] / PREFERRED_CLEARANCE_M).max(0.0).powi(2)
+    }
+
+    /// A free path (cell centres, m) between two points that keeps away from obstacles where
+    /// it can: the cheapest under [`Self::crowding`] (Dijkstra from the goal). Ends in an
+    /// obstacle's margin start from the nearest free cell within half a metre, as
+    /// [`OccupancyGrid::path`]'s do.
+    pub fn centred_path(&self, from: [f64; 2], to: [f64; 2]) -> Option<Vec<[f64; 2]>> {
+        let grid = self.grid;
+        let goal = grid.nearest_free(to[0], to[1], 0.5)?;
+        let start = grid.nearest_free(from[0], from[1], 0.5)?;
+        let step = |a: usize, b: usize, length: f64| 0.5 * length * (self.crowding(a) + self.crowding(b));
+        let mut cost = vec![f64::INFINITY; grid.occupied.len()];
+        cost[goal] = 0.0;
+        // Costs are positive, so ordering their bits as integers orders them as numbers.
+        let mut heap = BinaryHeap::from([Reverse((0u64, goal))]);
+        while let Some(Reverse((bits, cell))) = heap.pop() {
+            let here = f64::from_bits(bits);
+            if here > cost[cell] {
+                continue;
+            }
+            if cell == start {
+                break;
+            }
+            for (next, length) in grid.moves(cell) {
+                let c = here + step(cell, next, length);
+                if c < cost[next] {
+                    cost[next] = c;
+                    heap.push(Reverse((c.to_bits(), next)));
+                }
+            }
+        }
+        grid.descend(&cost, start, step)
     }
 }
 

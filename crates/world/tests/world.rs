@@ -2,6 +2,7 @@
 
 use quadnav_robots::external::resolve;
 use quadnav_world::mjcf::{RenderSettings, world_mjcf};
+use quadnav_world::occupancy::ClearanceMap;
 use quadnav_world::sensors::{
     CollisionCounter, Fisheye, MAX_RANGE, VERTICAL_FOV, depth_scan, fisheye_ray, scan_obstacles,
 };
@@ -182,6 +183,63 @@ fn the_nearest_occupied_point_is_across_a_face_or_on_a_corner() {
     let corner = near([0.9, 1.2], 0.5).unwrap();
     assert!((corner[0] - 1.0).abs() < 1e-12 && (corner[1] - 1.0).abs() < 1e-12, "{corner:?}");
     assert_eq!(near([0.3, 0.45], 0.5), None, "0.7 m away, out of reach");
+}
+
+/// A 3 m × 8 m room at 0.1 m, walled on its long sides by the grid's edge, with a wall across
+/// it at x = 4.0–4.1 m that leaves a door `door` cells wide at its south end.
+fn room_with_a_door(door: usize) -> OccupancyGrid {
+    let (cols, rows) = (80, 30);
+    let mut grid =
+        OccupancyGrid { resolution: 0.1, origin: [0.0, 0.0], cols, rows, occupied: vec![false; cols * rows] };
+    for r in door..rows {
+        grid.occupied[r * cols + 40] = true;
+    }
+    grid
+}
+
+#[test]
+fn clearance_is_the_distance_to_the_nearest_obstacle() {
+    let open = room_with_a_door(30);
+    let clearance = ClearanceMap::new(&open);
+    // Half a cell from the edge at the edge, 1.5 m in the middle of the 3 m room.
+    assert!((clearance.at(1.05, 0.05) - 0.05).abs() < 1e-9);
+    assert!((clearance.at(4.05, 1.45) - 1.45).abs() < 1e-9, "{}", clearance.at(4.05, 1.45));
+    assert_eq!(clearance.at(-1.0, 0.0), 0.0, "off the grid");
+    let walled = room_with_a_door(10);
+    let clearance = ClearanceMap::new(&walled);
+    assert_eq!(clearance.at(4.05, 2.05), 0.0, "on the wall");
+    // Measured between cell centres: six cells straight west of the wall.
+    assert!((clearance.at(3.45, 2.05) - 0.6).abs() < 1e-9);
+    // A pillar of one cell: 0.3 m across and 0.4 m up is 0.5 m, within the chamfer's 8 %.
+    let mut pillar = room_with_a_door(30);
+    pillar.occupied[15 * 80 + 20] = true;
+    let diagonal = ClearanceMap::new(&pillar).at(2.35, 1.95);
+    assert!((0.5 - 1e-9..0.54).contains(&diagonal), "{diagonal}");
+}
+
+#[test]
+fn a_centred_path_keeps_off_the_walls_where_there_is_room_and_still_takes_a_narrow_door() {
+    let grid = room_with_a_door(30);
+    let clearance = ClearanceMap::new(&grid);
+    // Both ends 0.15 m from the south wall: the shortest path runs along it.
+    let (from, to) = ([1.05, 0.15], [7.05, 0.15]);
+    let shortest = grid.path(from, to).unwrap();
+    let centred = clearance.centred_path(from, to).unwrap();
+    let widest = |path: &[[f64; 2]]| path.iter().map(|p| clearance.at(p[0], p[1])).fold(0.0, f64::max);
+    assert!(widest(&shortest) < 0.25, "the shortest path hugs the wall: {}", widest(&shortest));
+    assert!(widest(&centred) >= 0.45, "the centred path moves out: {}", widest(&centred));
+    let length = |path: &[[f64; 2]]| path.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum::<f64>();
+    assert!(length(&centred) < 1.3 * length(&shortest), "{} against {}", length(&centred), length(&shortest));
+    let close = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]) < 0.1;
+    assert!(close(centred[0], from) && close(*centred.last().unwrap(), to));
+    assert!(centred.iter().all(|p| grid.is_free(p[0], p[1])));
+    // A door two cells wide in the cross wall: the only way through, taken.
+    let walled = room_with_a_door(2);
+    let through = ClearanceMap::new(&walled).centred_path([1.0, 2.0], [7.0, 2.0]).unwrap();
+    assert!(through.iter().any(|p| (p[0] - 4.05).abs() < 0.06 && p[1] < 0.2), "through the door");
+    assert!(through.iter().all(|p| walled.is_free(p[0], p[1])));
+    let shut = room_with_a_door(0);
+    assert!(ClearanceMap::new(&shut).centred_path([1.0, 2.0], [7.0, 2.0]).is_none(), "no door, no path");
 }
 
 /// FNV-1a (64 bit), written out here: a hash whose value no Rust release changes, unlike std's
