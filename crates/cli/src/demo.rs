@@ -236,6 +236,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
             1000,
             EpisodeEnd::evaluation(StuckTest::NoProgress),
             None,
+            None,
         )?;
         println!(
             "short evaluation: {} episodes, success {:.0} %, {:.2} collisions per episode",

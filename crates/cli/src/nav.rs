@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 use quadnav_nav::episode::{EpisodeEnd, videos_in};
 use quadnav_nav::evaluate::{NomadSettings, Planner, evaluate, generated_buildings, markdown, world_for_episode};
+use quadnav_nav::journal::Journal;
 
 #[derive(Subcommand)]
 pub enum NavCommand {
@@ -145,6 +146,7 @@ pub fn run(command: NavCommand) -> Result<()> {
                 ),
             };
             let model;
+            let planner_name = planner.clone();
             let planner = match planner.as_str() {
                 "expert" => Planner::Expert,
                 "nomad" => {
@@ -172,8 +174,32 @@ pub fn run(command: NavCommand) -> Result<()> {
                 Some(_) => anyhow::bail!("--videos records one episode: add --episodes 1"),
                 None => None,
             };
+            // Beside the JSON, the episodes finished so far: the same command run again after a
+            // stop goes on from them.
+            let journal = match json.as_deref() {
+                Some(dest) if dest != "-" => {
+                    let key = format!(
+                        "quadnav {} nav eval: policy {} planner {planner_name} weights {} localization {localization} \
+                         sample choice {sample_choice} odometry {odometry_scale} clear margin {clear_margin} \
+                         robot {robot} seed {seed} buildings {buildings} family {family} views {views} \
+                         scene {:?} goals {:?} stuck {stuck} within {stop_within}",
+                        env!("CARGO_PKG_VERSION"),
+                        file_stamp(&policy),
+                        file_stamp(&weights),
+                        scene.world,
+                        scene.goals,
+                    );
+                    let journal = Journal::open(std::path::Path::new(&format!("{dest}.journal")), &key)?;
+                    if journal.resumed() > 0 {
+                        eprintln!("resuming: {} finished episodes in {dest}.journal", journal.resumed());
+                    }
+                    Some(journal)
+                }
+                _ => None,
+            };
             let episodes = first_episode..first_episode + episodes;
-            let result = evaluate(&policy, &robot, planner, episodes, &worlds, seed, end, videos.as_ref())?;
+            let result =
+                evaluate(&policy, &robot, planner, episodes, &worlds, seed, end, videos.as_ref(), journal.as_ref())?;
             // With `--json -` standard output carries the JSON alone; the summary goes to stderr.
             let to_stdout = json.as_deref() != Some("-");
             let summary = format!(
@@ -198,6 +224,9 @@ pub fn run(command: NavCommand) -> Result<()> {
             if let Some(dest) = json {
                 crate::write_json(&dest, &serde_json::to_value(&result)?)?;
             }
+            if let Some(journal) = journal {
+                journal.remove()?;
+            }
             if let Some(path) = md {
                 std::fs::write(&path, markdown(std::slice::from_ref(&result)))
                     .with_context(|| format!("cannot write {}", path.display()))?;
@@ -215,4 +244,13 @@ pub fn run(command: NavCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// A file's path, size and modification time: a journal made with other weights or another
+/// policy at the same path is not resumed.
+fn file_stamp(path: &std::path::Path) -> String {
+    let meta = std::fs::metadata(path).ok();
+    let modified =
+        meta.as_ref().and_then(|m| m.modified().ok()).and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok());
+    format!("{} ({} bytes, modified {:?})", path.display(), meta.map_or(0, |m| m.len()), modified)
 }

@@ -12,7 +12,7 @@ use quadnav_world::occupancy::ClearanceMap;
 use quadnav_world::scene::{CameraMount, floor_geoms};
 use quadnav_world::sensors::{CollisionCounter, Fisheye};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::NavError;
 use crate::controller::{WaypointController, to_robot_frame};
@@ -167,7 +167,7 @@ pub struct EpisodeEnd {
     pub stuck: StuckTest,
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct EpisodeResult {
     /// The paper's success: within 5 m of the goal at some point.
     pub reached_5m: bool,

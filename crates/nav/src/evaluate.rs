@@ -12,7 +12,7 @@ use quadnav_world::{Building, BuildingConfig, OccupancyGrid};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use quadnav_planner::Nomad;
 use quadnav_world::sensors::Fisheye;
@@ -20,6 +20,7 @@ use quadnav_world::sensors::Fisheye;
 use crate::NavError;
 use crate::episode::{EpisodeEnd, EpisodeResult, Guide, NomadGuide, StuckTest, Videos, episode};
 use crate::expert::route;
+use crate::journal::Journal;
 use crate::topological::{
     CLEAR_MARGIN_M, Localization, NavigatorSettings, SampleChoice, TopologicalGraph, TopologicalNavigator,
     record_traversal,
@@ -42,7 +43,7 @@ impl EpisodeEnd {
     }
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct EpisodeRecord {
     /// The episode's number (what `--first-episode` counts).
     pub episode: usize,
@@ -211,7 +212,8 @@ pub fn nomad_guide<'a>(
 /// The episodes numbered `episodes` (each drawn from its number and `seed`, so a range is a
 /// shard of a longer evaluation) spread over `worlds` (`generated_buildings`, or one user's
 /// scene), in parallel. `robot`: `random` (a body drawn per episode) or a robot name or file.
-/// With `videos`, the one episode of a one-episode range is recorded.
+/// With `videos`, the one episode of a one-episode range is recorded. With `journal`, episodes
+/// it holds are taken from it and each new one is added as it finishes.
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     policy: &Path,
@@ -222,6 +224,7 @@ pub fn evaluate(
     seed: u64,
     end: EpisodeEnd,
     videos: Option<&Videos>,
+    journal: Option<&Journal>,
 ) -> Result<NavEvaluation, NavError> {
     if videos.is_some() && episodes.len() != 1 {
         return Err(NavError::Invalid(format!("videos record one episode, not {}", episodes.len())));
@@ -241,6 +244,10 @@ pub fn evaluate(
     let records = episodes
         .into_par_iter()
         .map(|e| {
+            if let Some(record) = journal.and_then(|j| j.finished(e)) {
+                bar.inc(1);
+                return Ok(record);
+            }
             let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (e as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
             let (building, grid) = (world_for_episode(worlds, e), &grids[e % grids.len()]);
             let name = if robot == "random" { format!("seed:{}", rng.random::<u64>()) } else { robot.to_string() };
@@ -264,8 +271,7 @@ pub fn evaluate(
                 }
             };
             let goal = goal.name.clone();
-            bar.inc(1);
-            Ok(EpisodeRecord {
+            let record = EpisodeRecord {
                 episode: e,
                 building_seed: building.generated_seed(),
                 family: building.family(),
@@ -277,7 +283,12 @@ pub fn evaluate(
                 route_m,
                 route,
                 result,
-            })
+            };
+            if let Some(journal) = journal {
+                journal.record(&record)?;
+            }
+            bar.inc(1);
+            Ok(record)
         })
         .collect::<Result<Vec<_>, NavError>>()?;
     bar.finish_and_clear();

@@ -5,6 +5,7 @@ pub mod dataset;
 pub mod episode;
 pub mod evaluate;
 pub mod expert;
+pub mod journal;
 pub mod point_robot;
 pub mod recorded;
 pub mod topological;

@@ -155,6 +155,41 @@ fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
     assert!(result.path.len() > 10);
 }
 
+/// An evaluation stopped after its first episode (the journal then holds that episode and a
+/// line torn by the stop) resumes with the second and gives the records of a run straight
+/// through; a journal of other settings is set aside.
+#[test]
+fn an_interrupted_evaluation_resumes_from_its_journal() {
+    use quadnav_nav::evaluate::{Planner, evaluate, generated_buildings};
+    use quadnav_nav::journal::Journal;
+    let end = quadnav_nav::episode::EpisodeEnd::evaluation(Default::default());
+    let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
+    let worlds = generated_buildings(1000, 1, &BuildingConfig::default());
+    let run = |episodes, journal: Option<&Journal>| {
+        evaluate(&policy, "go2", Planner::Expert, episodes, &worlds, 1000, end, None, journal).unwrap()
+    };
+    let records = |r: &quadnav_nav::evaluate::NavEvaluation| serde_json::to_string(&r.records).unwrap();
+    let dir = std::env::temp_dir().join(format!("quadnav-journal-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("eval.json.episodes");
+    let first = Journal::open(&path, "expert go2 seed 1000").unwrap();
+    run(0..1, Some(&first));
+    drop(first);
+    let mut text = std::fs::read_to_string(&path).unwrap();
+    text.push_str("{\"episode\": 1, \"buil");
+    std::fs::write(&path, text).unwrap();
+    let journal = Journal::open(&path, "expert go2 seed 1000").unwrap();
+    assert_eq!(journal.resumed(), 1);
+    let resumed = run(0..2, Some(&journal));
+    assert_eq!(records(&resumed), records(&run(0..2, None)));
+    drop(journal);
+    let reread = Journal::open(&path, "expert go2 seed 1000").unwrap();
+    assert_eq!((reread.resumed(), reread.finished(1).map(|r| r.goal)), (2, Some(resumed.records[1].goal.clone())));
+    drop(reread);
+    assert_eq!(Journal::open(&path, "expert go2 seed 1001").unwrap().resumed(), 0);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn the_navigation_protocol_reports_the_papers_measures() {
     let end = quadnav_nav::episode::EpisodeEnd::evaluation(Default::default());
@@ -162,7 +197,8 @@ fn the_navigation_protocol_reports_the_papers_measures() {
     let family = quadnav_world::layout::Family::Corridor;
     let planner = quadnav_nav::evaluate::Planner::Expert;
     let worlds = quadnav_nav::evaluate::generated_buildings(1000, 1, &quadnav_world::BuildingConfig::new(family));
-    let result = quadnav_nav::evaluate::evaluate(&policy, "go2", planner, 0..2, &worlds, 1000, end, None).unwrap();
+    let result =
+        quadnav_nav::evaluate::evaluate(&policy, "go2", planner, 0..2, &worlds, 1000, end, None, None).unwrap();
     assert_eq!(result.episodes, 2);
     // Each start is reached by a route on the grid, never shorter than the straight line.
     let building = Building::generate(1000, BuildingConfig::default());
