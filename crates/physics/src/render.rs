@@ -7,8 +7,21 @@ use mujoco_rs::renderer::MjRenderer;
 use crate::math::{cross, norm};
 use crate::{PhysicsError, Sim};
 
+/// Held by every call into the GL driver (a context's creation, scene uploads, draws, its
+/// release): one renderer at a time in a process. Without it Mesa's software driver (llvmpipe,
+/// Mesa 22.3) crashed with SIGSEGV in swrast_dri under `mjr_render` while a second thread drew
+/// through the same code in its own context (core dump): 16 times in 400 navigation episodes
+/// of textured buildings. Drawing is a small part of an episode, so the wait costs little there;
+/// data collection, which is mostly drawing, runs about half as fast.
+static GL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn gl_lock() -> std::sync::MutexGuard<'static, ()> {
+    GL.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 pub struct Renderer {
-    inner: MjRenderer,
+    /// Dropped by hand, under [`GL`] (`Drop for Renderer`).
+    inner: std::mem::ManuallyDrop<MjRenderer>,
     pub width: u32,
     pub height: u32,
     /// The geoms of one group that never move, drawn only in the views that can see them
@@ -24,6 +37,7 @@ impl Renderer {
     /// A renderer for `sim`'s model; width and height at most the model's offscreen buffer
     /// (MuJoCo's default 640 × 480).
     pub fn new(sim: &Sim, width: u32, height: u32) -> Result<Self, PhysicsError> {
+        let gl = gl_lock();
         let mut inner = MjRenderer::builder()
             .width(width)
             .height(height)
@@ -33,10 +47,11 @@ impl Renderer {
             .num_visual_user_geom(sim.model().ffi().ngeom as u32)
             .build(sim.model())
             .map_err(render_error)?;
+        drop(gl);
         // Group 3 too: robot files whose visual meshes were left out (our Menagerie copies)
         // keep only their collision geoms there, which MuJoCo hides by default.
         inner.opts_mut().geomgroup[3] = 1;
-        Ok(Self { inner, width, height, static_geoms: Vec::new() })
+        Ok(Self { inner: std::mem::ManuallyDrop::new(inner), width, height, static_geoms: Vec::new() })
     }
 
     /// From now on the geoms of `groups` are drawn in a [`Self::view`] only when their bounding
@@ -58,7 +73,10 @@ impl Renderer {
             self.inner.opts_mut().geomgroup[g] = 1;
         }
         self.inner.set_camera(MjvCamera::new_free(sim.model()));
-        let synced = self.inner.sync_data(&mut sim.data).map_err(render_error);
+        let synced = {
+            let _gl = gl_lock();
+            self.inner.sync_data(&mut sim.data).map_err(render_error)
+        };
         self.inner.opts_mut().geomgroup = saved;
         synced?;
         let geom_group = sim.model().geom_group();
@@ -154,10 +172,19 @@ impl Renderer {
 
     fn capture(&mut self, sim: &mut Sim, camera: MjvCamera) -> Result<Vec<u8>, PhysicsError> {
         self.inner.set_camera(camera);
+        let _gl = gl_lock();
         self.inner.sync_data(&mut sim.data).map_err(render_error)?;
         self.inner.render().map_err(render_error)?;
         let rgb = self.inner.rgb_flat().ok_or_else(|| render_error("no RGB buffer"))?;
         Ok(rgb.to_vec())
+    }
+}
+
+impl Drop for Renderer {
+    fn drop(&mut self) {
+        let _gl = gl_lock();
+        // SAFETY: `inner` is dropped here once and never used again.
+        unsafe { std::mem::ManuallyDrop::drop(&mut self.inner) };
     }
 }
 
