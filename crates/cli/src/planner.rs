@@ -61,8 +61,9 @@ pub enum PlannerCommand {
         /// The buildings' layout family (`quadnav world families` lists them)
         #[arg(long, default_value_t = quadnav_world::layout::Family::Corridor)]
         family: quadnav_world::layout::Family,
-        /// How the buildings look: plain or rich (textures, signs, posters, lighting, noise)
-        #[arg(long, default_value_t = quadnav_world::Views::Plain)]
+        /// How the buildings look: rich (textures, signs, posters, lighting, noise; the shipped
+        /// planner's data) or plain
+        #[arg(long, default_value_t = quadnav_world::Views::Rich)]
         views: quadnav_world::Views,
         /// Walks per building
         #[arg(long, default_value_t = 20, value_parser = crate::args::count(1, 10_000))]
@@ -167,8 +168,8 @@ pub enum PlannerCommand {
         /// The held-out buildings' layout family (`quadnav world families` lists them)
         #[arg(long, default_value_t = quadnav_world::Family::Corridor)]
         family: quadnav_world::Family,
-        /// How the held-out buildings look: plain or rich (textures, signs, posters, lighting, noise)
-        #[arg(long, default_value_t = quadnav_world::Views::Plain)]
+        /// How the held-out buildings look: rich (textures, signs, posters, lighting, noise) or plain
+        #[arg(long, default_value_t = quadnav_world::Views::Rich)]
         views: quadnav_world::Views,
         /// Point-robot episodes per building
         #[arg(long, default_value_t = 4, value_parser = crate::args::count(1, 1000))]
@@ -455,8 +456,7 @@ fn evaluate(
         &model,
         buildings,
         seed,
-        family,
-        views,
+        &quadnav_world::BuildingConfig { views, ..quadnav_world::BuildingConfig::new(family) },
         episodes_per_building,
         &point_robot,
         true,

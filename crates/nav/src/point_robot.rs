@@ -251,14 +251,13 @@ pub fn episode_rng(building_seed: u64, index: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(building_seed.wrapping_mul(1_000_003) ^ index)
 }
 
-/// `episodes_per_building` episodes in each of buildings `seed`, `seed + 1`, … of `family`,
-/// seen in `views`.
+/// `episodes_per_building` episodes in each of buildings `seed`, `seed + 1`, … generated with
+/// `building` (their family and views).
 pub fn evaluate(
     model: &Nomad,
     buildings: usize,
     seed: u64,
-    family: quadnav_world::Family,
-    views: quadnav_world::Views,
+    building: &BuildingConfig,
     episodes_per_building: usize,
     config: &PointRobotConfig,
     progress: bool,
@@ -272,9 +271,9 @@ pub fn evaluate(
     );
     let mut runs = Vec::with_capacity(total);
     for b in 0..buildings as u64 {
-        let building = Building::generate(seed + b, BuildingConfig { views, ..BuildingConfig::new(family) });
+        let generated = Building::generate(seed + b, building.clone());
         for e in 0..episodes_per_building as u64 {
-            runs.push(episode(model, &building, config, &mut episode_rng(seed + b, e))?);
+            runs.push(episode(model, &generated, config, &mut episode_rng(seed + b, e))?);
             let successes = runs.iter().filter(|r| r.success).count();
             bar.set_message(format!("{successes}/{} reached", runs.len()));
             bar.inc(1);
