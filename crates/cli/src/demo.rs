@@ -117,9 +117,15 @@ fn policy_path() -> Option<std::path::PathBuf> {
     repo_file(POLICY)
 }
 
+/// The demo's buildings: the corridor plan in rich views, as `nav eval` sees them by default and
+/// the shipped planner was trained on.
+fn demo_buildings() -> quadnav_world::BuildingConfig {
+    quadnav_world::BuildingConfig { views: quadnav_world::Views::Rich, ..Default::default() }
+}
+
 /// The default building's map and what the Go2's fisheye camera sees at each goal.
 fn world_section(dir: &Path) -> Result<String> {
-    let building = quadnav_world::Building::generate(0, quadnav_world::BuildingConfig::default());
+    let building = quadnav_world::Building::generate(0, demo_buildings());
     let world_dir = dir.join("world");
     quadnav_world::scene::render_goals(&building, &resolve("go2")?, &world_dir)?;
     println!("rendered the building and its goals into {}", world_dir.display());
@@ -161,7 +167,7 @@ const DEMO_EPISODES: usize = 3;
 fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
     use quadnav_nav::episode::{CHASE_VIDEO, EpisodeEnd, Guide, StuckTest, episode, videos_in};
     use quadnav_nav::evaluate::{NomadSettings, Planner, evaluate, goal_graph, markdown, nomad_guide};
-    let building = quadnav_world::Building::generate(0, quadnav_world::BuildingConfig::default());
+    let building = quadnav_world::Building::generate(0, demo_buildings());
     let grid = quadnav_world::OccupancyGrid::new(&building, 0.1).inflated(0.4);
     let start = &building.goals[0];
     let dist = grid.distances_from(start.pos[0], start.pos[1]);
@@ -232,7 +238,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
             "random",
             Planner::Nomad(model, NomadSettings::new(DEMO_LOCALIZATION, DEMO_SAMPLE_CHOICE)),
             0..DEMO_EPISODES,
-            &quadnav_nav::evaluate::generated_buildings(1000, DEMO_EPISODES, &Default::default()),
+            &quadnav_nav::evaluate::generated_buildings(1000, DEMO_EPISODES, &demo_buildings()),
             1000,
             EpisodeEnd::evaluation(StuckTest::NoProgress),
             None,

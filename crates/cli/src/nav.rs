@@ -65,9 +65,9 @@ pub enum NavCommand {
         /// The buildings' layout family (`quadnav world families` lists them)
         #[arg(long, default_value_t = quadnav_world::layout::Family::Corridor, conflicts_with = "world")]
         family: quadnav_world::layout::Family,
-        /// How the buildings look: plain (flat colours, what the shipped planner was trained on)
-        /// or rich (textures, signs, posters, lighting and camera noise drawn per building)
-        #[arg(long, default_value_t = quadnav_world::Views::Plain, conflicts_with = "world")]
+        /// How the buildings look: rich (textures, signs, posters, lighting and camera noise drawn
+        /// per building; what the shipped planner was trained on) or plain (flat colours)
+        #[arg(long, default_value_t = quadnav_world::Views::Rich, conflicts_with = "world")]
         views: quadnav_world::Views,
         #[command(flatten)]
         scene: crate::world::SceneArgs,

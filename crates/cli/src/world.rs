@@ -42,9 +42,9 @@ pub enum WorldCommand {
         /// The layout family (`quadnav world families` lists them)
         #[arg(long, default_value_t = Family::Corridor, conflicts_with = "world")]
         family: Family,
-        /// How the building looks: plain (flat colours) or rich (textures, signs, posters,
-        /// lighting and camera noise drawn per building)
-        #[arg(long, default_value_t = Views::Plain, conflicts_with = "world")]
+        /// How the building looks: rich (textures, signs, posters, lighting and camera noise
+        /// drawn per building) or plain (flat colours)
+        #[arg(long, default_value_t = Views::Rich, conflicts_with = "world")]
         views: Views,
         #[command(flatten)]
         scene: SceneArgs,

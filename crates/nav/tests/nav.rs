@@ -3,7 +3,7 @@
 use quadnav_nav::dataset::{CollectConfig, collect};
 use quadnav_nav::expert::{drifting_walk, line_is_free, resample, route};
 use quadnav_world::occupancy::ClearanceMap;
-use quadnav_world::{Building, BuildingConfig, Family, OccupancyGrid};
+use quadnav_world::{Building, BuildingConfig, Family, OccupancyGrid, Views};
 use rand::SeedableRng;
 
 #[test]
@@ -282,7 +282,7 @@ fn filtered_localization_keeps_up_with_a_walking_robot() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let policy = root.join("assets/policies/loco.safetensors");
     let model = quadnav_planner::Nomad::load(&root.join("assets/planner/nomad-sim.safetensors")).unwrap();
-    let building = Building::generate(0, BuildingConfig::default());
+    let building = Building::generate(0, BuildingConfig { views: Views::Rich, ..Default::default() });
     let grid = OccupancyGrid::new(&building, 0.1).inflated(0.4);
     let (start, goal) = (&building.goals[0], &building.goals[1]);
     let mut walker = Walker::new(&policy, "go2", &building, start.pos, start.yaw, 3).unwrap();
@@ -308,7 +308,7 @@ fn the_point_robot_reaches_a_held_out_goal_through_a_door() {
     use quadnav_nav::point_robot::{PointRobotConfig, episode, episode_rng};
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let model = quadnav_planner::Nomad::load(&root.join("assets/planner/nomad-sim.safetensors")).unwrap();
-    let building = Building::generate(1004, BuildingConfig::default());
+    let building = Building::generate(1004, BuildingConfig { views: Views::Rich, ..Default::default() });
     let run = episode(&model, &building, &PointRobotConfig::default(), &mut episode_rng(1004, 1)).unwrap();
     assert!(
         run.success && run.collisions < 20,

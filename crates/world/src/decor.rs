@@ -20,8 +20,9 @@ use serde::{Deserialize, Serialize};
 use crate::layout::{AreaKind, Building, DOOR_WIDTH, WALL_HEIGHT, WALL_THICKNESS, overlaps};
 use crate::mjcf::rgba;
 
-/// How a building looks: flat colours (what the shipped planner was trained on) or the richer
-/// views of this module.
+/// How a building looks: flat colours, or the richer views of this module (what the shipped
+/// planner was trained on and the commands' default). `Plain` stays the library's default: it
+/// is the cheaper to draw, and most tests need no textures.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Views {

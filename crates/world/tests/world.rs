@@ -258,7 +258,7 @@ fn the_corridor_plan_is_the_one_the_shipped_planner_was_trained_in() {
             (fnv1a(&plan), fnv1a(&world_mjcf(&b, settings).unwrap()))
         })
         .collect();
-    // The corridor plan the shipped planner was trained in, seeds 0–3: its areas, solids and
+    // The corridor plan, seeds 0–3 (the shipped planner's training buildings): its areas, solids and
     // goals, and its MJCF with the ceiling lights on (the plan's hashes are those of the
     // training; the MJCF's changed with the coarser tessellation, which moves no wall).
     let recorded = [

@@ -17,7 +17,8 @@ use serde::{Deserialize, Serialize};
 
 pub use walls::{DOOR_WIDTH, WALL_HEIGHT, WALL_THICKNESS};
 
-/// A kind of floor plan. `Corridor` is the plan the shipped planner was trained in.
+/// A kind of floor plan. `Corridor` is the first plan, where the navigation table is measured;
+/// the shipped planner was trained in four families with `Wings` held out.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Family {
