@@ -171,7 +171,7 @@ fn an_interrupted_evaluation_resumes_from_its_journal() {
     let records = |r: &quadnav_nav::evaluate::NavEvaluation| serde_json::to_string(&r.records).unwrap();
     let dir = std::env::temp_dir().join(format!("quadnav-journal-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("eval.json.episodes");
+    let path = dir.join("eval.json.journal");
     let first = Journal::open(&path, "expert go2 seed 1000").unwrap();
     run(0..1, Some(&first));
     drop(first);
