@@ -243,18 +243,7 @@ pub fn run(command: LocoCommand) -> Result<()> {
             let value =
                 if results.len() == 1 { serde_json::to_value(&results[0])? } else { serde_json::to_value(&results)? };
             for r in &results {
-                let summary = format!(
-                    "{} on {}: success (traversed) {:.1} %, no fall {:.1} % over {} episodes, VTE vx {:.3} vy {:.3} m/s, wz {:.3} rad/s ({:.1} s)",
-                    r.robot,
-                    r.terrain,
-                    100.0 * r.success_rate,
-                    100.0 * r.no_fall_rate,
-                    r.episodes,
-                    r.vte.vx,
-                    r.vte.vy,
-                    r.vte.wz,
-                    r.seconds
-                );
+                let summary = r.summary();
                 // With `--json -` standard output carries the JSON alone; the summary goes to stderr.
                 if json.as_deref() == Some("-") {
                     eprintln!("{summary}");
@@ -286,14 +275,7 @@ pub fn run(command: LocoCommand) -> Result<()> {
                 Some(dest) => crate::write_json(dest, &serde_json::to_value(&results)?)?,
                 None => {
                     for r in &results {
-                        println!(
-                            "{} on {}: success (traversed) {:.1} %, no fall {:.1} % over {} episodes",
-                            r.robot,
-                            r.terrain,
-                            100.0 * r.success_rate,
-                            100.0 * r.no_fall_rate,
-                            r.episodes
-                        );
+                        println!("{}", r.summary());
                     }
                     println!("wrote {} and {}", out.display(), out.with_extension("csv").display());
                 }

@@ -37,6 +37,11 @@ pub struct EnvConfig {
     /// The critic also sees the ground ahead of the body (`obs::HEIGHT_SCAN_AHEAD`), which the blind
     /// actor does not: its values can then foresee a step before the feet touch it.
     pub critic_height_scan: bool,
+    /// How long the trunk may touch the ground without a break before the robot has fallen, s.
+    /// 0 ends the episode at the first touch (legged_gym's base-contact termination). The paper's
+    /// fall is the tilt alone: a trunk that brushes a step's edge and climbs on has not fallen,
+    /// one that lies on the ground has.
+    pub trunk_rest_seconds: f64,
 }
 
 impl Default for EnvConfig {
@@ -59,6 +64,7 @@ impl Default for EnvConfig {
             observation: ObservationConfig::default(),
             curriculum: CurriculumConfig::default(),
             critic_height_scan: false,
+            trunk_rest_seconds: 0.0,
         }
     }
 }
@@ -280,6 +286,7 @@ impl EnvConfig {
         check(self.history <= 100, "history", "must be at most 100 frames")?;
         check(self.episode_seconds > 0.0 && self.episode_seconds <= 3600.0, "episode_seconds", "must be in (0, 3600]")?;
         check((1..=100).contains(&self.decimation), "decimation", "must be between 1 and 100")?;
+        check(self.trunk_rest_seconds >= 0.0, "trunk_rest_seconds", "must not be negative")?;
         check(self.action_scale > 0.0 && self.action_scale <= 10.0, "action_scale", "must be in (0, 10]")?;
         check(self.action_clip > 0.0, "action_clip", "must be positive")?;
         check((1..=1_000_000).contains(&self.body_pool), "body_pool", "must be between 1 and 1000000")?;

@@ -121,6 +121,9 @@ pub struct EpisodeInfo {
     pub path_m: f64,
     /// ∫ |v_cmd,xy| dt, m.
     pub commanded_m: f64,
+    /// How long the trunk touched the ground, s (with `trunk_rest_seconds` = 0 the first touch
+    /// ends the episode).
+    pub trunk_contact_s: f64,
     pub level: usize,
     pub next_level: usize,
     pub terrain: &'static str,
@@ -172,6 +175,11 @@ struct Episode {
     /// The farthest the base got from `start_xy`.
     #[serde(default)]
     farthest_m: f64,
+    /// Policy steps the trunk has been touching the ground without a break, and in all.
+    #[serde(default)]
+    trunk_contact_run: usize,
+    #[serde(default)]
+    trunk_contact_steps: usize,
     commanded_m: f64,
     air_time: [f64; 4],
     terms: [f64; NUM_TERMS],
@@ -258,9 +266,14 @@ fn bind(robot: &Robot, model: &Model, terrain: &TerrainSource) -> Result<(RobotS
     Ok((sim, geoms))
 }
 
+/// The policy step, s.
+fn policy_dt(c: &EnvConfig) -> f64 {
+    c.decimation as f64 * quadnav_physics::TIMESTEP
+}
+
 /// Policy steps in `seconds`, at least one.
 fn policy_steps(seconds: f64, c: &EnvConfig) -> usize {
-    (seconds / (c.decimation as f64 * quadnav_physics::TIMESTEP)).round().max(1.0) as usize
+    (seconds / policy_dt(c)).round().max(1.0) as usize
 }
 
 /// The horizontal distance from `xy` to the point `p`.
@@ -294,7 +307,7 @@ impl LocoEnv {
             TerrainSource::World { .. } => (0, 0, Tile::generate(TerrainKind::Flat, 0.0, &mut rng)),
         };
         let base_mass = sim.sim().model().body_mass()[sim.base_body()];
-        let max_steps = (c.episode_seconds / (c.decimation as f64 * quadnav_physics::TIMESTEP)).round() as usize;
+        let max_steps = (c.episode_seconds / policy_dt(c)).round() as usize;
         let mut env = Self {
             index,
             rng,
@@ -497,6 +510,8 @@ impl LocoEnv {
         self.ep.window_xy = xy;
         self.ep.path_m = 0.0;
         self.ep.farthest_m = 0.0;
+        self.ep.trunk_contact_run = 0;
+        self.ep.trunk_contact_steps = 0;
 
         self.set_gait_scales(c);
         self.ep.phase = self.rng.random_range(0.0..1.0);
@@ -568,16 +583,22 @@ impl LocoEnv {
                 break;
             }
         }
-        let dt = c.decimation as f64 * quadnav_physics::TIMESTEP;
+        let dt = policy_dt(c);
         let (reward, ending) = if diverged {
             (0.0, Some(Ending::Diverged))
         } else {
             self.ep.phase = (self.ep.phase + self.gait_frequency * dt).rem_euclid(1.0);
             let state = self.reward_state(c);
             let tilted = tilt(self.sim.base_quat()) > FALL_TILT;
-            let fell = tilted || self.base_touches_ground();
+            let touching = self.base_touches_ground();
+            self.ep.trunk_contact_run = if touching { self.ep.trunk_contact_run + 1 } else { 0 };
+            self.ep.trunk_contact_steps += usize::from(touching);
+            let resting = touching && self.ep.trunk_contact_run as f64 * dt >= c.trunk_rest_seconds;
+            let fell = tilted || resting;
             let mut state = state;
             state.fell = fell;
+            // A trunk that brushes the ground and goes on is priced like any other body part's contact.
+            state.collision |= touching && !fell;
             let terms = rewards::terms(&state, &c.rewards);
             let weights = rewards::weights(&c.rewards);
             let mut reward = 0.0;
@@ -677,6 +698,7 @@ impl LocoEnv {
             walked_m: walked,
             path_m,
             commanded_m: self.ep.commanded_m,
+            trunk_contact_s: self.ep.trunk_contact_steps as f64 * policy_dt(&shared.config),
             level: self.level,
             next_level,
             terrain: self.tile.kind.name(),
@@ -693,7 +715,7 @@ impl LocoEnv {
 
     /// Reads everything the rewards need from the simulation after a step.
     fn reward_state(&mut self, c: &EnvConfig) -> RewardState {
-        let dt = c.decimation as f64 * quadnav_physics::TIMESTEP;
+        let dt = policy_dt(c);
         let g = &self.geoms;
         let sim = self.sim.sim();
         let mut foot_force = [0.0; 4];

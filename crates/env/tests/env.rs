@@ -3,7 +3,7 @@
 
 use quadnav_env::config::Progress;
 use quadnav_env::rewards::TERM_NAMES;
-use quadnav_env::{Ending, EnvConfig, VecEnv};
+use quadnav_env::{Ending, EnvConfig, EpisodeInfo, VecEnv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -179,6 +179,37 @@ fn a_robot_knocked_over_is_terminated_with_the_fall_penalty() {
     assert!(terminated);
     let fall = info.terms[TERM_NAMES.iter().position(|n| *n == "fall").unwrap()];
     assert!((fall - (-300.0 * 0.02)).abs() < 1e-9, "{fall}");
+}
+
+/// Steps until a Go2 whose joints are too weak to hold it (2 % of its gains) has fallen onto its
+/// belly, and the episode it ended.
+fn collapse(trunk_rest_seconds: f64) -> (usize, EpisodeInfo) {
+    let mut env = quiet_go2_with(20.0, |c| {
+        c.domain.gain_factor = [0.02, 0.02];
+        c.trunk_rest_seconds = trunk_rest_seconds;
+    });
+    for step in 1..=300 {
+        env.step(&[0.0; 12]).unwrap();
+        if let Some(info) = env.finished.first() {
+            return (step, info.clone());
+        }
+    }
+    panic!("the weak Go2 did not fall within 6 s");
+}
+
+#[test]
+fn a_trunk_on_the_ground_ends_the_episode_at_the_first_touch_or_after_resting_as_long_as_allowed() {
+    let (touch, touched) = collapse(0.0);
+    let (rest, rested) = collapse(1.0);
+    assert_eq!(touched.ending, Ending::Fell);
+    assert_eq!(rested.ending, Ending::Fell);
+    // legged_gym's rule: the first step with the trunk on the ground is the last.
+    assert!((touched.trunk_contact_s - 0.02).abs() < 1e-9, "{}", touched.trunk_contact_s);
+    // The paper's: the tilt stayed small, and the robot lay a second on its belly before it fell.
+    assert!(rest >= touch + 49, "fell at step {rest}, first touch at {touch}");
+    assert!(rested.trunk_contact_s >= 1.0, "{}", rested.trunk_contact_s);
+    let collision = TERM_NAMES.iter().position(|n| *n == "collision").unwrap();
+    assert!(rested.terms[collision] < 0.0, "a trunk on the ground is priced as a collision while it lasts");
 }
 
 fn curriculum_on_rough(progress: quadnav_env::config::Progress) -> EnvConfig {

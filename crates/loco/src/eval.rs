@@ -30,6 +30,11 @@ pub struct EvalResult {
     pub success_rate: f64,
     /// Episodes without a fall (the paper's "success" read literally: standing still passes).
     pub no_fall_rate: f64,
+    /// Episodes that traversed the terrain with the trunk never touching the ground: the
+    /// success of legged_gym's stricter fall, where any touch ends the episode.
+    pub untouched_success_rate: f64,
+    /// Episodes in which the trunk touched the ground at least once.
+    pub trunk_contact_rate: f64,
     /// Mean |command - actual| over all evaluated time, m/s and rad/s.
     pub vte: Vte,
     /// Episodes restarted because MuJoCo diverged (not counted in either direction).
@@ -39,10 +44,34 @@ pub struct EvalResult {
     pub seconds: f64,
 }
 
+impl EvalResult {
+    /// One line for a terminal.
+    pub fn summary(&self) -> String {
+        format!(
+            "{} on {}: success (traversed) {:.1} %, no fall {:.1} %, with the trunk never touching {:.1} % over {} episodes, VTE vx {:.3} vy {:.3} m/s, wz {:.3} rad/s ({:.1} s)",
+            self.robot,
+            self.terrain,
+            100.0 * self.success_rate,
+            100.0 * self.no_fall_rate,
+            100.0 * self.untouched_success_rate,
+            self.episodes,
+            self.vte.vx,
+            self.vte.vy,
+            self.vte.wz,
+            self.seconds
+        )
+    }
+}
+
+/// How long the trunk may rest on the ground before an evaluated robot has fallen, s: the
+/// paper's fall is a tilt past 60°, and a robot lying on its belly for a second has fallen too.
+pub const EVAL_TRUNK_REST_S: f64 = 1.0;
+
 /// The environment a policy was trained with, turned into an evaluation setting: the named
 /// robot (`random`: bodies drawn from the paper's ranges with `seed`, which training never
 /// uses), the named terrain, no pushes, no payload, nominal gains and friction, the body's own
-/// joint damping, friction loss and feet; observation and action noise as in training.
+/// joint damping, friction loss and feet, the paper's fall ([`EVAL_TRUNK_REST_S`]); observation
+/// and action noise as in training.
 pub fn eval_config(policy_env: &EnvConfig, robot: &str, terrain: &str, seed: u64, envs: usize) -> EnvConfig {
     let mut c = policy_env.clone();
     c.num_envs = envs;
@@ -57,6 +86,7 @@ pub fn eval_config(policy_env: &EnvConfig, robot: &str, terrain: &str, seed: u64
     c.domain.joint_damping = [0.0, 0.0];
     c.domain.joint_friction = [0.0, 0.0];
     c.domain.foot_softness = [0.0, 0.0];
+    c.trunk_rest_seconds = EVAL_TRUNK_REST_S;
     c
 }
 
@@ -100,7 +130,7 @@ pub const PAPER: [(&str, &str, f64, f64, f64, f64); 6] = [
 /// Our results beside the paper's, as a markdown table.
 pub fn markdown(results: &[EvalResult]) -> String {
     let mut md = String::from(
-        "| robot | terrain | episodes | SR (traversed) | no fall | VTE vx | VTE vy | VTE ωz | paper SR | paper VTE vx / vy / ωz |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "| robot | terrain | episodes | SR (traversed) | no fall | SR, trunk never touching | VTE vx | VTE vy | VTE ωz | paper SR | paper VTE vx / vy / ωz |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in results {
         let robot = r.robot.to_ascii_lowercase();
@@ -110,12 +140,13 @@ pub fn markdown(results: &[EvalResult]) -> String {
             None => ("–".into(), "–".into()),
         };
         md += &format!(
-            "| {} | {} | {} | {:.1} % | {:.1} % | {:.3} | {:.3} | {:.3} | {sr} | {vte} |\n",
+            "| {} | {} | {} | {:.1} % | {:.1} % | {:.1} % | {:.3} | {:.3} | {:.3} | {sr} | {vte} |\n",
             r.robot,
             r.terrain,
             r.episodes,
             100.0 * r.success_rate,
             100.0 * r.no_fall_rate,
+            100.0 * r.untouched_success_rate,
             r.vte.vx,
             r.vte.vy,
             r.vte.wz
@@ -182,6 +213,8 @@ pub fn summarize(robot: &str, terrain: &str, done: &[EpisodeInfo], diverged: usi
         episodes: done.len(),
         success_rate: rate(&traversed),
         no_fall_rate: rate(&|e| e.ending == Ending::TimedOut),
+        untouched_success_rate: rate(&|e| traversed(e) && e.trunk_contact_s == 0.0),
+        trunk_contact_rate: rate(&|e| e.trunk_contact_s > 0.0),
         vte: Vte { vx: mean(0), vy: mean(1), wz: mean(2) },
         diverged,
         bad_actions: done.iter().filter(|e| e.ending == Ending::BadAction).count(),
@@ -269,6 +302,7 @@ mod tests {
             walked_m: path_m,
             path_m,
             commanded_m,
+            trunk_contact_s: 0.0,
             level: 0,
             next_level: 0,
             terrain: "flat",
@@ -293,20 +327,24 @@ mod tests {
 
     #[test]
     fn the_evaluation_counts_by_hand() {
+        let brushed = EpisodeInfo { trunk_contact_s: 0.3, ..episode(Ending::TimedOut, 1000, 4.0, 10.0, 0.1) };
         let done = [
             episode(Ending::TimedOut, 1000, 3.0, 10.0, 0.1), // traversed
+            brushed.clone(),                                 // traversed, the trunk brushed a step
             episode(Ending::TimedOut, 1000, 0.2, 10.0, 0.5), // stood: no fall, no traverse
             episode(Ending::Fell, 250, 1.0, 2.5, 0.9),       // fell
             episode(Ending::BadAction, 1, 0.0, 0.0, 0.0),    // non-finite actions
         ];
         let r = summarize("go2", "stairs", &done, 3, 1.0);
-        assert_eq!(r.episodes, 4);
-        assert_eq!(r.success_rate, 0.25);
-        assert_eq!(r.no_fall_rate, 0.5);
+        assert_eq!(r.episodes, 5);
+        assert_eq!(r.success_rate, 0.4);
+        assert_eq!(r.no_fall_rate, 0.6);
+        assert_eq!(r.untouched_success_rate, 0.2);
+        assert_eq!(r.trunk_contact_rate, 0.2);
         assert_eq!(r.bad_actions, 1);
         assert_eq!(r.diverged, 3);
-        // Step-weighted: (0.1·1000 + 0.5·1000 + 0.9·250 + 0) / 2251.
-        assert!((r.vte.vx - 825.0 / 2251.0).abs() < 1e-12, "{}", r.vte.vx);
+        // Step-weighted: (0.1·1000 + 0.1·1000 + 0.5·1000 + 0.9·250 + 0) / 3251.
+        assert!((r.vte.vx - 925.0 / 3251.0).abs() < 1e-12, "{}", r.vte.vx);
     }
 
     #[test]

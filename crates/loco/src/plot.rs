@@ -183,6 +183,8 @@ mod tests {
             episodes: 10,
             success_rate: success,
             no_fall_rate: 1.0,
+            untouched_success_rate: success,
+            trunk_contact_rate: 0.0,
             vte: crate::eval::Vte { vx: 0.0, vy: 0.0, wz: 0.0 },
             diverged: 0,
             bad_actions: 0,
