@@ -35,6 +35,9 @@ pub struct EvalResult {
     pub untouched_success_rate: f64,
     /// Episodes in which the trunk touched the ground at least once.
     pub trunk_contact_rate: f64,
+    /// Mean time the trunk touched the ground in an episode that traversed, s: brushes at a
+    /// step's edge are a fraction of a second, a trunk dragged up the stairs far longer.
+    pub trunk_contact_s_traversed: f64,
     /// Mean |command - actual| over all evaluated time, m/s and rad/s.
     pub vte: Vte,
     /// Episodes restarted because MuJoCo diverged (not counted in either direction).
@@ -215,6 +218,10 @@ pub fn summarize(robot: &str, terrain: &str, done: &[EpisodeInfo], diverged: usi
         no_fall_rate: rate(&|e| e.ending == Ending::TimedOut),
         untouched_success_rate: rate(&|e| traversed(e) && e.trunk_contact_s == 0.0),
         trunk_contact_rate: rate(&|e| e.trunk_contact_s > 0.0),
+        trunk_contact_s_traversed: {
+            let traversed: Vec<f64> = done.iter().filter(|e| traversed(e)).map(|e| e.trunk_contact_s).collect();
+            traversed.iter().sum::<f64>() / traversed.len().max(1) as f64
+        },
         vte: Vte { vx: mean(0), vy: mean(1), wz: mean(2) },
         diverged,
         bad_actions: done.iter().filter(|e| e.ending == Ending::BadAction).count(),
@@ -341,6 +348,7 @@ mod tests {
         assert_eq!(r.no_fall_rate, 0.6);
         assert_eq!(r.untouched_success_rate, 0.2);
         assert_eq!(r.trunk_contact_rate, 0.2);
+        assert!((r.trunk_contact_s_traversed - 0.15).abs() < 1e-12, "{}", r.trunk_contact_s_traversed);
         assert_eq!(r.bad_actions, 1);
         assert_eq!(r.diverged, 3);
         // Step-weighted: (0.1·1000 + 0.1·1000 + 0.5·1000 + 0.9·250 + 0) / 3251.

@@ -24,8 +24,21 @@ fn register_font() -> Result<(), LocoError> {
 }
 
 /// Panels of columns of `csv` against `x_column` into a PNG: each panel is a title and the
-/// columns drawn in it (the first in blue, the second in red).
+/// columns drawn in it (the first in blue, the second in red, the third in green), each panel
+/// scaled to its own values.
 pub fn plot_columns(csv: &Path, x_column: &str, panels: &[(&str, &[&str])], out: &Path) -> Result<(), LocoError> {
+    plot_columns_in(csv, x_column, panels, None, out)
+}
+
+/// [`plot_columns`] with every panel's y axis over `y_range` where one is given (rates on 0–1,
+/// so that panels compare at a glance).
+pub fn plot_columns_in(
+    csv: &Path,
+    x_column: &str,
+    panels: &[(&str, &[&str])],
+    y_range: Option<(f64, f64)>,
+    out: &Path,
+) -> Result<(), LocoError> {
     register_font()?;
     let text =
         std::fs::read_to_string(csv).map_err(|e| LocoError::Invalid(format!("cannot read {}: {e}", csv.display())))?;
@@ -55,7 +68,9 @@ pub fn plot_columns(csv: &Path, x_column: &str, panels: &[(&str, &[&str])], out:
             continue;
         }
         let (x0, x1) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
-        let (y0, y1) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+        let (y0, y1) = y_range.unwrap_or_else(|| {
+            all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)))
+        });
         // 5 % of the range (of the value for a flat series): a fixed floor would flatten series
         // as small as a learning rate.
         let pad = if y1 > y0 { (y1 - y0) * 0.05 } else { (y1.abs() * 0.05).max(1e-3) };
@@ -72,7 +87,7 @@ pub fn plot_columns(csv: &Path, x_column: &str, panels: &[(&str, &[&str])], out:
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(|e| draw_error(e.to_string()))?;
-        for (points, color) in series.into_iter().zip([BLUE, RED]) {
+        for (points, color) in series.into_iter().zip([BLUE, RED, GREEN]) {
             chart.draw_series(LineSeries::new(points, &color)).map_err(|e| draw_error(e.to_string()))?;
         }
     }
@@ -99,7 +114,7 @@ pub fn learning_curve(run: &Path) -> Result<std::path::PathBuf, LocoError> {
 }
 
 /// A step sweep ([`crate::eval::step_sweep`]) as a CSV of one row per height (each robot's
-/// success and no-fall rates) and a PNG beside it with a panel per robot.
+/// success, no-fall and untouched success rates) and a PNG beside it with a panel per robot.
 pub fn step_sweep(results: &[crate::eval::EvalResult], csv: &Path, png: &Path) -> Result<(), LocoError> {
     let points = results
         .iter()
@@ -125,29 +140,34 @@ pub fn step_sweep(results: &[crate::eval::EvalResult], csv: &Path, png: &Path) -
     let label = |robot: &str| Path::new(robot).file_stem().map_or(robot.to_string(), |s| s.to_string_lossy().into());
     let mut text = String::from("step_height_m");
     for robot in &robots {
-        text += &format!(",{0} success,{0} no fall", label(robot));
+        text += &format!(",{0} success,{0} no fall,{0} trunk never touching", label(robot));
     }
     for &h in &heights {
         text += &format!("\n{:.3}", h as f64 / 1000.0);
         for robot in &robots {
             match points.iter().find(|(ph, r)| *ph == h && r.robot == *robot) {
-                Some((_, r)) => text += &format!(",{:.4},{:.4}", r.success_rate, r.no_fall_rate),
-                None => text += ",,",
+                Some((_, r)) => {
+                    text += &format!(",{:.4},{:.4},{:.4}", r.success_rate, r.no_fall_rate, r.untouched_success_rate)
+                }
+                None => text += ",,,",
             }
         }
     }
     text.push('\n');
     std::fs::write(csv, text).map_err(|e| LocoError::Io(csv.display().to_string(), e.to_string()))?;
-    let titles: Vec<(String, [String; 2])> = robots
+    let titles: Vec<(String, [String; 3])> = robots
         .iter()
         .map(|r| {
             let l = label(r);
-            (format!("{l}: success (blue), no fall (red)"), [format!("{l} success"), format!("{l} no fall")])
+            (
+                format!("{l}: success (blue), no fall (red), trunk never touching (green)"),
+                [format!("{l} success"), format!("{l} no fall"), format!("{l} trunk never touching")],
+            )
         })
         .collect();
-    let columns: Vec<[&str; 2]> = titles.iter().map(|(_, [a, b])| [a.as_str(), b.as_str()]).collect();
+    let columns: Vec<Vec<&str>> = titles.iter().map(|(_, c)| c.iter().map(String::as_str).collect()).collect();
     let panels: Vec<(&str, &[&str])> = titles.iter().zip(&columns).map(|((t, _), c)| (t.as_str(), &c[..])).collect();
-    plot_columns(csv, "step_height_m", &panels, png)
+    plot_columns_in(csv, "step_height_m", &panels, Some((0.0, 1.0)), png)
 }
 
 #[cfg(test)]
@@ -183,8 +203,9 @@ mod tests {
             episodes: 10,
             success_rate: success,
             no_fall_rate: 1.0,
-            untouched_success_rate: success,
+            untouched_success_rate: success / 2.0,
             trunk_contact_rate: 0.0,
+            trunk_contact_s_traversed: 0.0,
             vte: crate::eval::Vte { vx: 0.0, vy: 0.0, wz: 0.0 },
             diverged: 0,
             bad_actions: 0,
@@ -200,11 +221,16 @@ mod tests {
         step_sweep(&results, &csv, &png).unwrap();
         let text = std::fs::read_to_string(&csv).unwrap();
         let lines: Vec<&str> = text.lines().collect();
-        assert_eq!(lines[0], "step_height_m,go2 success,go2 no fall,my_dog success,my_dog no fall");
-        assert_eq!(lines[1], "0.100,0.9000,1.0000,0.7500,1.0000");
-        assert_eq!(lines[2], "0.200,0.5000,1.0000,0.2500,1.0000");
+        assert_eq!(
+            lines[0],
+            "step_height_m,go2 success,go2 no fall,go2 trunk never touching,my_dog success,my_dog no fall,my_dog trunk never touching"
+        );
+        assert_eq!(lines[1], "0.100,0.9000,1.0000,0.4500,0.7500,1.0000,0.3750");
+        assert_eq!(lines[2], "0.200,0.5000,1.0000,0.2500,0.2500,1.0000,0.1250");
         assert_eq!(lines.len(), 3);
         let image = image::open(&png).unwrap().to_rgb8();
-        assert!(image.pixels().any(|p| p.0 == [0, 0, 255]) && image.pixels().any(|p| p.0 == [255, 0, 0]));
+        for colour in [[0, 0, 255], [255, 0, 0], [0, 255, 0]] {
+            assert!(image.pixels().any(|p| p.0 == colour), "no line in {colour:?}");
+        }
     }
 }
