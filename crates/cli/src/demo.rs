@@ -29,7 +29,7 @@ const NOMAD_WEIGHTS: &str = "crates/planner/tests/fixtures/nomad_weights_f16.saf
 const NOMAD_REFERENCE: &str = "crates/planner/tests/fixtures/nomad_io.safetensors";
 
 const STILL_MISSING: &str = "\
-- the locomotion evaluation of paper Table 3 meeting its targets on stairs and boxes (docs/results/locomotion.md)
+- a no-fall rate of 0.9 on stairs and boxes, and the Menagerie Go2 file (rubber feet) walking as well as the presets (docs/results/locomotion.md)
 ";
 
 pub fn run(out: &Path) -> Result<()> {

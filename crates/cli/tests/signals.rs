@@ -18,9 +18,21 @@ fn metrics_rows(dir: &Path) -> usize {
     std::fs::read_to_string(dir.join("metrics.csv")).map(|t| t.lines().count()).unwrap_or(0)
 }
 
+/// Whether this process ignores signal `number`, which a child then inherits: a shell without job
+/// control starts background commands with SIGINT ignored, and a `kill -INT` cannot stop them.
+fn ignored_here(number: u32) -> bool {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let mask = status.lines().find_map(|l| l.strip_prefix("SigIgn:")).map(str::trim).unwrap_or("0");
+    u64::from_str_radix(mask, 16).is_ok_and(|m| m & (1 << (number - 1)) != 0)
+}
+
 #[test]
 fn a_signal_to_the_visible_process_stops_training() {
-    for signal in ["TERM", "INT"] {
+    for (signal, number) in [("TERM", 15), ("INT", 2)] {
+        if ignored_here(number) {
+            eprintln!("SIG{signal} is ignored by the test process and so by its children: not checked");
+            continue;
+        }
         let dir = std::env::temp_dir().join(format!("quadnav-signal-{signal}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
