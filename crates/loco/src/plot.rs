@@ -84,6 +84,7 @@ pub fn plot_columns_in(
         chart
             .configure_mesh()
             .x_desc(x_column)
+            .x_label_formatter(&|x| short_number(*x))
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(|e| draw_error(e.to_string()))?;
@@ -92,6 +93,19 @@ pub fn plot_columns_in(
         }
     }
     root.present().map_err(|e| draw_error(e.to_string()))
+}
+
+/// An x-axis label short enough not to run into its neighbours: 2500000 as "2.5M", 0.15000000000000002
+/// as "0.15".
+fn short_number(x: f64) -> String {
+    match x.abs() {
+        a if a >= 1e6 => format!("{:.1}M", x / 1e6),
+        a if a >= 1e4 => format!("{:.0}k", x / 1e3),
+        _ => {
+            let fixed = format!("{x:.3}");
+            fixed.trim_end_matches('0').trim_end_matches('.').to_string()
+        }
+    }
 }
 
 /// The learning curve of a training run.
@@ -173,6 +187,15 @@ pub fn step_sweep(results: &[crate::eval::EvalResult], csv: &Path, png: &Path) -
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn long_axis_numbers_are_shortened() {
+        assert_eq!(short_number(2_500_000.0), "2.5M");
+        assert_eq!(short_number(40_000.0), "40k");
+        assert_eq!(short_number(0.25), "0.25");
+        assert_eq!(short_number(0.15000000000000002), "0.15");
+        assert_eq!(short_number(3.0), "3");
+    }
 
     /// A series as small as a learning rate fills its panel's height instead of a flat line.
     #[test]
