@@ -219,8 +219,8 @@ pub fn summarize(robot: &str, terrain: &str, done: &[EpisodeInfo], diverged: usi
         untouched_success_rate: rate(&|e| traversed(e) && e.trunk_contact_s == 0.0),
         trunk_contact_rate: rate(&|e| e.trunk_contact_s > 0.0),
         trunk_contact_s_traversed: {
-            let traversed: Vec<f64> = done.iter().filter(|e| traversed(e)).map(|e| e.trunk_contact_s).collect();
-            traversed.iter().sum::<f64>() / traversed.len().max(1) as f64
+            let contact: Vec<f64> = done.iter().filter(|e| traversed(e)).map(|e| e.trunk_contact_s).collect();
+            contact.iter().sum::<f64>() / contact.len().max(1) as f64
         },
         vte: Vte { vx: mean(0), vy: mean(1), wz: mean(2) },
         diverged,
