@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The shipped locomotion policy's training on a 2-core machine, as six stages (27.4 M samples,
-# about 100 min at 4,600 samples per second; docs/training.md says why). Each stage is resumable: rerun the script after an interruption and
+# The shipped locomotion policy's training on a 2-core machine, as five stages (about 2 h 20 min;
+# docs/training.md says why). Each stage is resumable: rerun the script after an interruption and
 # a finished stage is skipped, an unfinished one continues from its checkpoint.
 # Usage: scripts/train-cpu.sh [RUNS_DIR]   (default runs/)
 set -euo pipefail
@@ -28,6 +28,4 @@ stage cpu-careful2 500 --preset cpu-tune --seed 5 --envs 256 --action-std 0.4 --
   --init-from "$runs/cpu-careful/checkpoint.safetensors"
 stage cpu-joints 400 --preset cpu-tune --seed 6 --envs 256 --action-std 0.4 --env-config configs/cpu-tune-joints.toml \
   --init-from "$runs/cpu-careful2/checkpoint.safetensors"
-stage cpu-paper-fall 1580 --preset cpu-tune --seed 14 --envs 256 --action-std 0.4 --env-config configs/cpu-paper-fall.toml \
-  --init-from "$runs/cpu-joints/checkpoint.safetensors"
-"$quadnav" loco export --checkpoint "$runs/cpu-paper-fall/checkpoint.safetensors" --out "$runs/loco.safetensors"
+"$quadnav" loco export --checkpoint "$runs/cpu-joints/checkpoint.safetensors" --out "$runs/loco.safetensors"

@@ -42,7 +42,7 @@ fn stage_configs_over_their_preset_reproduce_the_recorded_environments() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let stages = scripted_stages(&std::fs::read_to_string(root.join("scripts/train-cpu.sh")).unwrap());
     let names: Vec<&str> = stages.iter().map(|s| s.0.as_str()).collect();
-    assert_eq!(names, ["cpu-careful", "cpu-careful2", "cpu-joints", "cpu-paper-fall"]);
+    assert_eq!(names, ["cpu-careful", "cpu-careful2", "cpu-joints"]);
     for (stage, config, envs, seed) in stages {
         let mut layered = EnvConfig::load_over(&root.join(config), &preset("cpu-tune").unwrap().env).unwrap();
         layered.num_envs = envs;
