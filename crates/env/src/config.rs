@@ -88,6 +88,11 @@ pub struct CommandConfig {
     pub vx_min_fraction: f64,
     /// Share of commands that are exactly zero (stand still).
     pub zero_probability: f64,
+    /// Share of commands that turn on the spot: vx = vy = 0 and |wz| drawn from
+    /// [vx_min_fraction, 1] × wz_max. The paper's commands always walk forward or back at
+    /// least `vx_min_fraction` of full speed, so a policy trained on them alone need not turn
+    /// in place, which the navigation loop asks for at every look-around and sharp turn.
+    pub turn_probability: f64,
 }
 
 impl Default for CommandConfig {
@@ -100,6 +105,7 @@ impl Default for CommandConfig {
             wz_max: 1.0,
             vx_min_fraction: 0.4,
             zero_probability: 0.1,
+            turn_probability: 0.0,
         }
     }
 }
@@ -296,7 +302,11 @@ impl EnvConfig {
         for (name, v) in [("vx_max", c.vx_max), ("vy_max", c.vy_max), ("wz_max", c.wz_max)] {
             check(v >= 0.0, &format!("commands.{name}"), "must not be negative")?;
         }
-        for (name, p) in [("vx_min_fraction", c.vx_min_fraction), ("zero_probability", c.zero_probability)] {
+        for (name, p) in [
+            ("vx_min_fraction", c.vx_min_fraction),
+            ("zero_probability", c.zero_probability),
+            ("turn_probability", c.turn_probability),
+        ] {
             check((0.0..=1.0).contains(&p), &format!("commands.{name}"), "must be in [0, 1]")?;
         }
         let r = &self.rewards;

@@ -542,6 +542,13 @@ impl LocoEnv {
             self.ep.command = [0.0; 3];
             return;
         }
+        // Drawn only where turning is asked for, so that runs without it draw as they always did.
+        if cc.turn_probability > 0.0 && self.rng.random_bool(cc.turn_probability.min(1.0)) {
+            let wz = self.rng.random_range(cc.vx_min_fraction.min(1.0)..=1.0) * cc.wz_max * s;
+            let sign = if self.rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            self.ep.command = [0.0, 0.0, sign * wz];
+            return;
+        }
         let vx = self.rng.random_range(cc.vx_min_fraction.min(1.0)..=1.0) * cc.vx_max * s;
         let sign = if self.rng.random_bool(0.5) { 1.0 } else { -1.0 };
         self.ep.command = [

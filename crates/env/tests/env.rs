@@ -366,3 +366,25 @@ fn the_critic_height_scan_reads_flat_ground_as_level_and_stairs_in_whole_steps()
     let across = quadnav_env::obs::HEIGHT_SCAN_ACROSS.len();
     assert!(stairs.windows(across + 1).step_by(across).all(|w| w[across] >= w[0]), "{stairs:?}");
 }
+
+#[test]
+fn turn_commands_turn_on_the_spot_at_rates_drawn_like_the_forward_speed() {
+    let mut c = small(16);
+    c.commands.zero_probability = 0.0;
+    let cc = c.commands.clone();
+    // The paper's commands always walk: |vx| at least the minimum fraction of the body's range.
+    for e in VecEnv::new(c.clone()).unwrap().envs() {
+        let (command, s) = (e.command(), e.command_scale());
+        assert!(command[0].abs() >= cc.vx_min_fraction * cc.vx_max * s - 1e-12, "{command:?}");
+    }
+    c.commands.turn_probability = 1.0;
+    let env = VecEnv::new(c).unwrap();
+    let mut signs = std::collections::HashSet::new();
+    for e in env.envs() {
+        let ([vx, vy, wz], s) = (e.command(), e.command_scale());
+        assert_eq!((vx, vy), (0.0, 0.0), "on the spot");
+        assert!(wz.abs() >= cc.vx_min_fraction * cc.wz_max * s - 1e-12 && wz.abs() <= cc.wz_max * s + 1e-12, "{wz}");
+        signs.insert(wz > 0.0);
+    }
+    assert_eq!(signs.len(), 2, "both ways");
+}

@@ -90,6 +90,8 @@ pub fn eval_config(policy_env: &EnvConfig, robot: &str, terrain: &str, seed: u64
     c.domain.joint_friction = [0.0, 0.0];
     c.domain.foot_softness = [0.0, 0.0];
     c.trunk_rest_seconds = EVAL_TRUNK_REST_S;
+    // The paper's commands, whatever the policy trained on.
+    c.commands.turn_probability = 0.0;
     c
 }
 

@@ -174,7 +174,7 @@ pub fn step_sweep(results: &[crate::eval::EvalResult], csv: &Path, png: &Path) -
         .map(|r| {
             let l = label(r);
             (
-                format!("{l}: success (blue), no fall (red), trunk never touching (green)"),
+                format!("{l}: success (blue), no fall (red), untouched (green)"),
                 [format!("{l} success"), format!("{l} no fall"), format!("{l} trunk never touching")],
             )
         })
