@@ -10,12 +10,12 @@ use quadnav_physics::render::Renderer;
 use quadnav_world::OccupancyGrid;
 use quadnav_world::occupancy::ClearanceMap;
 use quadnav_world::scene::{CameraMount, floor_geoms};
-use quadnav_world::sensors::{CollisionCounter, Fisheye};
+use quadnav_world::sensors::{CollisionCounter, Fisheye, obstacles_seen};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::NavError;
-use crate::controller::{WaypointController, to_robot_frame};
+use crate::controller::{Avoidance, WaypointController, to_robot_frame};
 use crate::topological::{Action, Surroundings, TopologicalNavigator};
 use crate::walker::{POLICY_DT, Walker};
 
@@ -113,6 +113,10 @@ impl Guide<'_> {
 /// How far ahead of the robot, toward the heading it turns to, the look-around's waypoint is
 /// (m): near enough that the controller turns on the spot.
 const TURN_POINT_M: f64 = 0.3;
+
+/// How near the body's footprint an obstacle may come before the controller steers away
+/// (m, `Avoidance`): the sample choice's clearance, `CLEAR_MARGIN_M`.
+const AVOID_MARGIN_M: f64 = crate::topological::CLEAR_MARGIN_M;
 
 /// Policy steps per planner step: 50 Hz / 12.5 = 4 Hz.
 pub const PLAN_EVERY: usize = 12;
@@ -308,8 +312,10 @@ pub fn episode(
     end: EpisodeEnd,
     videos: Option<&Videos>,
 ) -> Result<EpisodeResult, NavError> {
-    let (vx_max, wz_max) = walker.speed_range();
+    let (vx_max, vy_max, wz_max) = walker.speed_range();
     let mut controller = WaypointController::new(vx_max, wz_max);
+    let [half_length, half_width] = walker.footprint();
+    let mut avoidance = Avoidance::new(AVOID_MARGIN_M, half_length, half_width);
     let camera = CameraMount::new(walker.robot(), walker.robot_sim());
     let feet = *walker.robot_sim().foot_geoms();
     let floor = floor_geoms(walker.robot_sim().sim().model());
@@ -355,6 +361,9 @@ pub fn episode(
                     break;
                 }
             }
+            let eye = camera.pose(walker.robot_sim());
+            let seen = obstacles_seen(walker.robot_sim_mut().sim_mut(), eye);
+            avoidance.remember(result.seconds, seen);
             let (next, at_goal) = guide.waypoint(walker, &camera, goal)?;
             waypoint = next;
             result.planner_at_goal |= at_goal;
@@ -363,7 +372,10 @@ pub fn episode(
             }
         }
         let command = match waypoint {
-            Some(w) => controller.command(to_robot_frame(w, [p[0], p[1]], yaw), POLICY_DT),
+            Some(w) => {
+                let heading_for = controller.command(to_robot_frame(w, [p[0], p[1]], yaw), POLICY_DT);
+                avoidance.adjust(heading_for, [p[0], p[1]], yaw, vy_max)
+            }
             None => [0.0; 3],
         };
         let ending = walker.step(command)?;

@@ -203,7 +203,7 @@ pub fn nomad_guide<'a>(
         navigator: TopologicalNavigator::new(model, graph, navigator),
         fisheye: Fisheye::paper(walker.robot_sim().sim())?,
         odometry_scale: settings.odometry_scale,
-        clearance_m: walker.half_width() + settings.clear_margin_m,
+        clearance_m: walker.footprint()[1] + settings.clear_margin_m,
         rng: ChaCha8Rng::seed_from_u64(seed),
         last_position: None,
     })))

@@ -10,8 +10,10 @@ use quadnav_rl::Policy;
 use quadnav_robots::RobotSim;
 use quadnav_world::Building;
 use quadnav_world::mjcf::{RenderSettings, world_mjcf};
+use quadnav_world::scene::CameraMount;
 
 use crate::NavError;
+use crate::controller::to_robot_frame;
 
 pub struct Walker {
     env: VecEnv,
@@ -67,26 +69,28 @@ impl Walker {
         self.env.envs()[0].robot()
     }
 
-    /// How far the body reaches sideways from its heading axis (m): the widest foot's lateral
-    /// offset from the base plus its radius, as the robot stands now.
-    pub fn half_width(&self) -> f64 {
+    /// How far the body reaches from the base along and across its heading (m): the feet's
+    /// offsets plus their radius as the robot stands now, and lengthwise at least to the camera
+    /// at the front of its trunk.
+    pub fn footprint(&self) -> [f64; 2] {
         let (base, yaw) = self.pose();
         let sim = self.robot_sim();
         let radii = self.robot().feet.iter().map(|f| f.radius);
-        sim.foot_geoms()
-            .iter()
-            .zip(radii)
-            .map(|(&g, r)| {
-                let q = sim.sim().geom_pos(g);
-                (-(q[0] - base[0]) * yaw.sin() + (q[1] - base[1]) * yaw.cos()).abs() + r
-            })
-            .fold(0.0, f64::max)
+        let feet = sim.foot_geoms().iter().zip(radii).map(|(&g, r)| {
+            let q = sim.sim().geom_pos(g);
+            let [x, y] = to_robot_frame([q[0], q[1]], [base[0], base[1]], yaw);
+            [x.abs() + r, y.abs() + r]
+        });
+        let eye = CameraMount::new(self.robot(), sim).pose(sim).eye;
+        let camera = to_robot_frame([eye[0], eye[1]], [base[0], base[1]], yaw)[0].abs();
+        feet.fold([camera, 0.0], |reach, foot| [reach[0].max(foot[0]), reach[1].max(foot[1])])
     }
 
-    /// The body's forward speed and turn rate limits: the policy's command range times its scale.
-    pub fn speed_range(&self) -> (f64, f64) {
-        let env = &self.env.envs()[0];
+    /// The body's forward, sideways and turn rate limits: the policy's command range times its
+    /// scale.
+    pub fn speed_range(&self) -> (f64, f64, f64) {
+        let scale = self.env.envs()[0].command_scale();
         let c = &self.env.config().commands;
-        (c.vx_max * env.command_scale(), c.wz_max * env.command_scale())
+        (c.vx_max * scale, c.vy_max * scale, c.wz_max * scale)
     }
 }

@@ -112,6 +112,31 @@ fn until(within_m: f64, max_seconds: f64) -> quadnav_nav::episode::EpisodeEnd {
     quadnav_nav::episode::EpisodeEnd { within_m, max_seconds, stuck: Default::default() }
 }
 
+/// The navigation loop turns a robot on the spot at every look-around and wherever its
+/// waypoint lies behind it: the shipped policy asked for 0.8 rad/s with no forward speed turns,
+/// and stays where it stands.
+#[test]
+fn the_shipped_policy_turns_on_the_spot() {
+    use quadnav_nav::walker::Walker;
+    let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
+    let building = Building::generate(2, BuildingConfig::default());
+    let start = building.goals[0].pos;
+    for robot in ["go2", "a1"] {
+        let mut walker = Walker::new(&policy, robot, &building, start, 0.0, 1).unwrap();
+        let (mut turned, mut last) = (0.0, walker.pose().1);
+        for _ in 0..200 {
+            assert!(walker.step([0.0, 0.0, 0.8]).unwrap().is_none(), "{robot} fell");
+            let yaw = walker.pose().1;
+            turned += (yaw - last + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+            last = yaw;
+        }
+        let p = walker.pose().0;
+        // Asked for 3.2 rad in 4 s.
+        assert!(turned > 1.6, "{robot} turned {turned:.2} rad of 3.2");
+        assert!((p[0] - start[0]).hypot(p[1] - start[1]) < 0.5, "{robot} walked off to {p:?}");
+    }
+}
+
 #[test]
 fn the_shipped_policy_follows_an_expert_route_through_the_building() {
     use quadnav_nav::episode::{Guide, episode};

@@ -206,6 +206,15 @@ pub fn scan_obstacles(scan: &[f32], pose: CameraPose) -> Vec<[f64; 2]> {
         .collect()
 }
 
+/// Where the depth scan from `pose` hit walls or furniture, in the world frame (m).
+pub fn obstacles_seen(sim: &mut Sim, pose: CameraPose) -> Vec<[f64; 2]> {
+    let (sin, cos) = pose.yaw.sin_cos();
+    scan_obstacles(&depth_scan(sim, pose), pose)
+        .into_iter()
+        .map(|[x, y]| [pose.eye[0] + cos * x - sin * y, pose.eye[1] + sin * x + cos * y])
+        .collect()
+}
+
 /// Counts collisions: the robot's trunk or legs (any of its geoms but the feet) touching a wall
 /// or furniture (any world geom but the floor). A contact that lasts is one collision, and so is
 /// one that chatters (a leg bouncing on a wall touches and leaves it every few steps): contact

@@ -3,9 +3,10 @@
 //! recorded traversal goes on.
 
 use quadnav_planner::plan::Plan;
-use quadnav_world::sensors::{CameraPose, depth_scan, scan_obstacles};
+use quadnav_world::sensors::{CameraPose, obstacles_seen};
 
 use crate::NavError;
+use crate::controller::to_robot_frame;
 
 /// Which of a plan's samples the robot follows.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -113,11 +114,8 @@ impl Surroundings {
         spacing: f64,
         clearance_m: f64,
     ) -> Self {
-        let (sin, cos) = pose.yaw.sin_cos();
-        let (ex, ey) = (pose.eye[0] - base[0], pose.eye[1] - base[1]);
-        let eye = [cos * ex + sin * ey, -sin * ex + cos * ey];
-        let seen = scan_obstacles(&depth_scan(sim, pose), pose);
-        let obstacles: Vec<[f64; 2]> = seen.iter().map(|o| [eye[0] + o[0], eye[1] + o[1]]).collect();
+        let obstacles: Vec<[f64; 2]> =
+            obstacles_seen(sim, pose).into_iter().map(|o| to_robot_frame(o, base, pose.yaw)).collect();
         Self::new(&obstacles, spacing, clearance_m)
     }
 
