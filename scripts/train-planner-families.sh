@@ -6,7 +6,8 @@
 # (320 walks, 80,683 frames, about 10 minutes on 2 cores); training: one epoch of 32-sample
 # steps (about 45 minutes);
 # evaluation: `nav eval` with random bodies, 50 episodes per family in buildings 1000-1004, and
-# the navigation table's rows (docs/results/navigation.md), all in rich views.
+# the navigation table's rows (docs/results/navigation.md), all in rich views and with the
+# controller's avoidance off, as those rows were measured.
 # Every command resumes where it stopped or skips what is done.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,13 +35,13 @@ weights=runs/planner-centred-f16.safetensors
 out=runs/eval-families
 mkdir -p $out
 for family in branching ring hall wings; do
-  [ -f $out/family_$family.json ] || $q nav eval --weights $weights --robot random --family $family --views rich \
+  [ -f $out/family_$family.json ] || $q nav eval --weights $weights --robot random --family $family --views rich --avoid-margin 0 \
     --episodes 50 --seed 1000 --json $out/family_$family.json --markdown $out/family_$family.md
 done
 # The corridor family's row is the first 50 of these 100 episodes.
-[ -f $out/nomad_random.json ] || $q nav eval --weights $weights --robot random --views rich \
+[ -f $out/nomad_random.json ] || $q nav eval --weights $weights --robot random --views rich --avoid-margin 0 \
   --episodes 100 --seed 1000 --json $out/nomad_random.json --markdown $out/nomad_random.md
 for robot in go2 a1; do
-  [ -f $out/nomad_$robot.json ] || $q nav eval --weights $weights --robot $robot --views rich \
+  [ -f $out/nomad_$robot.json ] || $q nav eval --weights $weights --robot $robot --views rich --avoid-margin 0 \
     --episodes 50 --seed 1000 --json $out/nomad_$robot.json --markdown $out/nomad_$robot.md
 done

@@ -165,7 +165,7 @@ const DEMO_EPISODES: usize = 3;
 /// steered by NoMaD (our weights, over a topological graph of a prior traversal) through the
 /// waypoint controller and the policy; then a few episodes of the paper's protocol.
 fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
-    use quadnav_nav::episode::{CHASE_VIDEO, EpisodeEnd, Guide, StuckTest, episode, videos_in};
+    use quadnav_nav::episode::{AVOID_MARGIN_M, CHASE_VIDEO, EpisodeEnd, Guide, StuckTest, episode, videos_in};
     use quadnav_nav::evaluate::{NomadSettings, Planner, evaluate, goal_graph, markdown, nomad_guide};
     let building = quadnav_world::Building::generate(0, demo_buildings());
     let grid = quadnav_world::OccupancyGrid::new(&building, 0.1).inflated(0.4);
@@ -193,7 +193,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
     };
     let planner_name = guide.name();
     let end = EpisodeEnd { max_seconds: 180.0, ..EpisodeEnd::evaluation(StuckTest::NoProgress) };
-    let result = episode(&mut walker, &mut guide, &grid, goal.pos, end, Some(&videos))?;
+    let result = episode(&mut walker, &mut guide, &grid, goal.pos, end, AVOID_MARGIN_M, Some(&videos))?;
     let mut map = quadnav_world::map::Map::new(&building, &quadnav_world::OccupancyGrid::new(&building, 0.1));
     result.draw(&mut map);
     map.image.save(dir.join("navigation_map.png"))?;
@@ -241,6 +241,7 @@ fn navigation_section(policy: &Path, dir: &Path) -> Result<String> {
             &quadnav_nav::evaluate::generated_buildings(1000, DEMO_EPISODES, &demo_buildings()),
             1000,
             EpisodeEnd::evaluation(StuckTest::NoProgress),
+            AVOID_MARGIN_M,
             None,
             None,
         )?;

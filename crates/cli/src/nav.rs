@@ -45,6 +45,14 @@ pub enum NavCommand {
             value_parser = crate::args::within(0.0, 5.0)
         )]
         clear_margin: f64,
+        /// How near the body's footprint what the depth scan sees may come before the waypoint
+        /// controller steers the body away from it (m; 0: it never does); docs/navigation.md
+        #[arg(
+            long,
+            default_value_t = quadnav_nav::episode::AVOID_MARGIN_M,
+            value_parser = crate::args::within(0.0, 2.0)
+        )]
+        avoid_margin: f64,
         /// random (a body from the paper's ranges per episode), go2, a1 or a robot file
         #[arg(long, default_value = "random")]
         robot: String,
@@ -110,6 +118,7 @@ pub fn run(command: NavCommand) -> Result<()> {
             sample_choice,
             odometry_scale,
             clear_margin,
+            avoid_margin,
             robot,
             episodes,
             first_episode,
@@ -181,6 +190,7 @@ pub fn run(command: NavCommand) -> Result<()> {
                     let key = format!(
                         "quadnav {} nav eval: policy {} planner {planner_name} weights {} localization {localization} \
                          sample choice {sample_choice} odometry {odometry_scale} clear margin {clear_margin} \
+                         avoid margin {avoid_margin} \
                          robot {robot} seed {seed} buildings {buildings} family {family} views {views} \
                          scene {:?} goals {:?} stuck {stuck} within {stop_within}",
                         env!("CARGO_PKG_VERSION"),
@@ -198,8 +208,18 @@ pub fn run(command: NavCommand) -> Result<()> {
                 _ => None,
             };
             let episodes = first_episode..first_episode + episodes;
-            let result =
-                evaluate(&policy, &robot, planner, episodes, &worlds, seed, end, videos.as_ref(), journal.as_ref())?;
+            let result = evaluate(
+                &policy,
+                &robot,
+                planner,
+                episodes,
+                &worlds,
+                seed,
+                end,
+                avoid_margin,
+                videos.as_ref(),
+                journal.as_ref(),
+            )?;
             // With `--json -` standard output carries the JSON alone; the summary goes to stderr.
             let to_stdout = json.as_deref() != Some("-");
             let summary = format!(

@@ -115,8 +115,8 @@ impl Guide<'_> {
 const TURN_POINT_M: f64 = 0.3;
 
 /// How near the body's footprint an obstacle may come before the controller steers away
-/// (m, `Avoidance`): the sample choice's clearance, `CLEAR_MARGIN_M`.
-const AVOID_MARGIN_M: f64 = crate::topological::CLEAR_MARGIN_M;
+/// (m, `Avoidance`; 0 turns it off): the sample choice's clearance, `CLEAR_MARGIN_M`.
+pub const AVOID_MARGIN_M: f64 = crate::topological::CLEAR_MARGIN_M;
 
 /// Policy steps per planner step: 50 Hz / 12.5 = 4 Hz.
 pub const PLAN_EVERY: usize = 12;
@@ -302,20 +302,22 @@ fn window_verdict(recent: &[(f64, [f64; 2])]) -> (bool, bool) {
 
 /// Drives the walker to `goal` with waypoints from `guide` until it is within `end.within_m` of
 /// the goal, falls, is stuck (`end.stuck`, progress measured along the shortest route on
-/// `grid`) or runs out of `end.max_seconds` of simulated time. The simulation waits for each
-/// plan, so planning never costs the control loop simulated time.
+/// `grid`) or runs out of `end.max_seconds` of simulated time, the controller keeping the body
+/// `avoid_margin_m` off what the depth scan sees (`AVOID_MARGIN_M`; 0: not at all). The
+/// simulation waits for each plan, so planning never costs the control loop simulated time.
 pub fn episode(
     walker: &mut Walker,
     guide: &mut Guide,
     grid: &OccupancyGrid,
     goal: [f64; 2],
     end: EpisodeEnd,
+    avoid_margin_m: f64,
     videos: Option<&Videos>,
 ) -> Result<EpisodeResult, NavError> {
     let (vx_max, vy_max, wz_max) = walker.speed_range();
     let mut controller = WaypointController::new(vx_max, wz_max);
     let [half_length, half_width] = walker.footprint();
-    let mut avoidance = Avoidance::new(AVOID_MARGIN_M, half_length, half_width);
+    let mut avoidance = Avoidance::new(avoid_margin_m, half_length, half_width);
     let camera = CameraMount::new(walker.robot(), walker.robot_sim());
     let feet = *walker.robot_sim().foot_geoms();
     let floor = floor_geoms(walker.robot_sim().sim().model());

@@ -211,7 +211,7 @@ pub fn nomad_guide<'a>(
 
 /// The episodes numbered `episodes` (each drawn from its number and `seed`, so a range is a
 /// shard of a longer evaluation) spread over `worlds` (`generated_buildings`, or one user's
-/// scene), in parallel. `robot`: `random` (a body drawn per episode) or a robot name or file.
+/// scene), in parallel, the controller keeping `avoid_margin_m` (`episode`). `robot`: `random` (a body drawn per episode) or a robot name or file.
 /// With `videos`, the one episode of a one-episode range is recorded. With `journal`, episodes
 /// it holds are taken from it and each new one is added as it finishes.
 #[allow(clippy::too_many_arguments)]
@@ -223,6 +223,7 @@ pub fn evaluate(
     worlds: &[Building],
     seed: u64,
     end: EpisodeEnd,
+    avoid_margin_m: f64,
     videos: Option<&Videos>,
     journal: Option<&Journal>,
 ) -> Result<NavEvaluation, NavError> {
@@ -261,12 +262,20 @@ pub fn evaluate(
             let (route, result) = match planner {
                 Planner::Expert => (
                     Vec::new(),
-                    episode(&mut walker, &mut Guide::Expert(ClearanceMap::new(grid)), grid, goal.pos, end, videos)?,
+                    episode(
+                        &mut walker,
+                        &mut Guide::Expert(ClearanceMap::new(grid)),
+                        grid,
+                        goal.pos,
+                        end,
+                        avoid_margin_m,
+                        videos,
+                    )?,
                 ),
                 Planner::Nomad(model, settings) => {
                     let graph = goal_graph(building, grid, walker.robot(), start, goal)?;
                     let mut guide = nomad_guide(model, &graph, settings, &walker, rng.random())?;
-                    let result = episode(&mut walker, &mut guide, grid, goal.pos, end, videos)?;
+                    let result = episode(&mut walker, &mut guide, grid, goal.pos, end, avoid_margin_m, videos)?;
                     (graph.positions, result)
                 }
             };

@@ -1,6 +1,7 @@
 //! Expert routes and planner data collection.
 
 use quadnav_nav::dataset::{CollectConfig, collect};
+use quadnav_nav::episode::AVOID_MARGIN_M;
 use quadnav_nav::expert::{drifting_walk, line_is_free, resample, route};
 use quadnav_world::occupancy::ClearanceMap;
 use quadnav_world::{Building, BuildingConfig, Family, OccupancyGrid, Views};
@@ -147,9 +148,16 @@ fn the_shipped_policy_follows_an_expert_route_through_the_building() {
     let (start, goal) = (building.goals[0].pos, building.goals[1].pos);
     let initial = (start[0] - goal[0]).hypot(start[1] - goal[1]);
     let mut walker = Walker::new(&policy, "go2", &building, start, 0.0, 1).unwrap();
-    let result =
-        episode(&mut walker, &mut Guide::Expert(ClearanceMap::new(&grid)), &grid, goal, until(0.5, 25.0), None)
-            .unwrap();
+    let result = episode(
+        &mut walker,
+        &mut Guide::Expert(ClearanceMap::new(&grid)),
+        &grid,
+        goal,
+        until(0.5, 25.0),
+        AVOID_MARGIN_M,
+        None,
+    )
+    .unwrap();
     assert!(!result.fell, "the robot fell: {result:?}");
     // Measured: 33.5 → 12.8 m (0.8 m/s, turning from a start facing +x).
     let left = result.final_distance_m;
@@ -172,9 +180,16 @@ fn an_expert_episode_reaches_the_nearest_goal_without_collisions() {
         })
         .unwrap();
     let mut walker = Walker::new(&policy, "a1", &building, start, 0.0, 2).unwrap();
-    let result =
-        episode(&mut walker, &mut Guide::Expert(ClearanceMap::new(&grid)), &grid, nearest.pos, until(0.5, 60.0), None)
-            .unwrap();
+    let result = episode(
+        &mut walker,
+        &mut Guide::Expert(ClearanceMap::new(&grid)),
+        &grid,
+        nearest.pos,
+        until(0.5, 60.0),
+        AVOID_MARGIN_M,
+        None,
+    )
+    .unwrap();
     assert!(result.reached_1m && !result.fell && !result.stuck, "{result:?}");
     assert!(result.collisions <= 1, "{} collisions", result.collisions);
     assert!(result.path.len() > 10);
@@ -191,7 +206,7 @@ fn an_interrupted_evaluation_resumes_from_its_journal() {
     let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/policies/loco.safetensors");
     let worlds = generated_buildings(1000, 1, &BuildingConfig::default());
     let run = |episodes, journal: Option<&Journal>| {
-        evaluate(&policy, "go2", Planner::Expert, episodes, &worlds, 1000, end, None, journal).unwrap()
+        evaluate(&policy, "go2", Planner::Expert, episodes, &worlds, 1000, end, AVOID_MARGIN_M, None, journal).unwrap()
     };
     let records = |r: &quadnav_nav::evaluate::NavEvaluation| serde_json::to_string(&r.records).unwrap();
     let dir = std::env::temp_dir().join(format!("quadnav-journal-{}", std::process::id()));
@@ -223,7 +238,8 @@ fn the_navigation_protocol_reports_the_papers_measures() {
     let planner = quadnav_nav::evaluate::Planner::Expert;
     let worlds = quadnav_nav::evaluate::generated_buildings(1000, 1, &quadnav_world::BuildingConfig::new(family));
     let result =
-        quadnav_nav::evaluate::evaluate(&policy, "go2", planner, 0..2, &worlds, 1000, end, None, None).unwrap();
+        quadnav_nav::evaluate::evaluate(&policy, "go2", planner, 0..2, &worlds, 1000, end, AVOID_MARGIN_M, None, None)
+            .unwrap();
     assert_eq!(result.episodes, 2);
     // Each start is reached by a route on the grid, never shorter than the straight line.
     let building = Building::generate(1000, BuildingConfig::default());
@@ -288,7 +304,7 @@ fn a_nomad_guided_episode_closes_the_loop() {
     let mut guide =
         nomad_guide(&model, &graph, NomadSettings::new(Localization::DistanceHead, SampleChoice::Clear), &walker, 1)
             .unwrap();
-    let result = episode(&mut walker, &mut guide, &grid, goal.pos, until(0.5, 4.0), None).unwrap();
+    let result = episode(&mut walker, &mut guide, &grid, goal.pos, until(0.5, 4.0), AVOID_MARGIN_M, None).unwrap();
     assert_eq!(result.path.len(), 17, "a plan every 0.24 s for 4 s");
     let moved = (result.path[16][0] - start.pos[0]).hypot(result.path[16][1] - start.pos[1]);
     assert!(moved > 0.1 && !result.fell, "moved {moved:.2} m: {result:?}");
@@ -315,7 +331,7 @@ fn filtered_localization_keeps_up_with_a_walking_robot() {
     let mut guide =
         nomad_guide(&model, &graph, NomadSettings::new(Localization::Filtered, SampleChoice::Clear), &walker, 1)
             .unwrap();
-    let result = episode(&mut walker, &mut guide, &grid, goal.pos, until(0.5, 25.0), None).unwrap();
+    let result = episode(&mut walker, &mut guide, &grid, goal.pos, until(0.5, 25.0), AVOID_MARGIN_M, None).unwrap();
     let trace = &result.localized;
     assert!(trace.len() > 25, "{} plans after the look-around", trace.len());
     let error = trace.iter().map(|[at, nearest]| at.abs_diff(*nearest) as f64).sum::<f64>() / trace.len() as f64;
