@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Whether a locomotion checkpoint is better than the shipped policy: the same measurements for
 # both, side by side (paper Table 3 on the presets and the Menagerie files, random bodies on flat
-# and rough ground, and the expert-planner navigation loop, where what remains is the policy).
+# and rough ground, turning on the spot, which the paper's commands never ask for and the
+# navigation loop does, and the expert-planner navigation loop, where what remains is the policy).
 # A climbing stage ships only when it is no worse on any of them (docs/training.md).
 # Usage: scripts/loco-candidate.sh CHECKPOINT [EPISODES] [OUT_DIR]   (defaults: 200, out/candidate)
 set -euo pipefail
@@ -23,6 +24,10 @@ for which in shipped candidate; do
   for terrain in flat rough; do
     "$quadnav" loco eval --policy "$policy" --robot random --terrain "$terrain" --episodes 100 --seed 12345 \
       --json "$out/${which}_random_$terrain.json"
+  done
+  for robot in go2 a1; do
+    "$quadnav" loco play --policy "$policy" --robot "$robot" --command 0,0,0.8 --seconds 8 \
+      --out "$out/${which}_turn_$robot.gif" | tee "$out/${which}_turn_$robot.txt"
   done
   for robot in go2 random; do
     "$quadnav" nav eval --planner expert --policy "$policy" --robot "$robot" --episodes 100 --buildings 5 --seed 1000 \
