@@ -124,6 +124,13 @@ fn the_shipped_policy_turns_on_the_spot() {
     let start = building.goals[0].pos;
     for robot in ["go2", "a1"] {
         let mut walker = Walker::new(&policy, robot, &building, start, 0.0, 1).unwrap();
+        // What the controller keeps clear: the feet's spread and the camera at the trunk's front
+        // (the Go2 and A1 trunks are about 0.38 × 0.09 m, their hips 0.19 m ahead and behind).
+        let [half_length, half_width] = walker.footprint();
+        assert!(
+            (0.2..0.4).contains(&half_length) && (0.1..0.25).contains(&half_width),
+            "{robot}: {half_length} × {half_width}"
+        );
         let (mut turned, mut last) = (0.0, walker.pose().1);
         for _ in 0..200 {
             assert!(walker.step([0.0, 0.0, 0.8]).unwrap().is_none(), "{robot} fell");
