@@ -169,7 +169,7 @@ mod tests {
 
     #[test]
     fn the_obstacles_are_read_in_the_body_frame_and_forgotten_after_a_second() {
-        // A post at (2, 1.25) beside a body at (2, 1) facing +y: it lies ahead of it.
+        // A post at (2, 1.4), north of a body at (2, 1) facing north (+y): ahead of it.
         let mut a = avoiding(vec![[2.0, 1.4]]);
         let c = a.adjust([0.5, 0.0, 0.0], [2.0, 1.0], std::f64::consts::FRAC_PI_2, 0.4);
         assert!(c[0] < 0.5 && c[1].abs() < 1e-9, "{c:?}");

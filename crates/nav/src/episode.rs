@@ -363,9 +363,11 @@ pub fn episode(
                     break;
                 }
             }
-            let eye = camera.pose(walker.robot_sim());
-            let seen = obstacles_seen(walker.robot_sim_mut().sim_mut(), eye);
-            avoidance.remember(result.seconds, seen);
+            if avoid_margin_m > 0.0 {
+                let eye = camera.pose(walker.robot_sim());
+                let seen = obstacles_seen(walker.robot_sim_mut().sim_mut(), eye);
+                avoidance.remember(result.seconds, seen);
+            }
             let (next, at_goal) = guide.waypoint(walker, &camera, goal)?;
             waypoint = next;
             result.planner_at_goal |= at_goal;
