@@ -542,17 +542,19 @@ impl LocoEnv {
             self.ep.command = [0.0; 3];
             return;
         }
+        // A speed of at least `vx_min_fraction` of the range, either way: standing still must
+        // not pay as well as moving.
+        let moving = |rng: &mut ChaCha8Rng| {
+            let share = rng.random_range(cc.vx_min_fraction.min(1.0)..=1.0);
+            if rng.random_bool(0.5) { share } else { -share }
+        };
         // Drawn only where turning is asked for, so that runs without it draw as they always did.
         if cc.turn_probability > 0.0 && self.rng.random_bool(cc.turn_probability.min(1.0)) {
-            let wz = self.rng.random_range(cc.vx_min_fraction.min(1.0)..=1.0) * cc.wz_max * s;
-            let sign = if self.rng.random_bool(0.5) { 1.0 } else { -1.0 };
-            self.ep.command = [0.0, 0.0, sign * wz];
+            self.ep.command = [0.0, 0.0, moving(&mut self.rng) * cc.wz_max * s];
             return;
         }
-        let vx = self.rng.random_range(cc.vx_min_fraction.min(1.0)..=1.0) * cc.vx_max * s;
-        let sign = if self.rng.random_bool(0.5) { 1.0 } else { -1.0 };
         self.ep.command = [
-            sign * vx,
+            moving(&mut self.rng) * cc.vx_max * s,
             self.rng.random_range(-1.0..=1.0) * cc.vy_max * s,
             self.rng.random_range(-1.0..=1.0) * cc.wz_max * s,
         ];
